@@ -1,0 +1,397 @@
+//! Reading rosbag2 MCAP bags: bare files and rosbag2 directories, chunked or not, compressed
+//! or not, with damage reported instead of panics.
+
+use super::metadata::MetadataFile;
+use super::qos::{from_rosbag2_yaml, QosProfile};
+use super::BagError;
+use crate::msg::{cdr, RosMessage};
+use mcap::records::Record;
+use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use std::collections::HashMap;
+use std::fs::File;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// One topic (MCAP channel) of a bag.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TopicInfo {
+    /// Topic name, e.g. `/imu/l1`.
+    pub name: String,
+    /// ROS 2 type name from the schema, e.g. `sensor_msgs/msg/Imu`.
+    pub type_name: String,
+    /// The schema's `ros2msg` text.
+    pub schema_text: String,
+    /// The channel's message encoding (`cdr`).
+    pub message_encoding: String,
+    /// The offered QoS profiles recorded for the topic (may be empty).
+    pub qos: Vec<QosProfile>,
+}
+
+/// One recorded message.
+#[derive(Debug, Clone)]
+pub struct BagMessage {
+    /// The topic it was recorded on.
+    pub topic: Arc<TopicInfo>,
+    /// Receive (log) time in ns.
+    pub log_time_ns: u64,
+    /// Publish time in ns.
+    pub publish_time_ns: u64,
+    /// The channel's sequence number.
+    pub sequence: u32,
+    /// The CDR payload, encapsulation header included.
+    pub data: Vec<u8>,
+}
+
+impl BagMessage {
+    /// Decodes the payload as `T`, refusing when the topic was recorded with another type.
+    pub fn decode<T: RosMessage>(&self) -> Result<T, BagError> {
+        if self.topic.type_name != T::type_name() {
+            return Err(BagError::TypeMismatch {
+                topic: self.topic.name.clone(),
+                recorded: self.topic.type_name.clone(),
+                requested: T::type_name(),
+            });
+        }
+        cdr::decode(&self.data).map_err(|source| BagError::Decode {
+            topic: self.topic.name.clone(),
+            log_time_ns: self.log_time_ns,
+            source,
+        })
+    }
+}
+
+/// A schema record: the type name, its encoding and its text.
+#[derive(Debug, Clone, Default)]
+struct SchemaInfo {
+    name: String,
+    encoding: String,
+    text: String,
+}
+
+/// The MCAP file being read and the sans-io reader over it.
+struct FileStream {
+    path: PathBuf,
+    file: File,
+    reader: LinearReader,
+    /// Bytes handed to the reader so far: the file offset it has reached.
+    offset: u64,
+}
+
+/// Iterates over the messages of a bag in file order (rosbag2 writes in receive order).
+/// Each item is a message or, once, the error that ended the read.
+pub struct BagReader {
+    path: PathBuf,
+    pending_files: std::vec::IntoIter<PathBuf>,
+    current: Option<FileStream>,
+    catalog: Catalog,
+    failed: bool,
+}
+
+/// What the records read so far have declared, and how many messages came out.
+#[derive(Default)]
+struct Catalog {
+    schemas: HashMap<u16, SchemaInfo>,
+    topics: HashMap<u16, Arc<TopicInfo>>,
+    messages_read: u64,
+}
+
+impl BagReader {
+    /// Opens a bare `.mcap` file or a rosbag2 directory (its `metadata.yaml` lists the files;
+    /// without one, every `.mcap` file in it is read in name order).
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, BagError> {
+        let path = path.as_ref().to_path_buf();
+        let meta = std::fs::metadata(&path).map_err(|source| BagError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let files = if meta.is_dir() {
+            directory_files(&path)?
+        } else {
+            vec![path.clone()]
+        };
+        Ok(Self {
+            path,
+            pending_files: files.into_iter(),
+            current: None,
+            catalog: Catalog::default(),
+            failed: false,
+        })
+    }
+
+    /// The path given to [`BagReader::open`].
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The topics seen so far (all of them, once the read is complete).
+    pub fn topics(&self) -> impl Iterator<Item = &Arc<TopicInfo>> {
+        self.catalog.topics.values()
+    }
+
+    /// Reads the whole bag and returns its topics, sorted by name.
+    pub fn list_topics(path: impl AsRef<Path>) -> Result<Vec<TopicInfo>, BagError> {
+        let mut reader = Self::open(path)?;
+        for item in reader.by_ref() {
+            item?;
+        }
+        let mut topics: Vec<TopicInfo> = reader
+            .catalog
+            .topics
+            .values()
+            .map(|t| (**t).clone())
+            .collect();
+        topics.sort_by(|a, b| a.name.cmp(&b.name));
+        Ok(topics)
+    }
+
+    fn open_next_file(&mut self) -> Option<Result<(), BagError>> {
+        let path = self.pending_files.next()?;
+        let file = match File::open(&path) {
+            Ok(f) => f,
+            Err(source) => return Some(Err(BagError::Io { path, source })),
+        };
+        let options = LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(1 << 30);
+        self.current = Some(FileStream {
+            path,
+            file,
+            reader: LinearReader::new_with_options(options),
+            offset: 0,
+        });
+        Some(Ok(()))
+    }
+
+    /// Advances the current file to its next message; `Ok(None)` at its clean end.
+    fn next_in_file(&mut self) -> Result<Option<BagMessage>, BagError> {
+        let Self {
+            current, catalog, ..
+        } = self;
+        loop {
+            let Some(stream) = current.as_mut() else {
+                return Ok(None);
+            };
+            let event = match stream.reader.next_event() {
+                None => return Ok(None),
+                Some(Ok(event)) => event,
+                Some(Err(e)) => {
+                    let (path, offset) = (stream.path.clone(), stream.offset);
+                    let reason = match e {
+                        mcap::McapError::UnexpectedEof => {
+                            "file ends inside a record (truncated)".to_string()
+                        }
+                        other => other.to_string(),
+                    };
+                    return Err(catalog.damaged(&path, offset, reason));
+                }
+            };
+            match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let buf = stream.reader.insert(need);
+                    match stream.file.read(buf) {
+                        Ok(n) => {
+                            stream.reader.notify_read(n);
+                            stream.offset += n as u64;
+                        }
+                        Err(source) => {
+                            return Err(BagError::Io {
+                                path: stream.path.clone(),
+                                source,
+                            })
+                        }
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    let record = match mcap::parse_record(opcode, data) {
+                        Ok(r) => r,
+                        Err(e) => {
+                            let (path, offset) = (stream.path.clone(), stream.offset);
+                            return Err(catalog.damaged(&path, offset, e.to_string()));
+                        }
+                    };
+                    if let Some(message) =
+                        catalog.handle_record(record, &stream.path, stream.offset)?
+                    {
+                        return Ok(Some(message));
+                    }
+                }
+            }
+        }
+    }
+}
+
+impl Catalog {
+    fn damaged(&self, path: &Path, offset: u64, reason: String) -> BagError {
+        BagError::Damaged {
+            path: path.to_path_buf(),
+            offset,
+            messages_read: self.messages_read,
+            reason,
+        }
+    }
+
+    fn handle_record(
+        &mut self,
+        record: Record<'_>,
+        path: &Path,
+        offset: u64,
+    ) -> Result<Option<BagMessage>, BagError> {
+        match record {
+            Record::Header(header) => {
+                if header.profile != "ros2" && !header.profile.is_empty() {
+                    tracing::warn!(file = %path.display(), profile = %header.profile, "MCAP profile is not ros2; reading anyway");
+                }
+            }
+            Record::Schema { header, data } => {
+                self.schemas.insert(
+                    header.id,
+                    SchemaInfo {
+                        name: header.name,
+                        encoding: header.encoding,
+                        text: String::from_utf8_lossy(&data).into_owned(),
+                    },
+                );
+            }
+            Record::Channel(channel) => {
+                let schema = self
+                    .schemas
+                    .get(&channel.schema_id)
+                    .cloned()
+                    .unwrap_or_default();
+                if !schema.encoding.is_empty() && schema.encoding != "ros2msg" {
+                    return Err(BagError::Unsupported {
+                        path: path.to_path_buf(),
+                        topic: channel.topic.clone(),
+                        what: "schema encoding",
+                        found: schema.encoding,
+                        expected: "ros2msg",
+                    });
+                }
+                let qos = channel
+                    .metadata
+                    .get("offered_qos_profiles")
+                    .map(|text| from_rosbag2_yaml(text))
+                    .unwrap_or_default();
+                self.topics.insert(
+                    channel.id,
+                    Arc::new(TopicInfo {
+                        name: channel.topic.clone(),
+                        type_name: schema.name,
+                        schema_text: schema.text,
+                        message_encoding: channel.message_encoding.clone(),
+                        qos,
+                    }),
+                );
+            }
+            Record::Message { header, data } => {
+                let Some(topic) = self.topics.get(&header.channel_id) else {
+                    return Err(self.damaged(
+                        path,
+                        offset,
+                        format!("message on unknown channel {}", header.channel_id),
+                    ));
+                };
+                if topic.message_encoding != "cdr" {
+                    return Err(BagError::Unsupported {
+                        path: path.to_path_buf(),
+                        topic: topic.name.clone(),
+                        what: "message encoding",
+                        found: topic.message_encoding.clone(),
+                        expected: "cdr",
+                    });
+                }
+                self.messages_read += 1;
+                return Ok(Some(BagMessage {
+                    topic: Arc::clone(topic),
+                    log_time_ns: header.log_time,
+                    publish_time_ns: header.publish_time,
+                    sequence: header.sequence,
+                    data: data.into_owned(),
+                }));
+            }
+            _ => {}
+        }
+        Ok(None)
+    }
+}
+
+impl Iterator for BagReader {
+    type Item = Result<BagMessage, BagError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        loop {
+            if self.current.is_none() {
+                match self.open_next_file()? {
+                    Ok(()) => {}
+                    Err(e) => {
+                        self.failed = true;
+                        return Some(Err(e));
+                    }
+                }
+            }
+            match self.next_in_file() {
+                Ok(Some(message)) => return Some(Ok(message)),
+                Ok(None) => {
+                    self.current = None;
+                }
+                Err(e) => {
+                    self.failed = true;
+                    self.current = None;
+                    return Some(Err(e));
+                }
+            }
+        }
+    }
+}
+
+/// The MCAP files of a rosbag2 directory, in the order they are to be read.
+fn directory_files(dir: &Path) -> Result<Vec<PathBuf>, BagError> {
+    let meta_path = dir.join("metadata.yaml");
+    if meta_path.exists() {
+        let text = std::fs::read_to_string(&meta_path).map_err(|source| BagError::Io {
+            path: meta_path.clone(),
+            source,
+        })?;
+        let parsed: MetadataFile = serde_yaml::from_str(&text).map_err(|e| BagError::NotABag {
+            path: meta_path.clone(),
+            reason: e.to_string(),
+        })?;
+        let info = parsed.rosbag2_bagfile_information;
+        if info.storage_identifier != "mcap" {
+            return Err(BagError::NotABag {
+                path: dir.to_path_buf(),
+                reason: format!(
+                    "storage {:?}; only the mcap storage is supported",
+                    info.storage_identifier
+                ),
+            });
+        }
+        if !info.relative_file_paths.is_empty() {
+            return Ok(info
+                .relative_file_paths
+                .iter()
+                .map(|p| dir.join(p))
+                .collect());
+        }
+    }
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|source| BagError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(BagError::NotABag {
+            path: dir.to_path_buf(),
+            reason: "no .mcap file in the directory".into(),
+        });
+    }
+    Ok(files)
+}

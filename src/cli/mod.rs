@@ -1,0 +1,34 @@
+//! Subcommands of `denkf`. Each lives in its own module; this one only parses and dispatches.
+
+pub mod bag_cmd;
+pub mod logging;
+pub mod runtime_cmd;
+
+use clap::{Parser, Subcommand};
+
+/// State estimation for a pneumatic tensegrity arm with a differentiable ensemble Kalman filter.
+///
+/// Logs go to stderr; set RUST_LOG (e.g. RUST_LOG=debug) for more detail.
+#[derive(Debug, Parser)]
+#[command(name = "denkf", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Inspect rosbag2 MCAP bags: list topics, print messages as JSON.
+    #[command(subcommand)]
+    Bag(bag_cmd::BagCommand),
+    /// Check that ONNX Runtime can be found and loaded; print where it came from.
+    Runtime(runtime_cmd::RuntimeArgs),
+}
+
+/// Runs one parsed command line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Bag(cmd) => bag_cmd::run(cmd),
+        Command::Runtime(args) => runtime_cmd::run(args),
+    }
+}

@@ -1,0 +1,54 @@
+//! CDR (XCDR1, little endian) encoding with the 4-byte encapsulation header, as ROS 2 puts on the
+//! wire and rosbag2 stores in bags.
+
+use byteorder::{BigEndian, LittleEndian};
+use serde::{de::DeserializeOwned, Serialize};
+
+/// Encapsulation header of plain CDR, little endian (`CDR_LE`), options zero.
+pub const CDR_LE_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+
+/// Why a CDR payload could not be encoded or decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum CdrError {
+    /// The payload is shorter than the 4-byte encapsulation header.
+    #[error("CDR payload of {0} bytes is shorter than the 4-byte encapsulation header")]
+    TooShort(usize),
+    /// The encapsulation is not plain CDR (XCDR2 or a parameter list, say).
+    #[error("unsupported CDR encapsulation 0x{0:04x} (expected CDR_LE 0x0001 or CDR_BE 0x0000)")]
+    UnsupportedEncapsulation(u16),
+    /// The serde layer failed (truncated body, invalid UTF-8, bad bool ...).
+    #[error("CDR body: {0}")]
+    Body(#[from] cdr_encoding::Error),
+}
+
+/// Serialises `msg` to a fresh buffer: encapsulation header plus little-endian CDR body.
+pub fn encode<T: Serialize>(msg: &T) -> Result<Vec<u8>, CdrError> {
+    let mut out = Vec::with_capacity(64);
+    encode_into(msg, &mut out)?;
+    Ok(out)
+}
+
+/// Serialises `msg` into `out` (cleared first), reusing its capacity.
+pub fn encode_into<T: Serialize>(msg: &T, out: &mut Vec<u8>) -> Result<(), CdrError> {
+    out.clear();
+    out.extend_from_slice(&CDR_LE_HEADER);
+    // Alignment in CDR is relative to the end of the encapsulation header; the serialiser counts
+    // positions from where it starts writing, so it can append to `out` directly.
+    cdr_encoding::to_writer::<T, LittleEndian, _>(&mut *out, msg)?;
+    Ok(())
+}
+
+/// Deserialises a payload that starts with the encapsulation header (CDR_LE or CDR_BE).
+pub fn decode<T: DeserializeOwned>(payload: &[u8]) -> Result<T, CdrError> {
+    if payload.len() < 4 {
+        return Err(CdrError::TooShort(payload.len()));
+    }
+    let representation = u16::from_be_bytes([payload[0], payload[1]]);
+    let body = &payload[4..];
+    let (value, _) = match representation {
+        0x0001 => cdr_encoding::from_bytes::<T, LittleEndian>(body)?,
+        0x0000 => cdr_encoding::from_bytes::<T, BigEndian>(body)?,
+        other => return Err(CdrError::UnsupportedEncapsulation(other)),
+    };
+    Ok(value)
+}

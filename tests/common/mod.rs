@@ -1,0 +1,52 @@
+//! Helpers shared by the integration tests: the project's Python and its scripts.
+
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::process::Command;
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The Python with the project's test requirements: `DENKF_PYTHON`, else `.venv/bin/python`.
+/// The interop tests need it; `scripts/setup.sh` creates it.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("DENKF_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let venv = root().join(".venv/bin/python");
+    assert!(
+        venv.exists(),
+        "the interop tests need the project's Python environment: run scripts/setup.sh first \
+         (or set DENKF_PYTHON to a Python with requirements.txt installed)"
+    );
+    venv
+}
+
+/// Runs `python tests/interop/SCRIPT args...`, panicking with its output unless it succeeds.
+/// Returns its stdout.
+pub fn run_python<I, A>(script: &str, args: I) -> String
+where
+    I: IntoIterator<Item = A>,
+    A: AsRef<std::ffi::OsStr>,
+{
+    let mut cmd = Command::new(python());
+    cmd.arg(root().join("tests/interop").join(script));
+    cmd.args(args);
+    let output = cmd.output().expect("starting python");
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "{script} failed ({}):\n--- stdout\n{stdout}\n--- stderr\n{stderr}",
+        output.status
+    );
+    stdout
+}
+
+/// The message package directory.
+pub fn msgs_dir() -> PathBuf {
+    root().join("msgs")
+}
