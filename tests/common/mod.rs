@@ -2,6 +2,8 @@
 
 #![allow(dead_code)]
 
+pub mod samples;
+
 use std::path::PathBuf;
 use std::process::Command;
 

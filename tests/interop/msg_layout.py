@@ -33,7 +33,8 @@ def safe(typename: str) -> str:
 
 
 INT_RANGES = {
-    'bool': None, 'byte': (0, 255), 'char': (0, 255), 'uint8': (0, 255), 'int8': (-128, 127),
+    # ROS 2 maps byte to octet (unsigned); rosbags packs it signed, so stay in the common range.
+    'bool': None, 'byte': (0, 127), 'char': (0, 255), 'uint8': (0, 255), 'int8': (-128, 127),
     'uint16': (0, 65535), 'int16': (-32768, 32767), 'uint32': (0, 2**32 - 1),
     'int32': (-2**31, 2**31 - 1), 'uint64': (0, 2**64 - 1), 'int64': (-2**63, 2**63 - 1),
 }
@@ -81,9 +82,9 @@ def random_message(store, rng, typename):
 
 
 def to_plain(store, value):
-    if hasattr(value, '__dataclass_fields__'):
-        return {name: to_plain(store, getattr(value, name))
-                for name in value.__dataclass_fields__ if name != '__msgtype__'}
+    if hasattr(value, '__msgtype__'):
+        _, fields = store.fielddefs[value.__msgtype__]
+        return {name: to_plain(store, getattr(value, name)) for name, _ in fields}
     if isinstance(value, np.ndarray):
         return [to_plain(store, v) for v in value.tolist()]
     if isinstance(value, (list, tuple)):
