@@ -5,7 +5,11 @@
 
 /// Rosbag2-conformant MCAP bags: writing, reading (files and rosbag2 directories), damage reports.
 pub mod bag;
+/// The sans-io DEnKF: ensemble predict, EnKF update, covariances, virtual force.
+pub mod filter;
 /// Rust mirrors of the ROS 2 messages used, their `.msg` schemas and CDR encoding.
 pub mod msg;
 /// Locating and loading the ONNX Runtime shared library.
 pub mod onnx;
+/// Time synchronisation with message_filters' ExactTime and ApproximateTime semantics.
+pub mod sync;

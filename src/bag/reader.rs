@@ -238,10 +238,8 @@ impl Catalog {
         offset: u64,
     ) -> Result<Option<BagMessage>, BagError> {
         match record {
-            Record::Header(header) => {
-                if header.profile != "ros2" && !header.profile.is_empty() {
-                    tracing::warn!(file = %path.display(), profile = %header.profile, "MCAP profile is not ros2; reading anyway");
-                }
+            Record::Header(header) if header.profile != "ros2" && !header.profile.is_empty() => {
+                tracing::warn!(file = %path.display(), profile = %header.profile, "MCAP profile is not ros2; reading anyway");
             }
             Record::Schema { header, data } => {
                 self.schemas.insert(

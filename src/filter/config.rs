@@ -1,0 +1,252 @@
+//! Filter options and the state normalisation.
+
+use crate::filter::error::FilterError;
+
+/// Rows of the position (x, y, z) in the state vector.
+pub const POSITION_ROWS: std::ops::Range<usize> = 0..3;
+/// First row of the orientation quaternion (qx, qy, qz, qw) in the state vector.
+pub const QUATERNION_ROW: usize = 3;
+/// The pose occupies the first 7 state rows; any further rows are carried and averaged as is.
+pub const POSE_DIM: usize = 7;
+
+/// Per-dimension affine map between the model's normalised units and physical units:
+/// `physical = mean + std * model`. Physical positions are metres, the quaternion is (x, y, z, w).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Normalisation {
+    /// Per-dimension mean (physical units), length S.
+    pub mean: Vec<f64>,
+    /// Per-dimension standard deviation (physical units, > 0), length S.
+    pub std: Vec<f64>,
+}
+
+impl Normalisation {
+    /// The identity map (mean 0, std 1) for `dim` dimensions.
+    pub fn identity(dim: usize) -> Self {
+        Self {
+            mean: vec![0.0; dim],
+            std: vec![1.0; dim],
+        }
+    }
+
+    /// A map from per-dimension mean and std.
+    pub fn new(mean: Vec<f64>, std: Vec<f64>) -> Self {
+        Self { mean, std }
+    }
+
+    /// Physical value of dimension `i` from its model-unit value.
+    #[inline]
+    pub fn to_physical(&self, i: usize, model: f64) -> f64 {
+        self.mean[i] + self.std[i] * model
+    }
+
+    /// Model-unit value of dimension `i` from its physical value.
+    #[inline]
+    pub fn to_model(&self, i: usize, physical: f64) -> f64 {
+        (physical - self.mean[i]) / self.std[i]
+    }
+
+    fn validate(&self, dim: usize) -> Result<(), FilterError> {
+        if self.mean.len() != dim || self.std.len() != dim {
+            return Err(invalid(
+                "normalisation",
+                format!(
+                    "mean/std have lengths {}/{}, state_dim is {dim}",
+                    self.mean.len(),
+                    self.std.len()
+                ),
+            ));
+        }
+        if !self.mean.iter().all(|v| v.is_finite()) {
+            return Err(invalid("normalisation", "mean is not finite".into()));
+        }
+        if !self.std.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(invalid(
+                "normalisation",
+                "std must be finite and > 0".into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Everything a user tunes in the filter core. Build with `FilterConfig::default()` and the
+/// `with_*` methods; [`DenkfFilter::new`](crate::filter::DenkfFilter::new) validates it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterConfig {
+    /// Ensemble size E (number of members), at least 2. Default 32 (the paper's).
+    pub ensemble_size: usize,
+    /// State dimension S, at least 7: (x, y, z, qx, qy, qz, qw) first, extra rows allowed.
+    /// Default 7.
+    pub state_dim: usize,
+    /// Observation dimension O of the sensor/observation models' output. Default 7.
+    pub obs_dim: usize,
+    /// Map from model units to physical units (metres, unit quaternion), length S each.
+    /// Default: identity.
+    pub normalisation: Normalisation,
+    /// Standard deviation (model units) of the initial members around the initial state,
+    /// length S. Default 0.1 in every dimension.
+    pub initial_spread: Vec<f64>,
+    /// Seed of the filter's own RNG (the initial draw). Default 0.
+    pub seed: u64,
+    /// Sampling rate f_s (Hz) passed to the transition model. Default 10.
+    pub rate_hz: f64,
+    /// Exponent p of the Minkowski distance of the virtual force, >= 1 or `f64::INFINITY`.
+    /// Default 10 (the paper's).
+    pub virtual_force_p: f64,
+    /// Factor applied to the position residual before the virtual-force norm; 1000 turns metres
+    /// into mm, the units of the paper's delta. Default 1000.
+    pub position_scale: f64,
+    /// Contact is flagged when the virtual force exceeds this (in the scaled units). Default 50.
+    pub contact_threshold: f64,
+    /// Whether `step` with an observation initialises an uninitialised filter from the sensor
+    /// output (needs O == S). If false, only `initialise_at_pose`/`initialise_at_state` do.
+    /// Default true.
+    pub init_from_observation: bool,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            ensemble_size: 32,
+            state_dim: POSE_DIM,
+            obs_dim: POSE_DIM,
+            normalisation: Normalisation::identity(POSE_DIM),
+            initial_spread: vec![0.1; POSE_DIM],
+            seed: 0,
+            rate_hz: 10.0,
+            virtual_force_p: 10.0,
+            position_scale: 1000.0,
+            contact_threshold: 50.0,
+            init_from_observation: true,
+        }
+    }
+}
+
+impl FilterConfig {
+    /// Set the ensemble size E.
+    pub fn with_ensemble_size(mut self, e: usize) -> Self {
+        self.ensemble_size = e;
+        self
+    }
+
+    /// Set S and O. The normalisation and initial spread are reset to their defaults when their
+    /// length no longer matches S, so call this before `with_normalisation`/`with_initial_spread`.
+    pub fn with_dims(mut self, state_dim: usize, obs_dim: usize) -> Self {
+        self.state_dim = state_dim;
+        self.obs_dim = obs_dim;
+        if self.normalisation.mean.len() != state_dim || self.normalisation.std.len() != state_dim {
+            self.normalisation = Normalisation::identity(state_dim);
+        }
+        if self.initial_spread.len() != state_dim {
+            self.initial_spread = vec![0.1; state_dim];
+        }
+        self
+    }
+
+    /// Set the model-to-physical normalisation.
+    pub fn with_normalisation(mut self, n: Normalisation) -> Self {
+        self.normalisation = n;
+        self
+    }
+
+    /// Set the initial spread (std per state dimension, model units).
+    pub fn with_initial_spread(mut self, spread: Vec<f64>) -> Self {
+        self.initial_spread = spread;
+        self
+    }
+
+    /// Set the seed of the initial draw.
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+
+    /// Set the rate f_s given to the transition model.
+    pub fn with_rate_hz(mut self, rate_hz: f64) -> Self {
+        self.rate_hz = rate_hz;
+        self
+    }
+
+    /// Set the virtual-force exponent p.
+    pub fn with_virtual_force_p(mut self, p: f64) -> Self {
+        self.virtual_force_p = p;
+        self
+    }
+
+    /// Set the position scale of the virtual-force residual.
+    pub fn with_position_scale(mut self, scale: f64) -> Self {
+        self.position_scale = scale;
+        self
+    }
+
+    /// Set the contact threshold on the virtual force.
+    pub fn with_contact_threshold(mut self, threshold: f64) -> Self {
+        self.contact_threshold = threshold;
+        self
+    }
+
+    /// Enable or disable initialisation from the first observation.
+    pub fn with_init_from_observation(mut self, on: bool) -> Self {
+        self.init_from_observation = on;
+        self
+    }
+
+    /// Check every field; the error names the field.
+    pub fn validate(&self) -> Result<(), FilterError> {
+        if self.ensemble_size < 2 {
+            return Err(FilterError::EnsembleTooSmall {
+                size: self.ensemble_size,
+            });
+        }
+        if self.state_dim < POSE_DIM {
+            return Err(invalid(
+                "state_dim",
+                format!("{} < {POSE_DIM}: the pose needs 7 rows", self.state_dim),
+            ));
+        }
+        if self.obs_dim == 0 {
+            return Err(FilterError::EmptyDimension { what: "obs_dim" });
+        }
+        self.normalisation.validate(self.state_dim)?;
+        if self.initial_spread.len() != self.state_dim {
+            return Err(invalid(
+                "initial_spread",
+                format!(
+                    "length {} != state_dim {}",
+                    self.initial_spread.len(),
+                    self.state_dim
+                ),
+            ));
+        }
+        if !self
+            .initial_spread
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+        {
+            return Err(invalid("initial_spread", "must be finite and >= 0".into()));
+        }
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
+            return Err(invalid("rate_hz", format!("{} is not > 0", self.rate_hz)));
+        }
+        if self.virtual_force_p.is_nan() || self.virtual_force_p < 1.0 {
+            return Err(invalid(
+                "virtual_force_p",
+                format!("{} is not >= 1", self.virtual_force_p),
+            ));
+        }
+        if !(self.position_scale.is_finite() && self.position_scale > 0.0) {
+            return Err(invalid(
+                "position_scale",
+                format!("{} is not > 0", self.position_scale),
+            ));
+        }
+        if self.contact_threshold.is_nan() {
+            return Err(invalid("contact_threshold", "is NaN".into()));
+        }
+        Ok(())
+    }
+}
+
+fn invalid(field: &'static str, reason: String) -> FilterError {
+    FilterError::InvalidConfig { field, reason }
+}

@@ -1,0 +1,486 @@
+//! The DEnKF driver: owns the ensemble, calls the models, runs the update, fills the estimate.
+
+use nalgebra::{DMatrix, DVector};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::filter::config::{FilterConfig, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
+use crate::filter::ensemble::draw_members;
+use crate::filter::error::{FilterError, ModelError, ModelStage};
+use crate::filter::estimate::{Estimate, StepKind};
+use crate::filter::models::{Models, Observation};
+use crate::filter::stats::{
+    average_quaternions, column_quaternion, covariance_into, normalise_quaternion, pose_covariance,
+    row_means, row_std,
+};
+use crate::filter::update::{check_finite, UpdateInfo, UpdateWorkspace};
+use crate::filter::virtual_force::scaled_minkowski_norm;
+
+/// The filter's lifecycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum FilterState {
+    /// No ensemble yet (new, after `reset`, or after the ensemble became non-finite).
+    Uninitialised,
+    /// An ensemble exists; `step` predicts (and updates).
+    Running,
+}
+
+/// Differentiable ensemble Kalman filter over a [`Models`] implementation.
+///
+/// All buffers are allocated in [`new`](Self::new); [`step`](Self::step) does not allocate
+/// (beyond what the models themselves do, and the error value on a refused observation).
+#[derive(Debug)]
+pub struct DenkfFilter<M: Models> {
+    config: FilterConfig,
+    models: M,
+    state: FilterState,
+    rng: ChaCha8Rng,
+    /// Ensemble X in model units, S x E.
+    x: DMatrix<f64>,
+    /// Transition output f(X), S x E (swapped with `x`).
+    x_next: DMatrix<f64>,
+    /// HX = h(X), O x E.
+    hx: DMatrix<f64>,
+    /// Learned observations Y~, O x E.
+    y: DMatrix<f64>,
+    /// Sensor features, F x E.
+    features: DMatrix<f64>,
+    /// Diagonal of R, O.
+    r: DVector<f64>,
+    /// Scratch of length S (model or physical units).
+    scratch_s: DVector<f64>,
+    /// Scratch of length O (mean sensor output).
+    scratch_o: DVector<f64>,
+    ws: UpdateWorkspace,
+    est: Estimate,
+    last_rejection: Option<FilterError>,
+}
+
+impl<M: Models> DenkfFilter<M> {
+    /// Validate `config`, allocate every buffer. The filter starts [`FilterState::Uninitialised`].
+    pub fn new(config: FilterConfig, models: M) -> Result<Self, FilterError> {
+        config.validate()?;
+        let (s, o, e) = (config.state_dim, config.obs_dim, config.ensemble_size);
+        let f = models.feature_dim();
+        Ok(Self {
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            models,
+            state: FilterState::Uninitialised,
+            x: DMatrix::zeros(s, e),
+            x_next: DMatrix::zeros(s, e),
+            hx: DMatrix::zeros(o, e),
+            y: DMatrix::zeros(o, e),
+            features: DMatrix::zeros(f, e),
+            r: DVector::zeros(o),
+            scratch_s: DVector::zeros(s),
+            scratch_o: DVector::zeros(o),
+            ws: UpdateWorkspace::new(s, o, e)?,
+            est: Estimate::new(s, e),
+            last_rejection: None,
+            config,
+        })
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &FilterConfig {
+        &self.config
+    }
+
+    /// The models.
+    pub fn models(&self) -> &M {
+        &self.models
+    }
+
+    /// The models, mutably (e.g. to change an implementation's own settings).
+    pub fn models_mut(&mut self) -> &mut M {
+        &mut self.models
+    }
+
+    /// Where the filter is in its lifecycle.
+    pub fn state(&self) -> FilterState {
+        self.state
+    }
+
+    /// The latest estimate, `None` while uninitialised.
+    pub fn estimate(&self) -> Option<&Estimate> {
+        match self.state {
+            FilterState::Running => Some(&self.est),
+            FilterState::Uninitialised => None,
+        }
+    }
+
+    /// The ensemble in model units (S x E).
+    pub fn members_model_units(&self) -> &DMatrix<f64> {
+        &self.x
+    }
+
+    /// The update's workspace: S, K^T and the innovations of the last update, for diagnostics.
+    pub fn update_workspace(&self) -> &UpdateWorkspace {
+        &self.ws
+    }
+
+    /// Why the observation of the last [`StepKind::Rejected`] step was refused (cleared by a
+    /// successful update and by `reset`).
+    pub fn last_rejection(&self) -> Option<&FilterError> {
+        self.last_rejection.as_ref()
+    }
+
+    /// Change the rate f_s given to the transition model (must be finite and > 0).
+    pub fn set_rate_hz(&mut self, rate_hz: f64) -> Result<(), FilterError> {
+        if !(rate_hz.is_finite() && rate_hz > 0.0) {
+            return Err(FilterError::InvalidConfig {
+                field: "rate_hz",
+                reason: format!("{rate_hz} is not > 0"),
+            });
+        }
+        self.config.rate_hz = rate_hz;
+        Ok(())
+    }
+
+    /// Back to [`FilterState::Uninitialised`], the RNG reseeded and [`Models::reset`] called, so
+    /// that the same inputs give the same estimates as after `new`.
+    pub fn reset(&mut self) {
+        self.state = FilterState::Uninitialised;
+        self.rng = ChaCha8Rng::seed_from_u64(self.config.seed);
+        self.models.reset();
+        self.last_rejection = None;
+    }
+
+    /// Draw the ensemble around a physical pose: position (metres) and orientation (x, y, z, w;
+    /// normalised here). Extra state rows (S > 7) start at the normalisation mean.
+    pub fn initialise_at_pose(
+        &mut self,
+        position: [f64; 3],
+        orientation: [f64; 4],
+    ) -> Result<&Estimate, FilterError> {
+        check_finite("position", &position)?;
+        check_finite("orientation", &orientation)?;
+        let q = normalise_quaternion(orientation).ok_or(FilterError::DegenerateQuaternion {
+            what: "initial orientation",
+            norm: orientation.iter().map(|v| v * v).sum::<f64>().sqrt(),
+        })?;
+        let n = &self.config.normalisation;
+        for i in 0..self.config.state_dim {
+            self.scratch_s[i] = n.mean[i];
+        }
+        for (k, i) in POSITION_ROWS.enumerate() {
+            self.scratch_s[i] = position[k];
+        }
+        for (k, v) in q.iter().enumerate() {
+            self.scratch_s[QUATERNION_ROW + k] = *v;
+        }
+        self.initialise_from_scratch_physical()
+    }
+
+    /// Draw the ensemble around a full physical state (length S; the quaternion is normalised).
+    pub fn initialise_at_state(&mut self, physical: &[f64]) -> Result<&Estimate, FilterError> {
+        let s = self.config.state_dim;
+        if physical.len() != s {
+            return Err(FilterError::ShapeMismatch {
+                what: "initial state",
+                expected: (s, 1),
+                got: (physical.len(), 1),
+            });
+        }
+        check_finite("initial state", physical)?;
+        let q = [
+            physical[QUATERNION_ROW],
+            physical[QUATERNION_ROW + 1],
+            physical[QUATERNION_ROW + 2],
+            physical[QUATERNION_ROW + 3],
+        ];
+        let q = normalise_quaternion(q).ok_or(FilterError::DegenerateQuaternion {
+            what: "initial state",
+            norm: q.iter().map(|v| v * v).sum::<f64>().sqrt(),
+        })?;
+        self.scratch_s.copy_from_slice(physical);
+        for (k, v) in q.iter().enumerate() {
+            self.scratch_s[QUATERNION_ROW + k] = *v;
+        }
+        self.initialise_from_scratch_physical()
+    }
+
+    /// One filter step at the configured rate.
+    ///
+    /// - Uninitialised: with an observation (and `init_from_observation`), the ensemble is drawn
+    ///   around the mean sensor output and returned as [`StepKind::Initialised`] (the action is
+    ///   not applied); without one, [`FilterError::NotInitialised`].
+    /// - Running: every member is predicted through the transition model; with an observation,
+    ///   the observation, sensor and noise models run and the EnKF update corrects the members
+    ///   ([`StepKind::Updated`]). Without one: [`StepKind::Predicted`]. A refused observation
+    ///   leaves the prediction standing: [`StepKind::Rejected`], see [`Self::last_rejection`].
+    ///
+    /// Errors: a non-finite action or a transition-model failure leave the filter as it was;
+    /// [`FilterError::NonFiniteEnsemble`] and [`FilterError::DegenerateQuaternion`] drop the
+    /// ensemble (the filter is uninitialised again and the caller re-initialises).
+    pub fn step(
+        &mut self,
+        action: &[f64],
+        obs: Option<Observation<'_>>,
+    ) -> Result<&Estimate, FilterError> {
+        if self.state == FilterState::Uninitialised {
+            return match obs {
+                Some(o) if self.config.init_from_observation => {
+                    self.initialise_from_observation(&o)
+                }
+                _ => Err(FilterError::NotInitialised),
+            };
+        }
+        check_finite("action", action)?;
+
+        // Predict: X <- f(X, a, f_s), member by member inside the model.
+        self.models
+            .transition(&self.x, action, self.config.rate_hz, &mut self.x_next)
+            .map_err(|source| model_err(ModelStage::Transition, source))?;
+        let shape = self.x.shape();
+        check_shape_only(ModelStage::Transition, &mut self.x_next, shape)?;
+        std::mem::swap(&mut self.x, &mut self.x_next);
+        if !self.x.iter().all(|v| v.is_finite()) {
+            self.state = FilterState::Uninitialised;
+            return Err(FilterError::NonFiniteEnsemble { after: "predict" });
+        }
+        self.est.step += 1;
+
+        // Prior statistics xhat_{t|t-1}.
+        self.fill_physical()
+            .inspect_err(|_| self.state = FilterState::Uninitialised)?;
+        self.est.prior_mean.copy_from(&self.est.mean);
+
+        let mut kind = StepKind::Predicted;
+        let mut info = None;
+        if let Some(o) = obs {
+            match self.correct(&o) {
+                Ok(i) => {
+                    if !self.x.iter().all(|v| v.is_finite()) {
+                        self.state = FilterState::Uninitialised;
+                        return Err(FilterError::NonFiniteEnsemble { after: "update" });
+                    }
+                    kind = StepKind::Updated;
+                    info = Some(i);
+                    self.last_rejection = None;
+                }
+                Err(e) => {
+                    kind = StepKind::Rejected;
+                    self.last_rejection = Some(e);
+                }
+            }
+        }
+        self.est.kind = kind;
+        self.est.update = info;
+        if kind == StepKind::Updated {
+            self.fill_physical()
+                .inspect_err(|_| self.state = FilterState::Uninitialised)?;
+            self.fill_virtual_force();
+        } else {
+            self.est.residual.fill(0.0);
+            self.est.virtual_force = 0.0;
+            self.est.contact = false;
+        }
+        Ok(&self.est)
+    }
+
+    /// Observation path: HX = h(X), Y~ = s(y), r = r(features), then the in-place update.
+    fn correct(&mut self, obs: &Observation<'_>) -> Result<UpdateInfo, FilterError> {
+        check_finite("observation", obs.values)?;
+        let (o, e) = (self.config.obs_dim, self.config.ensemble_size);
+        self.models
+            .observation(&self.x, &mut self.hx)
+            .map_err(|source| model_err(ModelStage::Observation, source))?;
+        check_output(ModelStage::Observation, &mut self.hx, (o, e))?;
+        self.run_sensor(obs)?;
+        self.models
+            .noise(&self.features, &self.y, &mut self.r)
+            .map_err(|source| model_err(ModelStage::Noise, source))?;
+        check_output_vec(ModelStage::Noise, &mut self.r, o)?;
+        self.ws
+            .update_in_place(&mut self.x, &self.hx, &self.y, &self.r)
+    }
+
+    fn run_sensor(&mut self, obs: &Observation<'_>) -> Result<(), FilterError> {
+        let e = self.config.ensemble_size;
+        let f = self.features.nrows();
+        self.models
+            .sensor(obs, &mut self.y, &mut self.features)
+            .map_err(|source| model_err(ModelStage::Sensor, source))?;
+        check_output(ModelStage::Sensor, &mut self.y, (self.config.obs_dim, e))?;
+        check_output(ModelStage::Sensor, &mut self.features, (f, e))
+    }
+
+    /// The authors' start: the mean sensor output is taken as the state.
+    fn initialise_from_observation(
+        &mut self,
+        obs: &Observation<'_>,
+    ) -> Result<&Estimate, FilterError> {
+        let (s, o) = (self.config.state_dim, self.config.obs_dim);
+        if s != o {
+            return Err(FilterError::CannotInitialiseFromObservation {
+                state_dim: s,
+                obs_dim: o,
+            });
+        }
+        check_finite("observation", obs.values)?;
+        self.run_sensor(obs)?;
+        row_means(&self.y, &mut self.scratch_o);
+        self.scratch_s.copy_from(&self.scratch_o);
+        self.initialise_from_scratch_model()
+    }
+
+    /// `scratch_s` holds a physical state: convert to model units, then draw.
+    fn initialise_from_scratch_physical(&mut self) -> Result<&Estimate, FilterError> {
+        let n = &self.config.normalisation;
+        for i in 0..self.config.state_dim {
+            self.scratch_s[i] = n.to_model(i, self.scratch_s[i]);
+        }
+        self.initialise_from_scratch_model()
+    }
+
+    /// `scratch_s` holds a model-unit state: draw the members around it, fill the estimate.
+    fn initialise_from_scratch_model(&mut self) -> Result<&Estimate, FilterError> {
+        self.state = FilterState::Uninitialised;
+        draw_members(
+            &mut self.rng,
+            &self.scratch_s,
+            &self.config.initial_spread,
+            &mut self.x,
+        );
+        if !self.x.iter().all(|v| v.is_finite()) {
+            return Err(FilterError::NonFiniteEnsemble {
+                after: "initialisation",
+            });
+        }
+        self.fill_physical()?;
+        self.est.prior_mean.copy_from(&self.est.mean);
+        self.est.kind = StepKind::Initialised;
+        self.est.step = 0;
+        self.est.update = None;
+        self.est.residual.fill(0.0);
+        self.est.virtual_force = 0.0;
+        self.est.contact = false;
+        self.last_rejection = None;
+        self.state = FilterState::Running;
+        Ok(&self.est)
+    }
+
+    /// Physical members, mean, covariances and model-unit spread from `self.x`.
+    fn fill_physical(&mut self) -> Result<(), FilterError> {
+        let (s, e) = (self.config.state_dim, self.config.ensemble_size);
+        let n = &self.config.normalisation;
+        let members = &mut self.est.members;
+        for j in 0..e {
+            for i in 0..s {
+                members[(i, j)] = n.to_physical(i, self.x[(i, j)]);
+            }
+            let q = column_quaternion(members, QUATERNION_ROW, j);
+            let u = normalise_quaternion(q).ok_or(FilterError::DegenerateQuaternion {
+                what: "ensemble member",
+                norm: q.iter().map(|v| v * v).sum::<f64>().sqrt(),
+            })?;
+            for (k, v) in u.iter().enumerate() {
+                members[(QUATERNION_ROW + k, j)] = *v;
+            }
+        }
+        // q_mean: hemisphere-aligned average, renormalised (members flipped onto its side).
+        let q_mean = average_quaternions(members, QUATERNION_ROW)?;
+        // Sample covariance about the arithmetic mean of the aligned members.
+        row_means(members, &mut self.scratch_s);
+        covariance_into(members, &self.scratch_s, &mut self.est.covariance);
+        self.est.mean.copy_from(&self.scratch_s);
+        for (k, v) in q_mean.iter().enumerate() {
+            self.est.mean[QUATERNION_ROW + k] = *v;
+        }
+        let p = POSITION_ROWS.start;
+        let p_mean = [self.est.mean[p], self.est.mean[p + 1], self.est.mean[p + 2]];
+        self.est.pose_covariance = pose_covariance(members, p, QUATERNION_ROW, p_mean, q_mean);
+        row_std(&self.x, &mut self.est.model_spread);
+        Ok(())
+    }
+
+    /// residual = xbar_{t|t} - xhat_{t|t-1}; delta = ||residual||_p (positions scaled).
+    fn fill_virtual_force(&mut self) {
+        let est = &mut self.est;
+        let q = QUATERNION_ROW;
+        let dot: f64 = (q..q + 4).map(|i| est.mean[i] * est.prior_mean[i]).sum();
+        let sign = if dot < 0.0 { -1.0 } else { 1.0 };
+        for i in 0..est.mean.len() {
+            let prior = if (q..q + 4).contains(&i) {
+                sign * est.prior_mean[i]
+            } else {
+                est.prior_mean[i]
+            };
+            est.residual[i] = est.mean[i] - prior;
+        }
+        est.virtual_force = scaled_minkowski_norm(
+            est.residual.as_slice(),
+            POSITION_ROWS,
+            self.config.position_scale,
+            self.config.virtual_force_p,
+        );
+        est.contact = est.virtual_force > self.config.contact_threshold;
+    }
+}
+
+const _: () = assert!(POSE_DIM == QUATERNION_ROW + 4);
+
+fn model_err(stage: ModelStage, source: ModelError) -> FilterError {
+    FilterError::Model { stage, source }
+}
+
+/// Like [`check_output`] without the finiteness check (the caller checks the ensemble itself).
+fn check_shape_only(
+    stage: ModelStage,
+    m: &mut DMatrix<f64>,
+    expected: (usize, usize),
+) -> Result<(), FilterError> {
+    if m.shape() != expected {
+        let got = m.shape();
+        *m = DMatrix::zeros(expected.0, expected.1);
+        return Err(FilterError::ModelOutputShape {
+            stage,
+            expected,
+            got,
+        });
+    }
+    Ok(())
+}
+
+/// Check a model's output buffer; a buffer the model resized is put back to its shape (this
+/// allocates, on the error path only) so that the next step can run.
+fn check_output(
+    stage: ModelStage,
+    m: &mut DMatrix<f64>,
+    expected: (usize, usize),
+) -> Result<(), FilterError> {
+    if m.shape() != expected {
+        let got = m.shape();
+        *m = DMatrix::zeros(expected.0, expected.1);
+        return Err(FilterError::ModelOutputShape {
+            stage,
+            expected,
+            got,
+        });
+    }
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(FilterError::NonFiniteModelOutput { stage });
+    }
+    Ok(())
+}
+
+fn check_output_vec(
+    stage: ModelStage,
+    v: &mut DVector<f64>,
+    len: usize,
+) -> Result<(), FilterError> {
+    if v.len() != len {
+        let got = (v.len(), 1);
+        *v = DVector::zeros(len);
+        return Err(FilterError::ModelOutputShape {
+            stage,
+            expected: (len, 1),
+            got,
+        });
+    }
+    if !v.iter().all(|x| x.is_finite()) {
+        return Err(FilterError::NonFiniteModelOutput { stage });
+    }
+    Ok(())
+}

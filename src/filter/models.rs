@@ -1,0 +1,80 @@
+//! The learned modules as one trait, batched over the E ensemble members.
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::filter::error::ModelError;
+
+/// One synchronised raw observation, borrowed from the caller (no copy, no allocation).
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// The raw sensor vector, e.g. 5 IMUs x (accel xyz, gyro xyz) = 30 values.
+    pub values: &'a [f64],
+    /// Mount label (1..=20) of each IMU slot, e.g. `[1, 5, 9, 14, 18]`.
+    pub imu_labels: &'a [u8],
+    /// Whether each IMU slot delivered data; a missing IMU is masked at the model's input.
+    pub imu_present: &'a [bool],
+}
+
+impl<'a> Observation<'a> {
+    /// An observation with its IMU labels and presence flags.
+    pub fn new(values: &'a [f64], imu_labels: &'a [u8], imu_present: &'a [bool]) -> Self {
+        Self {
+            values,
+            imu_labels,
+            imu_present,
+        }
+    }
+}
+
+/// The four learned modules of the DEnKF, all in the model's normalised units.
+///
+/// Every method writes into a buffer the filter preallocated (column j = member j), so an
+/// ONNX-backed implementation can convert into its own reused input tensors and copy the outputs
+/// back without allocating. An implementation must not resize the buffers (the filter checks the
+/// shapes after each call and refuses a changed one). The stochastic forward passes (dropout or
+/// flipout noise) are the implementation's business: the filter neither knows nor seeds them.
+pub trait Models {
+    /// Rows F of the feature matrix the sensor model emits and the noise model consumes
+    /// (e.g. the 64-d encoding). May be 0 when the noise model needs no features.
+    fn feature_dim(&self) -> usize;
+
+    /// Predict step f_theta: `out[:, j] = f(x[:, j], action, rate_hz)` for every member.
+    /// `x` and `out` are S x E.
+    fn transition(
+        &mut self,
+        x: &DMatrix<f64>,
+        action: &[f64],
+        rate_hz: f64,
+        out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError>;
+
+    /// Sensor model s_xi: E learned observations (the perturbed observations of the EnKF) into
+    /// `y_out` (O x E) and the per-member features into `features_out` (F x E).
+    fn sensor(
+        &mut self,
+        obs: &Observation<'_>,
+        y_out: &mut DMatrix<f64>,
+        features_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError>;
+
+    /// Observation model h_psi: `hx_out[:, j] = h(x[:, j])`; `x` is S x E, `hx_out` O x E.
+    fn observation(
+        &mut self,
+        x: &DMatrix<f64>,
+        hx_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError>;
+
+    /// Noise model r_zeta: the diagonal of R (length O, strictly positive) from the sensor's
+    /// features (F x E) and learned observations (O x E). A per-member network output is reduced
+    /// to one diagonal here (e.g. the member mean).
+    fn noise(
+        &mut self,
+        features: &DMatrix<f64>,
+        y: &DMatrix<f64>,
+        r_out: &mut DVector<f64>,
+    ) -> Result<(), ModelError>;
+
+    /// Called by [`DenkfFilter::reset`](crate::filter::DenkfFilter::reset): an implementation
+    /// that draws its own masks from a seeded RNG reseeds it here, so a reset run repeats exactly.
+    fn reset(&mut self) {}
+}

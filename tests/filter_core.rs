@@ -1,0 +1,1009 @@
+//! Tests of the sans-io DEnKF core (`tensegrity_denkf::filter`): the pure EnKF update against
+//! hand-computed cases and a dense reference, its error cases, and the filter driven by a linear
+//! test model (missing observations, reproducibility, covariance health, quaternion averaging,
+//! virtual force, no allocation once warm).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use nalgebra::{DMatrix, DVector, SymmetricEigen};
+use proptest::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use tensegrity_denkf::filter::{
+    average_quaternions, enkf_update, minkowski_norm, pose_covariance, scaled_minkowski_norm,
+    DenkfFilter, FilterConfig, FilterError, FilterState, ModelError, ModelStage, Models,
+    Normalisation, Observation, SpreadStatus, StepKind, UpdateWorkspace, POSITION_ROWS,
+};
+
+// ---------------------------------------------------------------------------------------------
+// Allocation counting (per thread, so parallel tests do not disturb each other).
+
+struct Counting;
+
+thread_local! {
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count_one() {
+    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count_one();
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations_during(f: impl FnOnce()) -> usize {
+    let before = ALLOCATIONS.with(|c| c.get());
+    f();
+    ALLOCATIONS.with(|c| c.get()) - before
+}
+
+// ---------------------------------------------------------------------------------------------
+// The linear test model: x' = x + u + process noise, sensor = obs + noise, h = first O rows of x,
+// R = r I. Switches make it misbehave on purpose.
+
+#[derive(Debug)]
+struct Linear {
+    seed: u64,
+    rng: ChaCha8Rng,
+    process: Normal<f64>,
+    sensor: Normal<f64>,
+    r: f64,
+    fail_sensor: bool,
+    resize_hx: bool,
+    nan_transition: bool,
+    flip_odd_quaternions: bool,
+}
+
+impl Linear {
+    fn new(seed: u64, process_std: f64, sensor_std: f64, r: f64) -> Self {
+        Self {
+            seed,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            process: Normal::new(0.0, process_std).unwrap(),
+            sensor: Normal::new(0.0, sensor_std).unwrap(),
+            r,
+            fail_sensor: false,
+            resize_hx: false,
+            nan_transition: false,
+            flip_odd_quaternions: false,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Broken;
+
+impl std::fmt::Display for Broken {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("broken on purpose")
+    }
+}
+
+impl std::error::Error for Broken {}
+
+impl Models for Linear {
+    fn feature_dim(&self) -> usize {
+        2
+    }
+
+    fn transition(
+        &mut self,
+        x: &DMatrix<f64>,
+        action: &[f64],
+        _rate_hz: f64,
+        out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        if action.len() != x.nrows() {
+            return Err(ModelError::InputLength {
+                what: "action",
+                expected: x.nrows(),
+                got: action.len(),
+            });
+        }
+        for j in 0..x.ncols() {
+            for (i, u) in action.iter().enumerate() {
+                out[(i, j)] = x[(i, j)] + u + self.process.sample(&mut self.rng);
+            }
+            if self.flip_odd_quaternions && j % 2 == 1 {
+                for i in 3..7 {
+                    out[(i, j)] = -out[(i, j)];
+                }
+            }
+        }
+        if self.nan_transition {
+            out[(0, 0)] = f64::NAN;
+        }
+        Ok(())
+    }
+
+    fn sensor(
+        &mut self,
+        obs: &Observation<'_>,
+        y_out: &mut DMatrix<f64>,
+        features_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        if self.fail_sensor {
+            return Err(ModelError::backend("sensor forward pass", Broken));
+        }
+        for j in 0..y_out.ncols() {
+            for i in 0..y_out.nrows() {
+                y_out[(i, j)] = obs.values[i] + self.sensor.sample(&mut self.rng);
+            }
+            features_out[(0, j)] = 1.0;
+            features_out[(1, j)] = j as f64;
+        }
+        Ok(())
+    }
+
+    fn observation(
+        &mut self,
+        x: &DMatrix<f64>,
+        hx_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        if self.resize_hx {
+            *hx_out = DMatrix::zeros(1, 1);
+            return Ok(());
+        }
+        let o = hx_out.nrows();
+        hx_out.copy_from(&x.rows(0, o));
+        Ok(())
+    }
+
+    fn noise(
+        &mut self,
+        _features: &DMatrix<f64>,
+        _y: &DMatrix<f64>,
+        r_out: &mut DVector<f64>,
+    ) -> Result<(), ModelError> {
+        r_out.fill(self.r);
+        Ok(())
+    }
+
+    fn reset(&mut self) {
+        self.rng = ChaCha8Rng::seed_from_u64(self.seed);
+    }
+}
+
+const IDENTITY_POSE: [f64; 7] = [0.1, -0.2, 0.3, 0.0, 0.0, 0.0, 1.0];
+
+fn obs(values: &[f64]) -> Observation<'_> {
+    Observation::new(values, &[1, 5, 9, 14, 18], &[true; 5])
+}
+
+fn filter(seed: u64, model_seed: u64) -> DenkfFilter<Linear> {
+    let config = FilterConfig::default().with_seed(seed);
+    DenkfFilter::new(config, Linear::new(model_seed, 0.01, 0.02, 4e-4)).unwrap()
+}
+
+fn position_trace(cov: &DMatrix<f64>) -> f64 {
+    (0..3).map(|i| cov[(i, i)]).sum()
+}
+
+fn min_eigenvalue(m: &DMatrix<f64>) -> f64 {
+    SymmetricEigen::new(m.clone())
+        .eigenvalues
+        .iter()
+        .cloned()
+        .fold(f64::INFINITY, f64::min)
+}
+
+fn assert_close(a: &DMatrix<f64>, b: &DMatrix<f64>, tol: f64) {
+    assert_eq!(a.shape(), b.shape());
+    let d = (a - b).amax();
+    assert!(d <= tol, "max |a - b| = {d} > {tol}\na = {a}\nb = {b}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// enkf_update: hand-computed cases.
+
+#[test]
+fn update_hand_case_s1_o1_e2() {
+    // X = [0, 2], HX = X, Y = [1, 1], r = 2.
+    // mean 1; A = HA = [-1, 1]; HA HA^T/(E-1) = 2; S = 2 + 2 = 4; A HA^T/(E-1) = 2; K = 2/4 = 0.5
+    // innovations Y - HX = [1, -1]; X' = [0 + 0.5, 2 - 0.5] = [0.5, 1.5]
+    let x = DMatrix::from_row_slice(1, 2, &[0.0, 2.0]);
+    let y = DMatrix::from_row_slice(1, 2, &[1.0, 1.0]);
+    let r = DVector::from_vec(vec![2.0]);
+    let out = enkf_update(&x, &x, &y, &r).unwrap();
+    assert_eq!(out, DMatrix::from_row_slice(1, 2, &[0.5, 1.5]));
+}
+
+#[test]
+fn update_hand_case_s2_o1_e3() {
+    // X = [[0, 1, 2], [0, 0, 3]], HX = first row, Y = [1, 1, 1], r = 1.
+    // mean(X) = (1, 1); A = [[-1, 0, 1], [-1, -1, 2]]; HA = [-1, 0, 1]
+    // HA HA^T/2 = 1; S = 2; A HA^T/2 = (2/2, 3/2) = (1, 1.5); K = (0.5, 0.75)
+    // innovations = [1, 0, -1]
+    // X' = [[0.5, 1, 1.5], [0.75, 0, 2.25]]
+    let x = DMatrix::from_row_slice(2, 3, &[0.0, 1.0, 2.0, 0.0, 0.0, 3.0]);
+    let hx = DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 2.0]);
+    let y = DMatrix::from_row_slice(1, 3, &[1.0, 1.0, 1.0]);
+    let r = DVector::from_vec(vec![1.0]);
+    let out = enkf_update(&x, &hx, &y, &r).unwrap();
+    let expected = DMatrix::from_row_slice(2, 3, &[0.5, 1.0, 1.5, 0.75, 0.0, 2.25]);
+    assert_close(&out, &expected, 1e-15);
+}
+
+#[test]
+fn update_hand_case_s1_o2_e3() {
+    // X = [0, 1, 2]; HX = [[0, 1, 2], [1, -2, 1]]; Y = [[1, 1, 1], [0, 0, 0]]; r = (1, 1).
+    // HA = [[-1, 0, 1], [1, -2, 1]] (rows orthogonal); HA HA^T/2 = diag(1, 3); S = diag(2, 4)
+    // A HA^T/2 = (1, 0); K = (1/2, 0); innovations row 0 = [1, 0, -1]
+    // X' = [0.5, 1, 1.5]
+    let x = DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 2.0]);
+    let hx = DMatrix::from_row_slice(2, 3, &[0.0, 1.0, 2.0, 1.0, -2.0, 1.0]);
+    let y = DMatrix::from_row_slice(2, 3, &[1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+    let r = DVector::from_vec(vec![1.0, 1.0]);
+    let out = enkf_update(&x, &hx, &y, &r).unwrap();
+    assert_close(
+        &out,
+        &DMatrix::from_row_slice(1, 3, &[0.5, 1.0, 1.5]),
+        1e-15,
+    );
+}
+
+#[test]
+fn update_in_place_matches_pure_and_reports_no_jitter() {
+    let x0 = DMatrix::from_row_slice(2, 3, &[0.0, 1.0, 2.0, 0.0, 0.0, 3.0]);
+    let hx = DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 2.0]);
+    let y = DMatrix::from_row_slice(1, 3, &[1.0, 1.0, 1.0]);
+    let r = DVector::from_vec(vec![1.0]);
+    let mut ws = UpdateWorkspace::new(2, 1, 3).unwrap();
+    let mut x = x0.clone();
+    let info = ws.update_in_place(&mut x, &hx, &y, &r).unwrap();
+    assert_eq!(info.attempts, 1);
+    assert_eq!(info.jitter, 0.0);
+    assert_eq!(info.jitter_eps, 0.0);
+    assert_eq!(x, enkf_update(&x0, &hx, &y, &r).unwrap());
+    // S = 2, K^T = (0.5, 0.75)
+    assert_eq!(ws.innovation_covariance()[(0, 0)], 2.0);
+    assert_close(
+        ws.gain_transposed(),
+        &DMatrix::from_row_slice(1, 2, &[0.5, 0.75]),
+        1e-15,
+    );
+}
+
+#[test]
+fn update_in_place_does_not_allocate() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let n = Normal::new(0.0, 1.0).unwrap();
+    let (s, o, e) = (7, 7, 32);
+    let x0 = DMatrix::from_fn(s, e, |_, _| n.sample(&mut rng));
+    let hx = DMatrix::from_fn(o, e, |_, _| n.sample(&mut rng));
+    let y = DMatrix::from_fn(o, e, |_, _| n.sample(&mut rng));
+    let r = DVector::from_element(o, 0.1);
+    let mut ws = UpdateWorkspace::new(s, o, e).unwrap();
+    let mut x = x0.clone();
+    // The counter does count (guards against a silently broken allocator hook).
+    assert!(allocations_during(|| drop(std::hint::black_box(vec![1u8; 3]))) > 0);
+    let allocs = allocations_during(|| {
+        for _ in 0..10 {
+            x.copy_from(&x0);
+            ws.update_in_place(&mut x, &hx, &y, &r).unwrap();
+        }
+    });
+    assert_eq!(allocs, 0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// enkf_update against a dense reference (explicit inverse, in this test only).
+
+fn reference_update(
+    x: &DMatrix<f64>,
+    hx: &DMatrix<f64>,
+    y: &DMatrix<f64>,
+    r: &DVector<f64>,
+) -> DMatrix<f64> {
+    let e = x.ncols() as f64;
+    let ones = DMatrix::from_element(x.ncols(), x.ncols(), 1.0 / e);
+    let a = x - x * &ones; // A = X - mean(X)
+    let ha = hx - hx * &ones; // HA = HX - mean(HX)
+    let s = &ha * ha.transpose() / (e - 1.0) + DMatrix::from_diagonal(r); // S
+    let k = &a * ha.transpose() * s.try_inverse().unwrap() / (e - 1.0); // K
+    x + k * (y - hx)
+}
+
+type UpdateCase = (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>, DVector<f64>);
+
+fn update_case() -> impl Strategy<Value = UpdateCase> {
+    (1usize..6, 1usize..6, 2usize..12).prop_flat_map(|(s, o, e)| {
+        (
+            prop::collection::vec(-10.0..10.0f64, s * e),
+            prop::collection::vec(-10.0..10.0f64, o * e),
+            prop::collection::vec(-10.0..10.0f64, o * e),
+            prop::collection::vec(0.05..5.0f64, o),
+        )
+            .prop_map(move |(xv, hv, yv, rv)| {
+                (
+                    DMatrix::from_vec(s, e, xv),
+                    DMatrix::from_vec(o, e, hv),
+                    DMatrix::from_vec(o, e, yv),
+                    DVector::from_vec(rv),
+                )
+            })
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn update_matches_dense_reference((x, hx, y, r) in update_case()) {
+        let ours = enkf_update(&x, &hx, &y, &r).unwrap();
+        let reference = reference_update(&x, &hx, &y, &r);
+        let scale = 1.0 + reference.amax();
+        prop_assert!((&ours - &reference).amax() <= 1e-9 * scale,
+            "ours {} reference {}", ours, reference);
+    }
+
+    #[test]
+    fn update_leaves_mean_unchanged_for_zero_mean_innovations(
+        (x, hx, _y, r) in update_case()
+    ) {
+        // Y = HX gives zero innovations: the members must not move.
+        let out = enkf_update(&x, &hx, &hx, &r).unwrap();
+        prop_assert_eq!(out, x);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// enkf_update error cases.
+
+fn good() -> UpdateCase {
+    (
+        DMatrix::from_row_slice(2, 3, &[0.0, 1.0, 2.0, 0.0, 0.0, 3.0]),
+        DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 2.0]),
+        DMatrix::from_row_slice(1, 3, &[1.0, 1.0, 1.0]),
+        DVector::from_vec(vec![1.0]),
+    )
+}
+
+#[test]
+fn update_rejects_every_shape_mismatch() {
+    let (x, hx, y, r) = good();
+    let shape_err = |res: Result<DMatrix<f64>, FilterError>, name: &str| match res {
+        Err(FilterError::ShapeMismatch { what, .. }) => assert_eq!(what, name),
+        other => panic!("expected ShapeMismatch({name}), got {other:?}"),
+    };
+    // hx with the wrong number of members
+    shape_err(enkf_update(&x, &DMatrix::zeros(1, 2), &y, &r), "hx");
+    // y with the wrong number of rows / members
+    shape_err(enkf_update(&x, &hx, &DMatrix::zeros(2, 3), &r), "y_samples");
+    shape_err(enkf_update(&x, &hx, &DMatrix::zeros(1, 4), &r), "y_samples");
+    // r of the wrong length
+    shape_err(
+        enkf_update(&x, &hx, &y, &DVector::from_vec(vec![1.0, 1.0])),
+        "r_diag",
+    );
+    shape_err(enkf_update(&x, &hx, &y, &DVector::zeros(0)), "r_diag");
+
+    // the in-place variant checks x against its workspace too
+    let mut ws = UpdateWorkspace::new(2, 1, 3).unwrap();
+    let mut wrong_x = DMatrix::zeros(3, 3);
+    assert!(matches!(
+        ws.update_in_place(&mut wrong_x, &hx, &y, &r),
+        Err(FilterError::ShapeMismatch { what: "x", .. })
+    ));
+    let mut x2 = x.clone();
+    assert!(matches!(
+        ws.update_in_place(&mut x2, &DMatrix::zeros(2, 3), &y, &r),
+        Err(FilterError::ShapeMismatch { what: "hx", .. })
+    ));
+    assert!(matches!(
+        ws.update_in_place(&mut x2, &hx, &DMatrix::zeros(1, 2), &r),
+        Err(FilterError::ShapeMismatch { what: "y", .. })
+    ));
+    assert!(matches!(
+        ws.update_in_place(&mut x2, &hx, &y, &DVector::zeros(2)),
+        Err(FilterError::ShapeMismatch { what: "r", .. })
+    ));
+    assert_eq!(x2, x, "a refused update leaves x unchanged");
+}
+
+#[test]
+fn update_rejects_small_ensembles_and_empty_dims() {
+    let x = DMatrix::from_row_slice(1, 1, &[1.0]);
+    let r = DVector::from_vec(vec![1.0]);
+    assert!(matches!(
+        enkf_update(&x, &x, &x, &r),
+        Err(FilterError::EnsembleTooSmall { size: 1 })
+    ));
+    let x0 = DMatrix::<f64>::zeros(1, 0);
+    assert!(matches!(
+        enkf_update(&x0, &x0, &x0, &r),
+        Err(FilterError::EnsembleTooSmall { size: 0 })
+    ));
+    let empty_s = DMatrix::<f64>::zeros(0, 3);
+    let hx = DMatrix::from_row_slice(1, 3, &[0.0, 1.0, 2.0]);
+    assert!(matches!(
+        enkf_update(&empty_s, &hx, &hx, &r),
+        Err(FilterError::EmptyDimension { what: "state_dim" })
+    ));
+    let empty_o = DMatrix::<f64>::zeros(0, 3);
+    assert!(matches!(
+        enkf_update(&hx, &empty_o, &empty_o, &DVector::zeros(0)),
+        Err(FilterError::EmptyDimension { what: "obs_dim" })
+    ));
+}
+
+#[test]
+fn update_rejects_non_finite_inputs() {
+    for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let (x, hx, y, r) = good();
+        let mut xb = x.clone();
+        xb[(1, 2)] = bad;
+        assert!(matches!(
+            enkf_update(&xb, &hx, &y, &r),
+            Err(FilterError::NonFinite { what: "x" })
+        ));
+        let mut hb = hx.clone();
+        hb[(0, 1)] = bad;
+        assert!(matches!(
+            enkf_update(&x, &hb, &y, &r),
+            Err(FilterError::NonFinite { what: "hx" })
+        ));
+        let mut yb = y.clone();
+        yb[(0, 0)] = bad;
+        assert!(matches!(
+            enkf_update(&x, &hx, &yb, &r),
+            Err(FilterError::NonFinite { what: "y" })
+        ));
+        let rb = DVector::from_vec(vec![bad]);
+        assert!(matches!(
+            enkf_update(&x, &hx, &y, &rb),
+            Err(FilterError::NonFinite { what: "r" })
+        ));
+    }
+}
+
+#[test]
+fn update_rejects_non_positive_noise() {
+    let (x, _, _, _) = good();
+    let hx = DMatrix::from_row_slice(2, 3, &[0.0, 1.0, 2.0, 1.0, -2.0, 1.0]);
+    for bad in [0.0, -0.0, -1.0, -1e-300] {
+        let r = DVector::from_vec(vec![1.0, bad]);
+        match enkf_update(&x, &hx, &hx, &r) {
+            Err(FilterError::NonPositiveNoise { index, value }) => {
+                assert_eq!(index, 1);
+                assert_eq!(value.to_bits(), bad.to_bits());
+            }
+            other => panic!("expected NonPositiveNoise, got {other:?}"),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The filter with the linear model.
+
+#[test]
+fn missing_observations_grow_then_shrink_the_spread() {
+    let config = FilterConfig::default().with_seed(11);
+    let mut f = DenkfFilter::new(config, Linear::new(5, 0.02, 0.01, 1e-4)).unwrap();
+    let still = [0.0; 7];
+    let init = f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    assert_eq!(init.kind, StepKind::Initialised);
+    assert!(init.used_observation());
+    let mut traces = vec![position_trace(&init.covariance)];
+    for _ in 0..50 {
+        let e = f.step(&still, None).unwrap();
+        assert_eq!(e.kind, StepKind::Predicted);
+        assert!(!e.used_observation());
+        assert_eq!(e.update, None);
+        assert_eq!(e.virtual_force, 0.0);
+        assert!(!e.contact);
+        assert_eq!(e.prior_mean, e.mean);
+        traces.push(position_trace(&e.covariance));
+    }
+    assert!(traces[10] > traces[0]);
+    assert!(traces[30] > traces[10]);
+    assert!(traces[50] > traces[30]);
+    let peak = traces[50];
+    for _ in 0..5 {
+        let e = f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+        assert_eq!(e.kind, StepKind::Updated);
+        assert!(e.used_observation());
+        assert!(e.update.is_some());
+        traces.push(position_trace(&e.covariance));
+    }
+    let last = *traces.last().unwrap();
+    assert!(
+        last < peak / 4.0,
+        "spread {last} did not shrink from {peak}"
+    );
+    // and the estimate converged to the observed pose
+    let p = f.estimate().unwrap().position();
+    for k in 0..3 {
+        assert!((p[k] - IDENTITY_POSE[k]).abs() < 0.02, "{p:?}");
+    }
+}
+
+fn run_sequence(f: &mut DenkfFilter<Linear>, steps: usize) -> Vec<(Vec<u64>, Vec<u64>)> {
+    let mut out = Vec::new();
+    let mut pose = IDENTITY_POSE;
+    for t in 0..steps {
+        let action = [0.001 * t as f64, -0.002, 0.0005, 0.001, -0.001, 0.0, 0.0];
+        for (p, a) in pose.iter_mut().zip(action.iter()) {
+            *p += a;
+        }
+        let o = if t % 3 == 2 { None } else { Some(obs(&pose)) };
+        let e = f.step(&action, o).unwrap();
+        out.push((
+            e.mean.iter().map(|v| v.to_bits()).collect(),
+            e.members.iter().map(|v| v.to_bits()).collect(),
+        ));
+    }
+    out
+}
+
+#[test]
+fn same_seed_is_bit_identical_and_different_seed_differs() {
+    let a = run_sequence(&mut filter(1, 2), 30);
+    let b = run_sequence(&mut filter(1, 2), 30);
+    assert_eq!(a, b);
+    let c = run_sequence(&mut filter(9, 2), 30);
+    assert_ne!(a[0], c[0], "the filter seed changes the initial draw");
+    assert_ne!(a[29], c[29]);
+}
+
+#[test]
+fn reset_repeats_a_fresh_run() {
+    let mut f = filter(4, 4);
+    let first = run_sequence(&mut f, 12);
+    f.reset();
+    assert_eq!(f.state(), FilterState::Uninitialised);
+    assert!(f.estimate().is_none());
+    let again = run_sequence(&mut f, 12);
+    assert_eq!(first, again);
+}
+
+#[test]
+fn covariances_stay_symmetric_and_psd_over_a_random_run() {
+    // Non-identity normalisation: positions around 0.5 m with std 0.05 m.
+    let norm = Normalisation::new(
+        vec![0.5, 0.0, 0.4, 0.0, 0.0, 0.0, 0.9],
+        vec![0.05, 0.05, 0.05, 0.3, 0.3, 0.3, 0.1],
+    );
+    let config = FilterConfig::default()
+        .with_seed(21)
+        .with_normalisation(norm)
+        .with_initial_spread(vec![0.3; 7]);
+    let mut f = DenkfFilter::new(config, Linear::new(8, 0.05, 0.1, 0.01)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    let n = Normal::new(0.0, 0.1).unwrap();
+    let mut z = [0.0; 7];
+    f.step(&z, Some(obs(&z))).unwrap();
+    for t in 0..200 {
+        let action: Vec<f64> = (0..7).map(|_| n.sample(&mut rng)).collect();
+        for (zi, a) in z.iter_mut().zip(&action) {
+            *zi += a;
+        }
+        let o = if t % 4 == 3 { None } else { Some(obs(&z)) };
+        let e = f.step(&action, o).unwrap();
+        let c = &e.covariance;
+        assert_eq!(c, &c.transpose(), "covariance exactly symmetric");
+        assert!(min_eigenvalue(c) >= -1e-12);
+        let pc = DMatrix::from_fn(6, 6, |r, k| e.pose_covariance[(r, k)]);
+        assert_eq!(pc, pc.transpose(), "pose covariance exactly symmetric");
+        assert!(min_eigenvalue(&pc) >= -1e-12);
+        let q = e.orientation();
+        let norm: f64 = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-12);
+        for j in 0..e.ensemble_size {
+            let qj: f64 = (3..7).map(|i| e.members[(i, j)] * e.mean[i]).sum();
+            assert!(qj >= 0.0, "member {j} on the mean's hemisphere");
+        }
+        let rm = e.pose_covariance_row_major();
+        assert_eq!(rm[1], rm[6]);
+        assert_eq!(rm[35], e.pose_covariance[(5, 5)]);
+    }
+}
+
+#[test]
+fn quaternion_average_handles_both_hemispheres() {
+    // Rotations about z by 0.2 and 0.4 rad, each present as q and -q.
+    let qz = |a: f64| [0.0, 0.0, (a / 2.0).sin(), (a / 2.0).cos()];
+    let (q1, q2) = (qz(0.2), qz(0.4));
+    let neg = |q: [f64; 4]| [-q[0], -q[1], -q[2], -q[3]];
+    let cols = [q1, neg(q1), neg(q2), q2, neg(q1)];
+    let mut m = DMatrix::from_fn(4, cols.len(), |i, j| cols[j][i]);
+    let mean = average_quaternions(&mut m, 0).unwrap();
+    // Aligned members: 3 x q1 and 2 x q2; the renormalised average of those.
+    let mut expected = [0.0; 4];
+    for k in 0..4 {
+        expected[k] = 3.0 * q1[k] + 2.0 * q2[k];
+    }
+    let n: f64 = expected.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let s = if mean[3] < 0.0 { -1.0 } else { 1.0 };
+    for k in 0..4 {
+        assert!((s * mean[k] - expected[k] / n).abs() < 1e-14, "{mean:?}");
+    }
+    assert!((mean.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-14);
+    for j in 0..m.ncols() {
+        let d: f64 = (0..4).map(|k| m[(k, j)] * mean[k]).sum();
+        assert!(d > 0.0, "member {j} flipped onto the mean's hemisphere");
+    }
+    // A rotation of about 0.28 rad about z, as expected.
+    let angle = 2.0 * mean[2].abs().atan2(mean[3].abs());
+    assert!((angle - 0.28).abs() < 1e-3);
+}
+
+#[test]
+fn quaternion_average_refuses_a_degenerate_set() {
+    // Unit members always have a non-zero aligned sum; zero "quaternions" do not.
+    let mut m = DMatrix::<f64>::zeros(4, 3);
+    assert!(matches!(
+        average_quaternions(&mut m, 0),
+        Err(FilterError::DegenerateQuaternion { .. })
+    ));
+    let mut short = DMatrix::<f64>::zeros(3, 3);
+    assert!(matches!(
+        average_quaternions(&mut short, 0),
+        Err(FilterError::ShapeMismatch { .. })
+    ));
+}
+
+#[test]
+fn members_flipped_to_minus_q_give_the_same_estimate() {
+    let mk = |flip: bool| {
+        let config = FilterConfig::default().with_seed(3);
+        let mut m = Linear::new(6, 0.02, 0.01, 1e-4);
+        m.flip_odd_quaternions = flip;
+        let mut f = DenkfFilter::new(config, m).unwrap();
+        // Near the w = 0 boundary: 180 degrees about an axis close to z.
+        f.initialise_at_pose([0.0, 0.0, 0.5], [0.05, 0.0, 1.0, 0.02])
+            .unwrap();
+        f.step(&[0.0; 7], None).unwrap().clone()
+    };
+    let (a, b) = (mk(false), mk(true));
+    let dot: f64 = (3..7).map(|i| a.mean[i] * b.mean[i]).sum();
+    assert!((dot.abs() - 1.0).abs() < 1e-12);
+    for r in 0..6 {
+        for c in 0..6 {
+            assert!((a.pose_covariance[(r, c)] - b.pose_covariance[(r, c)]).abs() < 1e-12);
+        }
+    }
+    assert_close(&a.covariance, &b.covariance, 1e-12);
+}
+
+#[test]
+fn pose_covariance_of_known_rotations() {
+    // Two members at the same position, rotated +-0.1 rad about x from identity: the mean is
+    // identity, r = (+-0.1, 0, 0), so var(rot_x) = (0.01 + 0.01) / (2 - 1) = 0.02, rest 0.
+    let (s, c) = (0.05f64.sin(), 0.05f64.cos());
+    #[rustfmt::skip]
+    let members = DMatrix::from_row_slice(7, 2, &[
+        0.0, 0.0, // x
+        0.0, 0.0, // y
+        0.0, 0.0, // z
+        s, -s,    // qx
+        0.0, 0.0, // qy
+        0.0, 0.0, // qz
+        c, c,     // qw
+    ]);
+    let pc = pose_covariance(&members, 0, 3, [0.0; 3], [0.0, 0.0, 0.0, 1.0]);
+    for r in 0..6 {
+        for k in 0..6 {
+            let expected = if (r, k) == (3, 3) { 0.02 } else { 0.0 };
+            assert!((pc[(r, k)] - expected).abs() < 1e-15, "{pc}");
+        }
+    }
+    // A zero-spread ensemble has zero pose covariance and the given orientation.
+    let config = FilterConfig::default()
+        .with_ensemble_size(2)
+        .with_initial_spread(vec![0.0; 7]);
+    let mut f = DenkfFilter::new(config, Linear::new(0, 0.0, 0.0, 1.0)).unwrap();
+    let e = f
+        .initialise_at_pose([0.0; 3], [0.0, 0.0, 0.0, 1.0])
+        .unwrap();
+    assert_eq!(e.pose_covariance, nalgebra::Matrix6::zeros());
+    assert_eq!(e.orientation(), [0.0, 0.0, 0.0, 1.0]);
+}
+
+#[test]
+fn virtual_force_of_a_known_residual() {
+    // residual (0.010, -0.020, 0.005) m and qx 0.001 -> (10, -20, 5) mm and 0.001:
+    // ||.||_10 = (10^10 + 20^10 + 5^10 + 0.001^10)^(1/10) = 20 (1 + 2^-10 + 4^-10)^(1/10)
+    //          = 20.001954172896586...
+    let residual = [0.010, -0.020, 0.005, 0.001, 0.0, 0.0, 0.0];
+    let d = scaled_minkowski_norm(&residual, POSITION_ROWS, 1000.0, 10.0);
+    assert!((d - 20.001954172896586).abs() < 1e-9, "{d}");
+    // p = 2, unscaled: sqrt(1e-4 + 4e-4 + 0.25e-4 + 1e-6)
+    let d2 = minkowski_norm(&residual, 2.0);
+    assert!((d2 - (5.26e-4f64).sqrt()).abs() < 1e-15);
+}
+
+#[test]
+fn virtual_force_and_contact_in_the_filter() {
+    let config = FilterConfig::default()
+        .with_seed(2)
+        .with_contact_threshold(50.0);
+    let mut f = DenkfFilter::new(config, Linear::new(2, 0.002, 0.002, 1e-5)).unwrap();
+    let still = [0.0; 7];
+    f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    for _ in 0..10 {
+        f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    }
+    // At rest: the correction is small, no contact.
+    let e = f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    assert!(e.virtual_force < 50.0, "{}", e.virtual_force);
+    assert!(!e.contact);
+    // A push: the sensor sees the tip 0.2 m away while the prediction stays put.
+    let mut pushed = IDENTITY_POSE;
+    pushed[0] += 0.2;
+    let e = f.step(&still, Some(obs(&pushed))).unwrap();
+    assert_eq!(e.kind, StepKind::Updated);
+    for i in 0..7 {
+        let expected = e.mean[i] - e.prior_mean[i];
+        assert!((e.residual[i] - expected).abs() < 1e-15);
+    }
+    let d = scaled_minkowski_norm(e.residual.as_slice(), 0..3, 1000.0, 10.0);
+    assert_eq!(e.virtual_force, d);
+    // The gain K ~ P / (P + R) moves the mean part of the way: tens of mm.
+    assert!(e.virtual_force > 50.0, "{}", e.virtual_force);
+    assert!(e.contact);
+}
+
+#[test]
+fn refused_observations_leave_the_prediction_standing() {
+    let mut f = filter(1, 1);
+    let still = [0.0; 7];
+    f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+
+    // A non-finite observation.
+    let mut bad = IDENTITY_POSE;
+    bad[2] = f64::NAN;
+    let e = f.step(&still, Some(obs(&bad))).unwrap();
+    assert_eq!(e.kind, StepKind::Rejected);
+    assert!(!e.used_observation());
+    assert_eq!(e.mean, e.prior_mean);
+    assert!(matches!(
+        f.last_rejection(),
+        Some(FilterError::NonFinite {
+            what: "observation"
+        })
+    ));
+
+    // A failing sensor model: the typed source is kept.
+    f.models_mut().fail_sensor = true;
+    let e = f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    assert_eq!(e.kind, StepKind::Rejected);
+    match f.last_rejection() {
+        Some(
+            err @ FilterError::Model {
+                stage: ModelStage::Sensor,
+                source,
+            },
+        ) => {
+            assert!(matches!(source, ModelError::Backend { .. }));
+            assert!(std::error::Error::source(err).is_some());
+        }
+        other => panic!("unexpected {other:?}"),
+    }
+    f.models_mut().fail_sensor = false;
+
+    // A model that resizes its output buffer is refused, and the next step works again.
+    f.models_mut().resize_hx = true;
+    f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    assert!(matches!(
+        f.last_rejection(),
+        Some(FilterError::ModelOutputShape {
+            stage: ModelStage::Observation,
+            expected: (7, 32),
+            got: (1, 1)
+        })
+    ));
+    f.models_mut().resize_hx = false;
+    let e = f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    assert_eq!(e.kind, StepKind::Updated);
+    assert!(f.last_rejection().is_none());
+}
+
+#[test]
+fn step_errors_and_recovery() {
+    let mut f = filter(1, 1);
+    assert!(matches!(
+        f.step(&[0.0; 7], None),
+        Err(FilterError::NotInitialised)
+    ));
+    f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    let before = f.members_model_units().clone();
+
+    // A non-finite action or a model refusing the action leave the filter as it was.
+    assert!(matches!(
+        f.step(&[f64::NAN; 7], None),
+        Err(FilterError::NonFinite { what: "action" })
+    ));
+    assert!(matches!(
+        f.step(&[0.0; 3], None),
+        Err(FilterError::Model {
+            stage: ModelStage::Transition,
+            source: ModelError::InputLength { .. }
+        })
+    ));
+    assert_eq!(f.members_model_units(), &before);
+    assert_eq!(f.state(), FilterState::Running);
+
+    // A non-finite ensemble drops it; the next observation re-initialises.
+    f.models_mut().nan_transition = true;
+    assert!(matches!(
+        f.step(&[0.0; 7], None),
+        Err(FilterError::NonFiniteEnsemble { after: "predict" })
+    ));
+    assert_eq!(f.state(), FilterState::Uninitialised);
+    f.models_mut().nan_transition = false;
+    let e = f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    assert_eq!(e.kind, StepKind::Initialised);
+    assert_eq!(e.step, 0);
+}
+
+#[test]
+fn config_is_validated() {
+    let model = || Linear::new(0, 0.01, 0.01, 0.01);
+    let bad = |c: FilterConfig| DenkfFilter::new(c, model()).unwrap_err();
+    assert!(matches!(
+        bad(FilterConfig::default().with_ensemble_size(1)),
+        FilterError::EnsembleTooSmall { size: 1 }
+    ));
+    let field = |e: FilterError| match e {
+        FilterError::InvalidConfig { field, .. } => field,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(
+        field(bad(FilterConfig::default().with_dims(6, 6))),
+        "state_dim"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_normalisation(
+            Normalisation::new(vec![0.0; 7], vec![0.0; 7])
+        ))),
+        "normalisation"
+    );
+    assert_eq!(
+        field(bad(
+            FilterConfig::default().with_normalisation(Normalisation::identity(6))
+        )),
+        "normalisation"
+    );
+    assert_eq!(
+        field(bad(
+            FilterConfig::default().with_initial_spread(vec![-1.0; 7])
+        )),
+        "initial_spread"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_rate_hz(0.0))),
+        "rate_hz"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_virtual_force_p(0.5))),
+        "virtual_force_p"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_virtual_force_p(f64::NAN))),
+        "virtual_force_p"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_position_scale(0.0))),
+        "position_scale"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_contact_threshold(f64::NAN))),
+        "contact_threshold"
+    );
+    assert!(DenkfFilter::new(
+        FilterConfig::default().with_virtual_force_p(f64::INFINITY),
+        model()
+    )
+    .is_ok());
+}
+
+#[test]
+fn larger_state_and_pose_initialisation() {
+    // S = 8 (an extra carried row), O = 7: no initialisation from an observation.
+    let config = FilterConfig::default()
+        .with_dims(8, 7)
+        .with_ensemble_size(2);
+    let mut f = DenkfFilter::new(config, Linear::new(0, 0.01, 0.01, 0.01)).unwrap();
+    assert!(matches!(
+        f.step(&[0.0; 8], Some(obs(&IDENTITY_POSE))),
+        Err(FilterError::CannotInitialiseFromObservation {
+            state_dim: 8,
+            obs_dim: 7
+        })
+    ));
+    assert!(matches!(
+        f.initialise_at_pose([0.0; 3], [0.0; 4]),
+        Err(FilterError::DegenerateQuaternion { .. })
+    ));
+    let e = f
+        .initialise_at_pose([0.1, 0.2, 0.3], [0.0, 0.0, 0.0, 2.0])
+        .unwrap();
+    assert_eq!(e.kind, StepKind::Initialised);
+    assert_eq!(e.members.shape(), (8, 2));
+    for _ in 0..3 {
+        let e = f.step(&[0.0; 8], Some(obs(&IDENTITY_POSE))).unwrap();
+        assert_eq!(e.kind, StepKind::Updated);
+        assert_eq!(e.covariance.shape(), (8, 8));
+    }
+    let state = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 5.0];
+    let e = f.initialise_at_state(&state).unwrap();
+    assert!((e.mean[7] - 5.0).abs() < 0.5);
+    assert!(matches!(
+        f.initialise_at_state(&state[..7]),
+        Err(FilterError::ShapeMismatch { .. })
+    ));
+}
+
+#[test]
+fn spread_check_flags_collapse() {
+    let config = FilterConfig::default().with_initial_spread(vec![0.1; 7]);
+    let mut f = DenkfFilter::new(config, Linear::new(0, 0.0, 0.0, 1e-10)).unwrap();
+    let e = f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    assert!(e.check_spread(1e-3, 10.0).is_healthy());
+    // Noise-free process and sensor with tiny R: the ensemble collapses onto the observation.
+    for _ in 0..3 {
+        f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    }
+    let e = f.estimate().unwrap();
+    assert!(matches!(
+        e.check_spread(1e-3, 10.0),
+        SpreadStatus::Collapsed { .. }
+    ));
+}
+
+#[test]
+fn any_ensemble_size_from_two() {
+    for size in [2, 3, 5, 64] {
+        let config = FilterConfig::default().with_ensemble_size(size);
+        let mut f = DenkfFilter::new(config, Linear::new(1, 0.01, 0.01, 1e-3)).unwrap();
+        f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+        let e = f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+        assert_eq!(e.ensemble_size, size);
+        assert_eq!(e.members.ncols(), size);
+        assert!(e.mean.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn step_does_not_allocate_once_warm() {
+    let mut f = filter(5, 5);
+    let still = [0.0; 7];
+    f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+    f.step(&still, None).unwrap();
+    let allocs = allocations_during(|| {
+        for t in 0..100 {
+            let o = if t % 5 == 4 {
+                None
+            } else {
+                Some(obs(&IDENTITY_POSE))
+            };
+            let e = f.step(&still, o).unwrap();
+            assert!(e.mean[0].is_finite());
+        }
+        f.initialise_at_pose([0.0; 3], [0.0, 0.0, 0.0, 1.0])
+            .unwrap();
+    });
+    assert_eq!(allocs, 0);
+}
