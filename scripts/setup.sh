@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Installs what the project needs on a fresh machine, by package name only:
+#   - a Python virtual environment in .venv with requirements.txt (interop peers, ONNX tooling);
+#   - ONNX Runtime's shared library from the pinned onnxruntime wheel, copied to .local/onnxruntime/
+#     (where `denkf` looks for it; see src/onnx/runtime.rs);
+#   - the Debian tools the DDS tests use (iproute2 for the loopback network namespace).
+# Safe to run again: each step is skipped when already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need_apt=()
+command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
+command -v unshare >/dev/null 2>&1 || need_apt+=(util-linux)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  echo "setup: apt-get install ${need_apt[*]}"
+  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}"
+fi
+
+if [ ! -x .venv/bin/python ]; then
+  echo "setup: creating .venv"
+  python3 -m venv .venv
+fi
+stamp=.venv/.requirements.sha
+want=$(sha256sum requirements.txt | cut -d' ' -f1)
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+  echo "setup: pip install -r requirements.txt"
+  .venv/bin/pip install -q --disable-pip-version-check -r requirements.txt
+  echo "$want" > "$stamp"
+fi
+
+lib=$(.venv/bin/python -c 'import onnxruntime, os, glob; d = os.path.join(os.path.dirname(onnxruntime.__file__), "capi"); print(sorted(glob.glob(os.path.join(d, "libonnxruntime.so.*")))[-1])')
+mkdir -p .local/onnxruntime
+if [ ! -e ".local/onnxruntime/$(basename "$lib")" ]; then
+  echo "setup: ONNX Runtime library -> .local/onnxruntime/"
+  rm -f .local/onnxruntime/libonnxruntime.so*
+  cp "$lib" .local/onnxruntime/
+fi
+echo "setup: done (python: .venv, ONNX Runtime: .local/onnxruntime/$(basename "$lib"))"
