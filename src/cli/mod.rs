@@ -3,6 +3,7 @@
 pub mod bag_cmd;
 pub mod logging;
 pub mod runtime_cmd;
+pub mod sync_report;
 
 use clap::{Parser, Subcommand};
 
@@ -21,6 +22,8 @@ pub enum Command {
     /// Inspect rosbag2 MCAP bags: list topics, print messages as JSON.
     #[command(subcommand)]
     Bag(bag_cmd::BagCommand),
+    /// Synchronise a bag's topics with a message_filters policy and report the sets and drops.
+    SyncReport(sync_report::SyncReportArgs),
     /// Check that ONNX Runtime can be found and loaded; print where it came from.
     Runtime(runtime_cmd::RuntimeArgs),
 }
@@ -30,5 +33,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bag(cmd) => bag_cmd::run(cmd),
         Command::Runtime(args) => runtime_cmd::run(args),
+        Command::SyncReport(args) => sync_report::run(args),
     }
 }

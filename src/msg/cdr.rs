@@ -52,3 +52,20 @@ pub fn decode<T: DeserializeOwned>(payload: &[u8]) -> Result<T, CdrError> {
     };
     Ok(value)
 }
+
+/// Decodes only the leading `std_msgs/Header` of a payload: every stamped message starts with one.
+pub fn decode_header(payload: &[u8]) -> Result<crate::msg::std_msgs::Header, CdrError> {
+    decode(payload)
+}
+
+/// Whether a `ros2msg` definition's first field is `std_msgs/Header` (so [`decode_header`] applies).
+pub fn definition_starts_with_header(definition: &str) -> bool {
+    definition
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+        .find(|l| !l.is_empty())
+        .is_some_and(|l| {
+            let ty = l.split_whitespace().next().unwrap_or("");
+            ty == "std_msgs/Header" || ty == "std_msgs/msg/Header" || ty == "Header"
+        })
+}

@@ -1,0 +1,155 @@
+//! `denkf sync-report` as a user runs it: on a bag with jittered IMU and pressure topics.
+
+use std::process::Command;
+use tensegrity_denkf::bag::{BagWriter, QosProfile};
+use tensegrity_denkf::msg::sensor_msgs::Imu;
+use tensegrity_denkf::msg::std_msgs::Header;
+use tensegrity_denkf::msg::{PressureCommand, Time};
+
+/// Three IMUs at 50 Hz with a few ms of stamp jitter and a pressure topic at 50 Hz; IMU 2 loses
+/// every 10th message.
+fn write_bag(path: &std::path::Path) {
+    let mut writer = BagWriter::create(path, Default::default()).unwrap();
+    let imus: Vec<_> = (0..3)
+        .map(|k| {
+            writer
+                .add_topic::<Imu>(&format!("/imu/m{k}"), &QosProfile::sensor_data(5))
+                .unwrap()
+        })
+        .collect();
+    let pressure = writer
+        .add_topic::<PressureCommand>("/pressure", &QosProfile::reliable(10))
+        .unwrap();
+    for step in 0..200i64 {
+        let t = 1_000_000_000 + step * 20_000_000;
+        for (k, topic) in imus.iter().enumerate() {
+            if k == 2 && step % 10 == 5 {
+                continue;
+            }
+            let jitter = ((step * 7 + k as i64 * 3) % 5 - 2) * 1_000_000;
+            let stamp = t + jitter;
+            let msg = Imu {
+                header: Header {
+                    stamp: Time::from_nanos(stamp),
+                    frame_id: format!("m{k}"),
+                },
+                ..Default::default()
+            };
+            writer
+                .write(
+                    *topic,
+                    (stamp + 2_000_000) as u64,
+                    (stamp + 2_000_000) as u64,
+                    &msg,
+                )
+                .unwrap();
+        }
+        let msg = PressureCommand {
+            header: Header {
+                stamp: Time::from_nanos(t),
+                frame_id: "base".into(),
+            },
+            pressures: vec![0.0; 40],
+        };
+        writer
+            .write(pressure, (t + 1_000_000) as u64, t as u64, &msg)
+            .unwrap();
+    }
+    writer.finish().unwrap();
+}
+
+fn run(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn json_report_has_one_set_per_step_and_counts_drops() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("arm.mcap");
+    write_bag(&bag);
+    let topics = "/imu/m0,/imu/m1,/imu/m2,/pressure";
+    let (ok, stdout, stderr) = run(&[
+        "sync-report",
+        bag.to_str().unwrap(),
+        "--topics",
+        topics,
+        "--max-interval",
+        "0.008",
+        "--json",
+    ]);
+    assert!(ok, "{stderr}");
+    let lines: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let (sets, summary) = lines.split_at(lines.len() - 1);
+    let summary = &summary[0]["summary"];
+    assert_eq!(summary["sets"].as_u64().unwrap() as usize, sets.len());
+    // 20 of the 200 steps lack IMU 2; all others form a set (the last may still be queued).
+    assert!((178..=180).contains(&sets.len()), "{} sets", sets.len());
+    let mut previous = vec![i64::MIN; 4];
+    for set in sets {
+        let stamps: Vec<i64> = set["stamps_ns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap())
+            .collect();
+        assert_eq!(stamps.len(), 4);
+        let span = stamps.iter().max().unwrap() - stamps.iter().min().unwrap();
+        assert!(span <= 8_000_000, "span {span}");
+        for (p, s) in previous.iter_mut().zip(&stamps) {
+            assert!(s > p, "stamps must increase per topic");
+            *p = *s;
+        }
+    }
+    let topics = summary["topics"].as_array().unwrap();
+    assert_eq!(topics[2]["pushed"].as_u64(), Some(180));
+    assert!(
+        topics[0]["dropped"].as_u64().unwrap() >= 19,
+        "IMU 0's unmatched messages are dropped"
+    );
+    assert!(summary["largest_span_ns"].as_i64().unwrap() <= 8_000_000);
+}
+
+#[test]
+fn exact_policy_and_bad_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("arm.mcap");
+    write_bag(&bag);
+    // Jittered stamps never match exactly across IMUs: no sets, drops counted.
+    let (ok, stdout, _) = run(&[
+        "sync-report",
+        bag.to_str().unwrap(),
+        "--topics",
+        "/imu/m0,/pressure",
+        "--policy",
+        "exact",
+    ]);
+    assert!(ok);
+    assert!(stdout.contains("summary:"), "{stdout}");
+    let (ok, _, stderr) = run(&["sync-report", bag.to_str().unwrap(), "--topics", "/imu/m0"]);
+    assert!(!ok);
+    assert!(stderr.contains("2 to 9"), "{stderr}");
+    let (ok, _, stderr) = run(&[
+        "sync-report",
+        bag.to_str().unwrap(),
+        "--topics",
+        "/imu/m0,/imu/m1",
+        "--lower-bound",
+        "/nope=0.01",
+    ]);
+    assert!(!ok);
+    assert!(stderr.contains("/nope"), "{stderr}");
+    let (ok, _, stderr) = run(&["sync-report", "/no/such.mcap", "--topics", "/a,/b"]);
+    assert!(!ok);
+    assert!(stderr.contains("/no/such.mcap"), "{stderr}");
+}
