@@ -95,7 +95,7 @@ fn json_report_has_one_set_per_step_and_counts_drops() {
     assert_eq!(summary["sets"].as_u64().unwrap() as usize, sets.len());
     // 20 of the 200 steps lack IMU 2; all others form a set (the last may still be queued).
     assert!((178..=180).contains(&sets.len()), "{} sets", sets.len());
-    let mut previous = vec![i64::MIN; 4];
+    let mut previous = [i64::MIN; 4];
     for set in sets {
         let stamps: Vec<i64> = set["stamps_ns"]
             .as_array()
