@@ -3,6 +3,8 @@
 //!
 //! The crate's map, one line per module:
 
+/// The arm's ROS 2 interface: topic names, frames, units.
+pub mod arm;
 /// Rosbag2-conformant MCAP bags: writing, reading (files and rosbag2 directories), damage reports.
 pub mod bag;
 /// The sans-io DEnKF: ensemble predict, EnKF update, covariances, virtual force.
@@ -11,5 +13,9 @@ pub mod filter;
 pub mod msg;
 /// Locating and loading the ONNX Runtime shared library.
 pub mod onnx;
+/// The simulated arm's samples as the ROS 2 messages of the arm, in delivery order.
+pub mod recording;
+/// The simulated tensegrity arm (sans-io, deterministic).
+pub mod sim;
 /// Time synchronisation with message_filters' ExactTime and ApproximateTime semantics.
 pub mod sync;

@@ -153,3 +153,38 @@ fn exact_policy_and_bad_arguments() {
     assert!(!ok);
     assert!(stderr.contains("/no/such.mcap"), "{stderr}");
 }
+
+/// The arm's six synchronised inputs, as in launch_configs/arm_default.yaml.
+const ARM_TOPICS: &str = "/arm/imu/mount_01,/arm/imu/mount_05,/arm/imu/mount_09,/arm/imu/mount_14,/arm/imu/mount_18,/arm/pressure/command";
+
+#[test]
+fn shipped_bags_synchronise() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let report = |bag: &str| -> serde_json::Value {
+        let path = root.join("bags").join(bag);
+        let (ok, stdout, stderr) = run(&[
+            "sync-report",
+            path.to_str().unwrap(),
+            "--topics",
+            ARM_TOPICS,
+            "--max-interval",
+            "0.01",
+            "--json",
+        ]);
+        assert!(ok, "{stderr}");
+        serde_json::from_str(stdout.lines().last().unwrap()).unwrap()
+    };
+    // The demo bag: 60 s at 30 Hz with 0.5 ms jitter; every step forms a set.
+    let demo = &report("demo_30hz.mcap")["summary"];
+    assert!(demo["sets"].as_u64().unwrap() >= 1799, "{demo}");
+    assert_eq!(demo["dropped_total"].as_u64(), Some(0), "{demo}");
+    // The faults bag: IMU 9 silent 3 s (150 steps), IMU 18 late for 1 s: sets are lost there and
+    // the other inputs' messages dropped, but the rest synchronises.
+    let faults = &report("faults_50hz.mcap")["summary"];
+    let sets = faults["sets"].as_u64().unwrap();
+    assert!((700..=850).contains(&sets), "{faults}");
+    assert!(
+        faults["dropped_total"].as_u64().unwrap() >= 150 * 5,
+        "{faults}"
+    );
+}

@@ -3,6 +3,7 @@
 pub mod bag_cmd;
 pub mod logging;
 pub mod runtime_cmd;
+pub mod sim_cmd;
 pub mod sync_report;
 
 use clap::{Parser, Subcommand};
@@ -22,6 +23,10 @@ pub enum Command {
     /// Inspect rosbag2 MCAP bags: list topics, print messages as JSON.
     #[command(subcommand)]
     Bag(bag_cmd::BagCommand),
+    /// Simulate the arm and record a rosbag2 MCAP bag (IMUs, pressures, MoCap, ground truth).
+    Sim(sim_cmd::SimArgs),
+    /// Write the training data sets: the paper's placements D1..D10 at each rate.
+    Datasets(sim_cmd::DatasetsArgs),
     /// Synchronise a bag's topics with a message_filters policy and report the sets and drops.
     SyncReport(sync_report::SyncReportArgs),
     /// Check that ONNX Runtime can be found and loaded; print where it came from.
@@ -34,5 +39,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bag(cmd) => bag_cmd::run(cmd),
         Command::Runtime(args) => runtime_cmd::run(args),
         Command::SyncReport(args) => sync_report::run(args),
+        Command::Sim(args) => sim_cmd::run(args),
+        Command::Datasets(args) => sim_cmd::run_datasets(args),
     }
 }

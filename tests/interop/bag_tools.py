@@ -6,12 +6,15 @@
       rosbags, decoding every message, and compares topic, type, log/publish time and the decoded
       values with EXPECTED.jsonl. Also checks the rosbag2 specifics: profile ros2, ros2msg schemas,
       cdr, offered_qos_profiles per channel, the rosbag2 metadata record.
+  bag_tools.py summary BAG
+      Decodes every message with both tools; prints {"mcap": {topic: count}, "rosbags": {...}} as JSON.
   bag_tools.py write-mcap OUT.mcap zstd|lz4|none EXPECTED.jsonl
       Writes a bag with mcap-ros2-support's writer and the values it wrote.
   bag_tools.py write-rosbags OUTDIR EXPECTED.jsonl
       Writes a rosbag2 directory (metadata.yaml + .mcap) with rosbags and the values it wrote.
 """
 import json
+from collections import defaultdict
 import random
 import sys
 from pathlib import Path
@@ -168,8 +171,21 @@ def cmd_write_rosbags(out: Path, expected_path: Path):
     return 0
 
 
+def cmd_summary(bag: Path):
+    got_mcap, problems = read_with_mcap(bag)
+    counts = {'mcap': defaultdict(int), 'rosbags': defaultdict(int), 'problems': problems}
+    for m in got_mcap:
+        counts['mcap'][m['topic']] += 1
+    for m in read_with_rosbags(bag):
+        counts['rosbags'][m['topic']] += 1
+    print(json.dumps(counts))
+    return 0
+
+
 def main():
     cmd, *args = sys.argv[1:]
+    if cmd == 'summary':
+        return cmd_summary(Path(args[0]))
     if cmd == 'read':
         return cmd_read(Path(args[0]), Path(args[1]))
     if cmd == 'write-mcap':
