@@ -13,6 +13,8 @@ pub mod filter;
 pub mod msg;
 /// Locating and loading the ONNX Runtime shared library.
 pub mod onnx;
+/// The estimator's parameters from a ROS 2 params file, validated.
+pub mod params;
 /// The simulated arm's samples as the ROS 2 messages of the arm, in delivery order.
 pub mod recording;
 /// The simulated tensegrity arm (sans-io, deterministic).

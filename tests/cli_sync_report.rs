@@ -188,3 +188,40 @@ fn shipped_bags_synchronise() {
         "{faults}"
     );
 }
+
+#[test]
+fn the_arm_default_params_file_drives_the_report() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let bag = root.join("bags/demo_30hz.mcap");
+    let params = root.join("launch_configs/arm_default.yaml");
+    let (ok, stdout, stderr) = run(&[
+        "sync-report",
+        bag.to_str().unwrap(),
+        "--params-file",
+        params.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{stderr}");
+    let summary: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let topics: Vec<&str> = summary["summary"]["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["topic"].as_str().unwrap())
+        .collect();
+    assert_eq!(topics.join(","), ARM_TOPICS);
+    assert!(summary["summary"]["largest_span_ns"].as_i64().unwrap() <= 10_000_000);
+    // A flag overrides the file: a 1 ms bound drops sets the 10 ms one kept.
+    let (ok, stdout, _) = run(&[
+        "sync-report",
+        bag.to_str().unwrap(),
+        "--params-file",
+        params.to_str().unwrap(),
+        "--max-interval",
+        "0.001",
+        "--json",
+    ]);
+    assert!(ok);
+    let tight: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert!(tight["summary"]["sets"].as_u64() < summary["summary"]["sets"].as_u64());
+}

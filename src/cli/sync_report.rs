@@ -4,6 +4,7 @@ use anyhow::{bail, Context};
 use std::path::PathBuf;
 use tensegrity_denkf::bag::BagReader;
 use tensegrity_denkf::msg::cdr;
+use tensegrity_denkf::params::{DenkfParams, SyncPolicyName};
 use tensegrity_denkf::sync::{
     ApproximateTime, ApproximateTimeOptions, ArrivalStamper, ExactTime, ExactTimeOptions,
     MatchedSet, Nanos, SyncPolicy, DEFAULT_AGE_PENALTY,
@@ -25,21 +26,26 @@ pub enum Policy {
 pub struct SyncReportArgs {
     /// The bag: a .mcap file or a rosbag2 directory.
     pub bag: PathBuf,
+    /// Take the topics and the synchroniser settings from a ROS 2 params file (node `denkf`),
+    /// e.g. launch_configs/arm_default.yaml; the flags below override it.
+    #[arg(long)]
+    pub params_file: Option<PathBuf>,
     /// The topics to synchronise, in order (2 to 9), comma-separated.
-    #[arg(long, value_delimiter = ',', required = true)]
+    #[arg(long, value_delimiter = ',', required_unless_present = "params_file")]
     pub topics: Vec<String>,
-    /// Synchronisation policy.
-    #[arg(long, value_enum, default_value = "approximate")]
-    pub policy: Policy,
-    /// Messages kept per topic (message_filters' queue_size).
-    #[arg(long, default_value_t = 10)]
-    pub queue_size: usize,
-    /// Largest span of a set in seconds (ApproximateTime's max_interval_duration).
+    /// Synchronisation policy [default: approximate].
+    #[arg(long, value_enum)]
+    pub policy: Option<Policy>,
+    /// Messages kept per topic (message_filters' queue_size) [default: 10].
+    #[arg(long)]
+    pub queue_size: Option<usize>,
+    /// Largest span of a set in seconds (ApproximateTime's max_interval_duration)
+    /// [default: unbounded, as message_filters].
     #[arg(long)]
     pub max_interval: Option<f64>,
-    /// ApproximateTime's age_penalty.
-    #[arg(long, default_value_t = DEFAULT_AGE_PENALTY)]
-    pub age_penalty: f64,
+    /// ApproximateTime's age_penalty [default: 0.1].
+    #[arg(long)]
+    pub age_penalty: Option<f64>,
     /// Inter-message lower bound of a topic, TOPIC=SECONDS; repeatable.
     #[arg(long = "lower-bound", value_parser = parse_lower_bound)]
     pub lower_bounds: Vec<(String, f64)>,
@@ -77,7 +83,42 @@ struct Feed {
     stamp: Option<Nanos>,
 }
 
+/// Fills what the command line left open from the params file, if one is given.
+fn resolve(mut args: SyncReportArgs) -> anyhow::Result<SyncReportArgs> {
+    let Some(path) = &args.params_file else {
+        return Ok(args);
+    };
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let params = DenkfParams::from_params_file(&text, "denkf")
+        .with_context(|| path.display().to_string())?;
+    if args.topics.is_empty() {
+        args.topics = params.sync_topics();
+        for (topic, bound) in args
+            .topics
+            .iter()
+            .zip(&params.sync.inter_message_lower_bound)
+        {
+            if !args.lower_bounds.iter().any(|(t, _)| t == topic) {
+                args.lower_bounds.push((topic.clone(), *bound));
+            }
+        }
+    }
+    args.policy.get_or_insert(match params.sync.policy {
+        SyncPolicyName::Approximate => Policy::Approximate,
+        SyncPolicyName::Exact => Policy::Exact,
+    });
+    args.queue_size.get_or_insert(params.sync.queue_size);
+    args.max_interval.get_or_insert(params.sync.max_interval);
+    args.age_penalty.get_or_insert(params.sync.age_penalty);
+    Ok(args)
+}
+
 pub fn run(args: SyncReportArgs) -> anyhow::Result<()> {
+    let args = resolve(args)?;
+    let policy_name = args.policy.unwrap_or(Policy::Approximate);
+    let queue_size = args.queue_size.unwrap_or(10);
+    let age_penalty = args.age_penalty.unwrap_or(DEFAULT_AGE_PENALTY);
     let n = args.topics.len();
     if !(2..=9).contains(&n) {
         bail!("--topics takes 2 to 9 topics, got {n}");
@@ -87,10 +128,9 @@ pub fn run(args: SyncReportArgs) -> anyhow::Result<()> {
             bail!("--lower-bound names {topic}, which is not one of --topics");
         }
     }
-    let mut policy: Box<dyn SyncPolicy<u64>> = match args.policy {
+    let mut policy: Box<dyn SyncPolicy<u64>> = match policy_name {
         Policy::Approximate => {
-            let mut options =
-                ApproximateTimeOptions::new(args.queue_size).with_age_penalty(args.age_penalty);
+            let mut options = ApproximateTimeOptions::new(queue_size).with_age_penalty(age_penalty);
             if let Some(s) = args.max_interval {
                 options = options.with_max_interval(seconds_to_ns(s));
             }
@@ -104,7 +144,7 @@ pub fn run(args: SyncReportArgs) -> anyhow::Result<()> {
             }
             Box::new(ApproximateTime::new(n, options)?)
         }
-        Policy::Exact => Box::new(ExactTime::new(n, ExactTimeOptions::new(args.queue_size))?),
+        Policy::Exact => Box::new(ExactTime::new(n, ExactTimeOptions::new(queue_size))?),
     };
 
     let mut feeds = Vec::new();
@@ -211,7 +251,7 @@ pub fn run(args: SyncReportArgs) -> anyhow::Result<()> {
     };
     let summary = serde_json::json!({
         "bag": args.bag.display().to_string(),
-        "policy": format!("{:?}", args.policy).to_lowercase(),
+        "policy": format!("{policy_name:?}").to_lowercase(),
         "sets": emitted,
         "largest_span_ns": largest_span,
         "mean_span_ns": mean_span,
