@@ -55,6 +55,9 @@ pub struct SyncReportArgs {
     /// One JSON object per line: {"stamps_ns": [...]} per set, then {"summary": {...}}.
     #[arg(long)]
     pub json: bool,
+    /// Print only the summary, not every set.
+    #[arg(long)]
+    pub summary_only: bool,
 }
 
 fn parse_lower_bound(text: &str) -> Result<(String, f64), String> {
@@ -207,6 +210,9 @@ pub fn run(args: SyncReportArgs) -> anyhow::Result<()> {
             emitted += 1;
             largest_span = largest_span.max(set.span());
             span_sum += set.span() as i128;
+            if args.summary_only {
+                continue;
+            }
             if args.json {
                 println!("{}", serde_json::json!({ "stamps_ns": set.stamps() }));
             } else {

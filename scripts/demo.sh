@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The main job on the embedded default: the shipped demo bag (the simulated arm, 60 s at 30 Hz,
+# with human pushes) through the estimator's input pipeline: what is in it, how its six inputs
+# synchronise under the shipped configuration, and plots of the run.
+# (Replay through the learned filter arrives with the trained models; see README.)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh >/dev/null
+cargo build --release --quiet
+denkf=target/release/denkf
+bag=bags/demo_30hz.mcap
+out=${DEMO_OUT:-out/demo}
+mkdir -p "$out"
+echo "== $bag"
+$denkf bag info "$bag"
+echo
+echo "== synchronisation with launch_configs/arm_default.yaml"
+$denkf sync-report "$bag" --params-file launch_configs/arm_default.yaml --summary-only
+echo
+echo "== plots"
+.venv/bin/python scripts/plot_run.py "$bag" --out "$out"
