@@ -7,6 +7,8 @@
 pub mod arm;
 /// Rosbag2-conformant MCAP bags: writing, reading (files and rosbag2 directories), damage reports.
 pub mod bag;
+/// A thin ROS 2 shell over ros2-client: a context that honours ROS_DOMAIN_ID, nodes, typed publishers.
+pub mod dds;
 /// The sans-io DEnKF: ensemble predict, EnKF update, covariances, virtual force.
 pub mod filter;
 /// Rust mirrors of the ROS 2 messages used, their `.msg` schemas and CDR encoding.

@@ -17,13 +17,16 @@ use tensegrity_denkf::sim::{
     PAPER_PLACEMENTS,
 };
 
+#[path = "sim_publish.rs"]
+mod sim_publish;
+
 /// Simulate the arm and record a rosbag2 MCAP bag with the real robot's topics
 /// (5 IMUs, pressures, MoCap) plus ground truth (/sim/tip_pose_true, /sim/push_wrench).
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
     /// Output bag: a path ending in .mcap gives one file, any other a rosbag2 directory.
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "publish")]
+    pub out: Option<PathBuf>,
     /// Simulated duration in seconds.
     #[arg(long, default_value_t = 60.0)]
     pub duration: f64,
@@ -87,9 +90,12 @@ pub struct SimArgs {
     /// Chunk compression of the bag.
     #[arg(long, value_enum, default_value = "zstd")]
     pub compression: Compression,
-    /// Publish live on DDS instead of recording (arrives with the ROS 2 node).
-    #[arg(long)]
+    /// Publish live on DDS (domain ROS_DOMAIN_ID), paced in real time, instead of recording.
+    #[arg(long, conflicts_with = "out")]
     pub publish: bool,
+    /// With --publish: playback speed, 2 for twice real time [default: 1].
+    #[arg(long)]
+    pub speed: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -330,15 +336,30 @@ fn seconds_bar(total_s: f64, what: &str) -> ProgressBar {
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
-    if args.publish {
-        bail!("--publish (live DDS) is not available in this build yet; record a bag with --out and replay it");
+    // Not clap's `requires`: a SetTrue flag's default `false` satisfies it.
+    if args.speed.is_some() && !args.publish {
+        bail!("--speed applies to --publish only");
     }
+    if args.publish {
+        return sim_publish::run(
+            args.config()?,
+            sim_publish::PublishOptions {
+                duration_s: args.duration,
+                speed: args.speed.unwrap_or(1.0),
+                ground_truth: !args.no_ground_truth,
+            },
+        );
+    }
+    let out = args
+        .out
+        .as_deref()
+        .context("--out is required without --publish")?;
     let config = args.config()?;
     let bar = seconds_bar(args.duration, "simulating");
     let summary = record(
         config,
         args.duration,
-        &args.out,
+        out,
         !args.no_ground_truth,
         compression(args.compression),
         |ns| bar.set_position((ns / 1_000_000) as u64),
