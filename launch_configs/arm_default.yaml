@@ -22,3 +22,18 @@ denkf:
       max_interval: 0.01         # s, largest span of a set
       age_penalty: 0.1
       inter_message_lower_bound: []   # s per input (IMUs, then pressure); empty: none
+    # Models: a directory with manifest.json and the four ONNX files. Relative paths are taken
+    # from the params file's directory's parent (the repository root here), then the cwd.
+    model_dir: models/test-paper-sized
+    ensemble_size: 32            # E, members
+    seed: 0                      # initial draw and dropout masks
+    sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
+    intra_op_threads: 1          # ONNX Runtime threads per session
+    virtual_force:
+      p: 10.0                    # Minkowski exponent (paper: 10)
+      position_scale: 1000.0     # m -> mm before the norm
+      contact_threshold: 50.0    # contact when delta exceeds this
+    frames:
+      base: base
+      tip: tip
+    publish_tf: true             # base -> tip on /tf

@@ -17,6 +17,8 @@ pub mod msg;
 pub mod onnx;
 /// The estimator's parameters from a ROS 2 params file, validated.
 pub mod params;
+/// The sans-io estimator pipeline (validate, synchronise, tick the filter) that live and replay share.
+pub mod pipeline;
 /// The simulated arm's samples as the ROS 2 messages of the arm, in delivery order.
 pub mod recording;
 /// The simulated tensegrity arm (sans-io, deterministic).

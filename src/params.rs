@@ -73,6 +73,89 @@ pub struct DenkfParams {
     /// Synchronisation of the IMUs and the pressure command.
     #[serde(default)]
     pub sync: SyncParams,
+    /// The model directory (manifest + four ONNX files). A relative path is resolved by the
+    /// caller (`denkf replay`: against the params file's directory's parent, then the cwd).
+    #[serde(default = "default_model_dir")]
+    pub model_dir: String,
+    /// Ensemble size E (2..=1024).
+    #[serde(default = "default_ensemble_size")]
+    pub ensemble_size: usize,
+    /// Seed of the filter's initial draw and of the models' mask stream.
+    #[serde(default)]
+    pub seed: u64,
+    /// Seconds (on the pipeline's clock) without a new synchronised set after which a
+    /// predict-only tick is flagged as a sensor timeout. 0 (the default) means 2 / rate_hz.
+    #[serde(default)]
+    pub sensor_timeout: f64,
+    /// ONNX Runtime intra-op threads per session (1..=64).
+    #[serde(default = "default_threads")]
+    pub intra_op_threads: usize,
+    /// The virtual-force (contact) signal.
+    #[serde(default)]
+    pub virtual_force: VirtualForceParams,
+    /// Frames of the published pose and transform.
+    #[serde(default)]
+    pub frames: FrameParams,
+    /// Whether to publish the base -> tip transform on /tf.
+    #[serde(default = "default_true")]
+    pub publish_tf: bool,
+}
+
+/// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VirtualForceParams {
+    /// Minkowski exponent p (>= 1; `.inf` for the max norm).
+    pub p: f64,
+    /// Factor on the position residual before the norm (1000: metres to mm).
+    pub position_scale: f64,
+    /// Contact is flagged when delta exceeds this (scaled units).
+    pub contact_threshold: f64,
+}
+
+impl Default for VirtualForceParams {
+    fn default() -> Self {
+        Self {
+            p: 10.0,
+            position_scale: 1000.0,
+            contact_threshold: 50.0,
+        }
+    }
+}
+
+/// Frames of the outputs (REP 105 style names).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FrameParams {
+    /// The frame the pose is expressed in (`header.frame_id`).
+    pub base: String,
+    /// The estimated end effector (`child_frame_id` of the transform).
+    pub tip: String,
+}
+
+impl Default for FrameParams {
+    fn default() -> Self {
+        Self {
+            base: crate::arm::BASE_FRAME.to_string(),
+            tip: crate::arm::TIP_FRAME.to_string(),
+        }
+    }
+}
+
+fn default_model_dir() -> String {
+    "models/test-paper-sized".to_string()
+}
+
+fn default_ensemble_size() -> usize {
+    32
+}
+
+fn default_threads() -> usize {
+    1
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_cylinders() -> usize {
@@ -186,7 +269,67 @@ impl DenkfParams {
                 "values must be non-negative seconds".into(),
             );
         }
+        if self.model_dir.trim().is_empty() {
+            return bad("model_dir", "must not be empty".into());
+        }
+        if !(2..=1024).contains(&self.ensemble_size) {
+            return bad(
+                "ensemble_size",
+                format!("{} is not in 2..=1024", self.ensemble_size),
+            );
+        }
+        if !(self.sensor_timeout >= 0.0 && self.sensor_timeout.is_finite()) {
+            return bad(
+                "sensor_timeout",
+                format!(
+                    "{} is not a non-negative number of seconds (0: 2 / rate_hz)",
+                    self.sensor_timeout
+                ),
+            );
+        }
+        if !(1..=64).contains(&self.intra_op_threads) {
+            return bad(
+                "intra_op_threads",
+                format!("{} is not in 1..=64", self.intra_op_threads),
+            );
+        }
+        let vf = &self.virtual_force;
+        if vf.p.is_nan() || vf.p < 1.0 {
+            return bad("virtual_force.p", format!("{} is not >= 1", vf.p));
+        }
+        if !(vf.position_scale > 0.0 && vf.position_scale.is_finite()) {
+            return bad(
+                "virtual_force.position_scale",
+                format!("{} is not a positive number", vf.position_scale),
+            );
+        }
+        if !(vf.contact_threshold >= 0.0 && vf.contact_threshold.is_finite()) {
+            return bad(
+                "virtual_force.contact_threshold",
+                format!("{} is not a non-negative number", vf.contact_threshold),
+            );
+        }
+        for (key, frame) in [
+            ("frames.base", &self.frames.base),
+            ("frames.tip", &self.frames.tip),
+        ] {
+            if frame.trim().is_empty() || frame.starts_with('/') {
+                return bad(key, format!("{frame:?} is empty or starts with '/'"));
+            }
+        }
+        if self.frames.base == self.frames.tip {
+            return bad("frames.tip", "must differ from frames.base".into());
+        }
         Ok(())
+    }
+
+    /// The sensor timeout in seconds: `sensor_timeout`, or 2 / rate_hz when it is 0.
+    pub fn sensor_timeout_s(&self) -> f64 {
+        if self.sensor_timeout > 0.0 {
+            self.sensor_timeout
+        } else {
+            2.0 / self.rate_hz
+        }
     }
 
     /// The synchronised topics in input order: the IMUs, then the pressure command.
@@ -209,6 +352,21 @@ mod tests {
         assert_eq!(p.imu_labels, vec![1, 5, 9, 14, 18]);
         assert_eq!(p.sync_topics().len(), 6);
         assert_eq!(p.sync.policy, SyncPolicyName::Approximate);
+        assert_eq!(p.ensemble_size, 32);
+        assert_eq!(p.virtual_force.p, 10.0);
+        assert!((p.sensor_timeout_s() - 2.0 / 30.0).abs() < 1e-12);
+        assert!(p.publish_tf);
+    }
+
+    #[test]
+    fn new_keys_default_when_absent() {
+        let minimal = "denkf:\n  ros__parameters:\n    imu_topics: [/a, /b]\n    imu_labels: [1, 2]\n    pressure_topic: /p\n";
+        let p = DenkfParams::from_params_file(minimal, "denkf").unwrap();
+        assert_eq!(p.model_dir, "models/test-paper-sized");
+        assert_eq!((p.ensemble_size, p.seed, p.intra_op_threads), (32, 0, 1));
+        assert_eq!(p.virtual_force, VirtualForceParams::default());
+        assert_eq!(p.frames, FrameParams::default());
+        assert!(p.publish_tf);
     }
 
     fn with(replace: &str, by: &str) -> Result<DenkfParams, ParamsError> {
@@ -238,6 +396,20 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("imu_labels"), "{e}");
+        let e = with("ensemble_size: 32", "ensemble_size: 1")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("ensemble_size"), "{e}");
+        let e = with("p: 10.0", "p: 0.5").unwrap_err().to_string();
+        assert!(e.contains("virtual_force.p"), "{e}");
+        let e = with("p: 10.0", "q: 10.0").unwrap_err().to_string();
+        assert!(e.contains("virtual_force") && e.contains('q'), "{e}");
+        let e = with("sensor_timeout: 0.0", "sensor_timeout: -1.0")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("sensor_timeout"), "{e}");
+        let e = with("tip: tip", "tip: base").unwrap_err().to_string();
+        assert!(e.contains("frames.tip"), "{e}");
         let e = DenkfParams::from_params_file(ARM, "other_node")
             .unwrap_err()
             .to_string();

@@ -315,10 +315,9 @@ fn publishes_the_arm_live_to_a_cyclone_peer() {
         .collect();
     assert_eq!(sent, expected_counts, "{}", publisher.describe());
     let log = publisher.stderr();
-    assert!(
-        log.contains("t = 1.0 / 3.0 s simulated") && log.contains("t = 2.0 / 3.0 s simulated"),
-        "no progress lines\n{log}"
-    );
+    // One progress line per wall second (the simulated time it shows depends on the load).
+    let progress_lines = log.lines().filter(|l| l.contains(" / 3.0 s simulated,")).count();
+    assert!(progress_lines >= 2, "{progress_lines} progress lines\n{log}");
     assert!(
         (2.9..8.0).contains(&publish_wall),
         "3 s at x1 took {publish_wall:.2} s (start-up included)"

@@ -1,8 +1,18 @@
 //! ONNX Runtime for the learned DEnKF modules.
 //!
 //! The runtime is loaded at run time (`ort`'s `load-dynamic`), never downloaded by the build:
-//! see [`runtime`] for where the shared library is looked for.
+//! see [`runtime`] for where the shared library is looked for. A model directory holds four ONNX
+//! files and a [`manifest`]; [`OnnxModels`] loads and checks them and implements
+//! [`crate::filter::Models`]. The contract is written down in `models/README.md`.
 
+pub mod manifest;
+pub mod masks;
+pub mod modules;
 pub mod runtime;
+pub mod session;
 
+pub use manifest::{Manifest, ManifestError, MANIFEST_FILE};
+pub use masks::{DropoutRule, MaskSampler};
+pub use modules::{shared_environment, LoadError, OnnxModels, OnnxOptions, RunTiming};
 pub use runtime::{init_runtime, locate_runtime, RuntimeError, RuntimeLocation, RuntimeSource};
+pub use session::{Direction, Optimization, SessionError};

@@ -1,0 +1,930 @@
+//! The model manifest: `manifest.json` beside the four `.onnx` files of a model directory.
+//!
+//! It names the dimensions, every module's file and tensors (names and shapes, the batch axis
+//! written `"E"`), the dropout masks (size and p), the normalisation statistics of state,
+//! observation and action, units, the rates and IMU placements the model was trained for, and
+//! where it came from. [`Manifest::load`] parses and checks it against itself and the ONNX
+//! contract (see `models/README.md`); [`crate::onnx::OnnxModels`] then checks every ONNX file
+//! against it. Every error names the manifest and the field.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::filter::{ModelStage, Normalisation};
+
+/// The manifest's file name inside a model directory.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// The manifest format version this crate reads.
+pub const FORMAT_VERSION: u32 = 1;
+/// How the batch (ensemble) axis is written in tensor shapes.
+pub const BATCH_SYMBOL: &str = "E";
+/// Values per IMU in the raw observation: accel xyz, gyro xyz.
+pub const VALUES_PER_IMU: usize = 6;
+
+/// One axis of a tensor shape: the dynamic batch axis `"E"` or a fixed size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "DimRepr", into = "DimRepr")]
+pub enum Dim {
+    /// The batch axis, E (the ensemble size), dynamic in the ONNX file.
+    Batch,
+    /// A fixed size.
+    Fixed(usize),
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum DimRepr {
+    Fixed(usize),
+    Symbol(String),
+}
+
+impl TryFrom<DimRepr> for Dim {
+    type Error = String;
+    fn try_from(r: DimRepr) -> Result<Self, String> {
+        match r {
+            DimRepr::Fixed(n) => Ok(Dim::Fixed(n)),
+            DimRepr::Symbol(s) if s == BATCH_SYMBOL => Ok(Dim::Batch),
+            DimRepr::Symbol(s) => Err(format!(
+                "axis `{s}`: only \"{BATCH_SYMBOL}\" (the batch axis) or a size is allowed"
+            )),
+        }
+    }
+}
+
+impl From<Dim> for DimRepr {
+    fn from(d: Dim) -> Self {
+        match d {
+            Dim::Batch => DimRepr::Symbol(BATCH_SYMBOL.to_string()),
+            Dim::Fixed(n) => DimRepr::Fixed(n),
+        }
+    }
+}
+
+impl fmt::Display for Dim {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Dim::Batch => f.write_str(BATCH_SYMBOL),
+            Dim::Fixed(n) => write!(f, "{n}"),
+        }
+    }
+}
+
+/// A tensor shape as the manifest writes it, e.g. `["E", 7]`; displayed `[E, 7]`.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Shape(pub Vec<Dim>);
+
+impl Shape {
+    /// `[E, width]`: the only shape the contract uses.
+    pub fn batch(width: usize) -> Self {
+        Shape(vec![Dim::Batch, Dim::Fixed(width)])
+    }
+
+    /// The width of a `[E, width]` shape, `None` for any other shape.
+    pub fn batch_width(&self) -> Option<usize> {
+        match self.0.as_slice() {
+            [Dim::Batch, Dim::Fixed(w)] => Some(*w),
+            _ => None,
+        }
+    }
+}
+
+impl fmt::Display for Shape {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str("[")?;
+        for (i, d) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{d}")?;
+        }
+        f.write_str("]")
+    }
+}
+
+/// The complete manifest of a model directory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    /// Format version; this crate reads [`FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Short model name, e.g. `"test-paper-sized"`.
+    pub name: String,
+    /// Free text: what the model is for.
+    #[serde(default)]
+    pub description: String,
+    /// Dimensions shared by the modules.
+    pub dims: Dims,
+    /// The four modules' files and tensors.
+    pub modules: Modules,
+    /// Normalisation statistics (physical units): model = (physical - mean) / std.
+    pub normalisation: NormalisationSet,
+    /// Physical units per dimension (free text, e.g. `"m"`, `"kPa"`).
+    pub units: Units,
+    /// The embeddings computed inside the graphs (documentation and checks of the node's inputs).
+    pub embeddings: Embeddings,
+    /// What the model was trained for.
+    pub trained: Trained,
+    /// Where the weights came from.
+    pub training: Training,
+}
+
+/// Dimensions of the state, observations, action and features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dims {
+    /// State dimension S (7: position xyz, quaternion xyzw).
+    pub state: usize,
+    /// Raw observation values: 6 per IMU slot (30 for 5 IMUs).
+    pub obs_raw: usize,
+    /// IMU slots in the raw observation (5, one per layer).
+    pub imu_slots: usize,
+    /// Learned observation dimension O (sensor `obs_latent`, observation `obs_pred`, noise `r_diag`).
+    pub obs_latent: usize,
+    /// Action dimension A (40 pressures).
+    pub action: usize,
+    /// Sensor feature dimension F (the noise model's input).
+    pub features: usize,
+}
+
+/// The four modules.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Modules {
+    /// Transition model f_theta.
+    pub transition: ModuleSpec,
+    /// Sensor model s_xi.
+    pub sensor: ModuleSpec,
+    /// Observation model h_psi.
+    pub observation: ModuleSpec,
+    /// Noise model r_zeta.
+    pub noise: ModuleSpec,
+}
+
+impl Modules {
+    /// The spec of one module.
+    pub fn get(&self, stage: ModelStage) -> &ModuleSpec {
+        match stage {
+            ModelStage::Transition => &self.transition,
+            ModelStage::Sensor => &self.sensor,
+            ModelStage::Observation => &self.observation,
+            ModelStage::Noise => &self.noise,
+        }
+    }
+}
+
+/// All four stages in call order of a step.
+pub const STAGES: [ModelStage; 4] = [
+    ModelStage::Transition,
+    ModelStage::Observation,
+    ModelStage::Sensor,
+    ModelStage::Noise,
+];
+
+/// One module: its ONNX file and its graph inputs and outputs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModuleSpec {
+    /// File name relative to the manifest's directory.
+    pub file: String,
+    /// Every graph input, masks included, with its shape.
+    pub inputs: Vec<TensorSpec>,
+    /// Every graph output with its shape.
+    pub outputs: Vec<TensorSpec>,
+    /// The mask inputs (a subset of `inputs`): size and dropout probability. Empty for a
+    /// deterministic module.
+    #[serde(default)]
+    pub masks: Vec<MaskSpec>,
+}
+
+impl ModuleSpec {
+    /// The input named `name`.
+    pub fn input(&self, name: &str) -> Option<&TensorSpec> {
+        self.inputs.iter().find(|t| t.name == name)
+    }
+
+    /// The output named `name`.
+    pub fn output(&self, name: &str) -> Option<&TensorSpec> {
+        self.outputs.iter().find(|t| t.name == name)
+    }
+
+    /// The mask named `name`.
+    pub fn mask(&self, name: &str) -> Option<&MaskSpec> {
+        self.masks.iter().find(|m| m.name == name)
+    }
+}
+
+/// A named tensor and its shape.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TensorSpec {
+    /// Graph input/output name.
+    pub name: String,
+    /// Shape, batch axis `"E"` first.
+    pub shape: Shape,
+}
+
+/// A dropout-mask input `[E, size]`: every value is 0 (probability `p`) or `1 / (1 - p)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaskSpec {
+    /// Graph input name.
+    pub name: String,
+    /// Mask width (the masked layer's width).
+    pub size: usize,
+    /// Dropout probability, in [0, 1).
+    pub p: f64,
+}
+
+/// Per-dimension mean and standard deviation in physical units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stats {
+    /// Mean per dimension.
+    pub mean: Vec<f64>,
+    /// Standard deviation per dimension, finite and > 0.
+    pub std: Vec<f64>,
+}
+
+impl Stats {
+    /// Identity statistics (mean 0, std 1).
+    pub fn identity(dim: usize) -> Self {
+        Stats {
+            mean: vec![0.0; dim],
+            std: vec![1.0; dim],
+        }
+    }
+}
+
+/// Normalisation of the three physical signals.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NormalisationSet {
+    /// State (S values): the filter maps members to physical units with it.
+    pub state: Stats,
+    /// Raw observation (`obs_raw` values): the node normalises before the sensor model.
+    pub obs: Stats,
+    /// Action (A values): the node normalises before the transition model.
+    pub action: Stats,
+}
+
+/// Physical units per dimension.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Units {
+    /// S units, e.g. `["m", "m", "m", "1", "1", "1", "1"]`.
+    pub state: Vec<String>,
+    /// `obs_raw` units, e.g. `"m/s^2"` and `"rad/s"`.
+    pub obs: Vec<String>,
+    /// A units, e.g. `"kPa"`.
+    pub action: Vec<String>,
+}
+
+/// The embeddings inside the graphs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Embeddings {
+    /// Sinusoidal positional embedding of the IMU labels (sensor model).
+    pub positional: PositionalEmbedding,
+    /// Sinusoidal temporal embedding of the rate (transition model).
+    pub temporal: TemporalEmbedding,
+}
+
+/// PE: row `label - 1` of a `positions x d_model` table is added to each IMU's values.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PositionalEmbedding {
+    /// Width of a row: the values per IMU (6).
+    pub d_model: usize,
+    /// Number of mount labels (20): valid labels are `1..=positions`.
+    pub positions: usize,
+}
+
+/// TE: a row chosen by the rate is added to the merged state+action feature.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TemporalEmbedding {
+    /// Width of a row (128).
+    pub d_model: usize,
+    /// The table's rates, row order (e.g. `[50, 30, 10, 5]`).
+    pub rates_hz: Vec<f64>,
+    /// How a rate picks its row; `"nearest"`: the row of the nearest table rate, ties to the
+    /// earlier row.
+    pub lookup: String,
+}
+
+/// What the weights were trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Trained {
+    /// Sampling rates f_s seen in training (Hz).
+    pub rates_hz: Vec<f64>,
+    /// IMU placements seen in training, one label per slot.
+    pub imu_labels: Vec<Vec<u8>>,
+}
+
+/// Provenance and results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Training {
+    /// The training data (a description, a path, a hash...).
+    pub data: String,
+    /// Training seed.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Epochs trained.
+    #[serde(default)]
+    pub epochs: Option<u64>,
+    /// Free-form metrics (e.g. RMSE per placement).
+    #[serde(default)]
+    pub metrics: serde_json::Value,
+}
+
+/// Why a manifest was refused. Every variant names the manifest file.
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    /// The file could not be read (missing, unreadable).
+    #[error("cannot read model manifest {}: {source}", path.display())]
+    Io {
+        /// The manifest path.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The JSON is malformed or does not have the manifest's fields.
+    #[error("model manifest {} is not valid: {source}", path.display())]
+    Parse {
+        /// The manifest path.
+        path: PathBuf,
+        /// serde_json's error (with line and column).
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The format version is not the one this crate reads.
+    #[error(
+        "model manifest {} has format_version {found}; this build reads version {supported}",
+        path.display()
+    )]
+    Version {
+        /// The manifest path.
+        path: PathBuf,
+        /// The version in the file.
+        found: u32,
+        /// [`FORMAT_VERSION`].
+        supported: u32,
+    },
+    /// A field disagrees with the contract or with another field.
+    #[error("model manifest {}: `{field}` {reason}", path.display())]
+    Invalid {
+        /// The manifest path.
+        path: PathBuf,
+        /// The offending field, as a JSON path (e.g. `modules.transition.inputs.state`).
+        field: String,
+        /// What is wrong, with the expected value.
+        reason: String,
+    },
+}
+
+/// The inputs a module's graph may have besides its masks, and the outputs it must have.
+struct Contract {
+    /// (name, width) of the required inputs.
+    required_inputs: Vec<(&'static str, usize)>,
+    /// Alternative inputs of which exactly one must be present (the noise model's source).
+    one_of_inputs: Vec<(&'static str, usize)>,
+    /// (name, width) of the outputs, all required.
+    outputs: Vec<(&'static str, usize)>,
+}
+
+impl Dims {
+    fn contract(&self, stage: ModelStage) -> Contract {
+        match stage {
+            ModelStage::Transition => Contract {
+                required_inputs: vec![
+                    ("state", self.state),
+                    ("action", self.action),
+                    ("rate_hz", 1),
+                ],
+                one_of_inputs: vec![],
+                outputs: vec![("state_next", self.state)],
+            },
+            ModelStage::Sensor => Contract {
+                required_inputs: vec![
+                    ("obs", self.obs_raw),
+                    ("imu_location", self.imu_slots),
+                    ("imu_present", self.imu_slots),
+                ],
+                one_of_inputs: vec![],
+                outputs: vec![("obs_latent", self.obs_latent), ("features", self.features)],
+            },
+            ModelStage::Observation => Contract {
+                required_inputs: vec![("state", self.state)],
+                one_of_inputs: vec![],
+                outputs: vec![("obs_pred", self.obs_latent)],
+            },
+            ModelStage::Noise => Contract {
+                required_inputs: vec![],
+                one_of_inputs: vec![("features", self.features), ("obs_latent", self.obs_latent)],
+                outputs: vec![("r_diag", self.obs_latent)],
+            },
+        }
+    }
+}
+
+/// The JSON name of a module.
+pub fn stage_key(stage: ModelStage) -> &'static str {
+    match stage {
+        ModelStage::Transition => "transition",
+        ModelStage::Sensor => "sensor",
+        ModelStage::Observation => "observation",
+        ModelStage::Noise => "noise",
+    }
+}
+
+impl Manifest {
+    /// Read and check `dir/manifest.json`.
+    pub fn load(dir: impl AsRef<Path>) -> Result<Self, ManifestError> {
+        let path = dir.as_ref().join(MANIFEST_FILE);
+        let text = std::fs::read_to_string(&path).map_err(|source| ManifestError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        Self::from_json(&text, &path)
+    }
+
+    /// Parse and check a manifest's text; `path` is only used in error messages.
+    pub fn from_json(text: &str, path: &Path) -> Result<Self, ManifestError> {
+        // The version first, so that a newer format is reported as such and not as a parse error.
+        #[derive(Deserialize)]
+        struct Version {
+            format_version: Option<u32>,
+        }
+        if let Ok(Version {
+            format_version: Some(found),
+        }) = serde_json::from_str::<Version>(text)
+        {
+            if found != FORMAT_VERSION {
+                return Err(ManifestError::Version {
+                    path: path.to_path_buf(),
+                    found,
+                    supported: FORMAT_VERSION,
+                });
+            }
+        }
+        let manifest: Manifest =
+            serde_json::from_str(text).map_err(|source| ManifestError::Parse {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        manifest.validate(path)?;
+        Ok(manifest)
+    }
+
+    /// The manifest as pretty JSON.
+    pub fn to_json(&self) -> String {
+        // Serialising plain structs of strings and numbers cannot fail.
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// The filter's state normalisation (model units to physical units).
+    pub fn state_normalisation(&self) -> Normalisation {
+        Normalisation::new(
+            self.normalisation.state.mean.clone(),
+            self.normalisation.state.std.clone(),
+        )
+    }
+
+    /// Check the manifest against the contract and itself; `path` names it in errors.
+    pub fn validate(&self, path: &Path) -> Result<(), ManifestError> {
+        let bad = |field: &str, reason: String| ManifestError::Invalid {
+            path: path.to_path_buf(),
+            field: field.to_string(),
+            reason,
+        };
+        if self.format_version != FORMAT_VERSION {
+            return Err(ManifestError::Version {
+                path: path.to_path_buf(),
+                found: self.format_version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        let d = &self.dims;
+        for (field, v) in [
+            ("dims.state", d.state),
+            ("dims.obs_raw", d.obs_raw),
+            ("dims.imu_slots", d.imu_slots),
+            ("dims.obs_latent", d.obs_latent),
+            ("dims.action", d.action),
+            ("dims.features", d.features),
+        ] {
+            if v == 0 {
+                return Err(bad(field, "is 0".into()));
+            }
+        }
+        if d.state < crate::filter::POSE_DIM {
+            return Err(bad(
+                "dims.state",
+                format!("is {}, the pose needs at least 7", d.state),
+            ));
+        }
+        if d.obs_raw != VALUES_PER_IMU * d.imu_slots {
+            return Err(bad(
+                "dims.obs_raw",
+                format!(
+                    "is {}, expected {VALUES_PER_IMU} values per IMU slot x {} slots = {}",
+                    d.obs_raw,
+                    d.imu_slots,
+                    VALUES_PER_IMU * d.imu_slots
+                ),
+            ));
+        }
+        for stage in STAGES {
+            self.validate_module(stage, path)?;
+        }
+        for (name, stats, dim) in [
+            ("state", &self.normalisation.state, d.state),
+            ("obs", &self.normalisation.obs, d.obs_raw),
+            ("action", &self.normalisation.action, d.action),
+        ] {
+            if stats.mean.len() != dim || stats.std.len() != dim {
+                return Err(bad(
+                    &format!("normalisation.{name}"),
+                    format!(
+                        "has mean/std lengths {}/{}, expected {dim}",
+                        stats.mean.len(),
+                        stats.std.len()
+                    ),
+                ));
+            }
+            if let Some(i) = stats.mean.iter().position(|v| !v.is_finite()) {
+                return Err(bad(
+                    &format!("normalisation.{name}.mean[{i}]"),
+                    "is not finite".into(),
+                ));
+            }
+            if let Some(i) = stats.std.iter().position(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(bad(
+                    &format!("normalisation.{name}.std[{i}]"),
+                    format!("is {}, expected finite and > 0", stats.std[i]),
+                ));
+            }
+        }
+        for (name, units, dim) in [
+            ("state", &self.units.state, d.state),
+            ("obs", &self.units.obs, d.obs_raw),
+            ("action", &self.units.action, d.action),
+        ] {
+            if units.len() != dim {
+                return Err(bad(
+                    &format!("units.{name}"),
+                    format!("has {} entries, expected {dim}", units.len()),
+                ));
+            }
+        }
+        let pe = &self.embeddings.positional;
+        if pe.d_model != VALUES_PER_IMU {
+            return Err(bad(
+                "embeddings.positional.d_model",
+                format!("is {}, expected {VALUES_PER_IMU}", pe.d_model),
+            ));
+        }
+        if pe.positions == 0 || pe.positions > u8::MAX as usize {
+            return Err(bad(
+                "embeddings.positional.positions",
+                format!("is {}, expected 1..=255", pe.positions),
+            ));
+        }
+        let te = &self.embeddings.temporal;
+        if te.rates_hz.is_empty() || !te.rates_hz.iter().all(|r| r.is_finite() && *r > 0.0) {
+            return Err(bad(
+                "embeddings.temporal.rates_hz",
+                "must be a non-empty list of rates > 0".into(),
+            ));
+        }
+        if te.lookup != "nearest" {
+            return Err(bad(
+                "embeddings.temporal.lookup",
+                format!("is \"{}\", only \"nearest\" is defined", te.lookup),
+            ));
+        }
+        if !self
+            .trained
+            .rates_hz
+            .iter()
+            .all(|r| r.is_finite() && *r > 0.0)
+        {
+            return Err(bad("trained.rates_hz", "must hold rates > 0".into()));
+        }
+        for (k, placement) in self.trained.imu_labels.iter().enumerate() {
+            if placement.len() != d.imu_slots {
+                return Err(bad(
+                    &format!("trained.imu_labels[{k}]"),
+                    format!(
+                        "has {} labels, expected {} (one per IMU slot)",
+                        placement.len(),
+                        d.imu_slots
+                    ),
+                ));
+            }
+            if let Some(l) = placement
+                .iter()
+                .find(|l| **l == 0 || **l as usize > pe.positions)
+            {
+                return Err(bad(
+                    &format!("trained.imu_labels[{k}]"),
+                    format!("has label {l}, expected 1..={}", pe.positions),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn validate_module(&self, stage: ModelStage, path: &Path) -> Result<(), ManifestError> {
+        let key = stage_key(stage);
+        let spec = self.modules.get(stage);
+        let bad = |field: String, reason: String| ManifestError::Invalid {
+            path: path.to_path_buf(),
+            field,
+            reason,
+        };
+        if spec.file.is_empty() {
+            return Err(bad(format!("modules.{key}.file"), "is empty".into()));
+        }
+        let contract = self.dims.contract(stage);
+        let mut seen = BTreeSet::new();
+        for t in &spec.inputs {
+            if !seen.insert(t.name.as_str()) {
+                return Err(bad(
+                    format!("modules.{key}.inputs.{}", t.name),
+                    "appears twice".into(),
+                ));
+            }
+        }
+        let mut mask_names = BTreeSet::new();
+        for (k, m) in spec.masks.iter().enumerate() {
+            let field = format!("modules.{key}.masks[{k}]");
+            if !mask_names.insert(m.name.as_str()) {
+                return Err(bad(field, format!("`{}` appears twice", m.name)));
+            }
+            if m.size == 0 {
+                return Err(bad(field, format!("`{}` has size 0", m.name)));
+            }
+            if !(m.p.is_finite() && (0.0..1.0).contains(&m.p)) {
+                return Err(bad(
+                    field,
+                    format!("`{}` has p = {}, expected 0 <= p < 1", m.name, m.p),
+                ));
+            }
+            let known = contract
+                .required_inputs
+                .iter()
+                .chain(&contract.one_of_inputs)
+                .any(|(n, _)| *n == m.name);
+            if known {
+                return Err(bad(
+                    field,
+                    format!("`{}` is a data input of the contract, not a mask", m.name),
+                ));
+            }
+            match spec.input(&m.name) {
+                None => {
+                    return Err(bad(
+                        field,
+                        format!("`{}` is not listed in modules.{key}.inputs", m.name),
+                    ))
+                }
+                Some(t) if t.shape != Shape::batch(m.size) => {
+                    return Err(bad(
+                        format!("modules.{key}.inputs.{}", m.name),
+                        format!(
+                            "has shape {}, expected {} (the mask's size)",
+                            t.shape,
+                            Shape::batch(m.size)
+                        ),
+                    ))
+                }
+                Some(_) => {}
+            }
+        }
+        for t in &spec.inputs {
+            if mask_names.contains(t.name.as_str()) {
+                continue;
+            }
+            let width = contract
+                .required_inputs
+                .iter()
+                .chain(&contract.one_of_inputs)
+                .find(|(n, _)| *n == t.name)
+                .map(|(_, w)| *w);
+            let Some(width) = width else {
+                let mut known: Vec<&str> = contract
+                    .required_inputs
+                    .iter()
+                    .chain(&contract.one_of_inputs)
+                    .map(|(n, _)| *n)
+                    .collect();
+                known.extend(mask_names.iter().copied());
+                return Err(bad(
+                    format!("modules.{key}.inputs.{}", t.name),
+                    format!(
+                        "is not an input of the {key} contract nor a declared mask (known: {})",
+                        known.join(", ")
+                    ),
+                ));
+            };
+            if t.shape != Shape::batch(width) {
+                return Err(bad(
+                    format!("modules.{key}.inputs.{}", t.name),
+                    format!("has shape {}, expected {}", t.shape, Shape::batch(width)),
+                ));
+            }
+        }
+        for (name, _) in &contract.required_inputs {
+            if spec.input(name).is_none() {
+                return Err(bad(
+                    format!("modules.{key}.inputs"),
+                    format!("lacks the required input `{name}`"),
+                ));
+            }
+        }
+        if !contract.one_of_inputs.is_empty() {
+            let present: Vec<&str> = contract
+                .one_of_inputs
+                .iter()
+                .filter(|(n, _)| spec.input(n).is_some())
+                .map(|(n, _)| *n)
+                .collect();
+            if present.len() != 1 {
+                let names: Vec<&str> = contract.one_of_inputs.iter().map(|(n, _)| *n).collect();
+                return Err(bad(
+                    format!("modules.{key}.inputs"),
+                    format!(
+                        "must have exactly one of {}, has {}",
+                        names.join(", "),
+                        if present.is_empty() {
+                            "none".to_string()
+                        } else {
+                            present.join(", ")
+                        }
+                    ),
+                ));
+            }
+        }
+        let mut seen = BTreeSet::new();
+        for t in &spec.outputs {
+            if !seen.insert(t.name.as_str()) {
+                return Err(bad(
+                    format!("modules.{key}.outputs.{}", t.name),
+                    "appears twice".into(),
+                ));
+            }
+            let Some((_, width)) = contract.outputs.iter().find(|(n, _)| *n == t.name) else {
+                let known: Vec<&str> = contract.outputs.iter().map(|(n, _)| *n).collect();
+                return Err(bad(
+                    format!("modules.{key}.outputs.{}", t.name),
+                    format!(
+                        "is not an output of the {key} contract (known: {})",
+                        known.join(", ")
+                    ),
+                ));
+            };
+            if t.shape != Shape::batch(*width) {
+                return Err(bad(
+                    format!("modules.{key}.outputs.{}", t.name),
+                    format!("has shape {}, expected {}", t.shape, Shape::batch(*width)),
+                ));
+            }
+        }
+        for (name, _) in &contract.outputs {
+            if spec.output(name).is_none() {
+                return Err(bad(
+                    format!("modules.{key}.outputs"),
+                    format!("lacks the required output `{name}`"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn test_manifest_text() -> String {
+        std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("models/test-paper-sized/manifest.json"),
+        )
+        .unwrap()
+    }
+
+    fn edited(f: impl FnOnce(&mut serde_json::Value)) -> Result<Manifest, ManifestError> {
+        let mut v: serde_json::Value = serde_json::from_str(&test_manifest_text()).unwrap();
+        f(&mut v);
+        Manifest::from_json(&v.to_string(), Path::new("m/manifest.json"))
+    }
+
+    fn invalid_field(r: Result<Manifest, ManifestError>) -> (String, String) {
+        match r {
+            Err(ManifestError::Invalid { field, reason, .. }) => (field, reason),
+            other => panic!("expected Invalid, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn test_manifest_parses_and_round_trips() {
+        let m = Manifest::from_json(&test_manifest_text(), Path::new("x")).unwrap();
+        assert_eq!(m.dims.state, 7);
+        assert_eq!(m.dims.obs_raw, 30);
+        assert_eq!(m.modules.transition.masks.len(), 2);
+        assert_eq!(
+            m.modules.sensor.input("obs").unwrap().shape,
+            Shape::batch(30)
+        );
+        assert_eq!(m.modules.noise.outputs[0].shape.to_string(), "[E, 7]");
+        let back = Manifest::from_json(&m.to_json(), Path::new("x")).unwrap();
+        assert_eq!(back, m);
+        assert_eq!(m.state_normalisation().mean.len(), 7);
+    }
+
+    #[test]
+    fn version_is_reported_before_parse_errors() {
+        let r = edited(|v| {
+            v["format_version"] = 2.into();
+            v["dims"] = serde_json::Value::Null;
+        });
+        assert!(matches!(
+            r,
+            Err(ManifestError::Version {
+                found: 2,
+                supported: 1,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn bad_batch_symbol_is_a_parse_error() {
+        let r = edited(|v| v["modules"]["noise"]["outputs"][0]["shape"][0] = "B".into());
+        let e = r.unwrap_err();
+        assert!(matches!(e, ManifestError::Parse { .. }));
+        assert!(e.to_string().contains("only \"E\""), "{e}");
+    }
+
+    #[test]
+    fn inconsistent_fields_are_named() {
+        let (f, r) = invalid_field(edited(|v| {
+            v["modules"]["transition"]["inputs"][0]["shape"][1] = 8.into()
+        }));
+        assert_eq!(f, "modules.transition.inputs.state");
+        assert!(r.contains("[E, 8]") && r.contains("[E, 7]"), "{r}");
+
+        let (f, _) = invalid_field(edited(|v| {
+            v["normalisation"]["action"]["std"][3] = 0.into()
+        }));
+        assert_eq!(f, "normalisation.action.std[3]");
+
+        let (f, r) = invalid_field(edited(|v| {
+            v["modules"]["sensor"]["inputs"]
+                .as_array_mut()
+                .unwrap()
+                .push(serde_json::json!({"name": "temperature", "shape": ["E", 1]}))
+        }));
+        assert_eq!(f, "modules.sensor.inputs.temperature");
+        assert!(r.contains("not an input"), "{r}");
+
+        let (f, r) = invalid_field(edited(|v| {
+            v["modules"]["transition"]["masks"][0]["p"] = 1.into()
+        }));
+        assert_eq!(f, "modules.transition.masks[0]");
+        assert!(r.contains("p = 1"), "{r}");
+
+        let (f, _) = invalid_field(edited(|v| v["dims"]["obs_raw"] = 31.into()));
+        assert_eq!(f, "dims.obs_raw");
+
+        let (f, r) = invalid_field(edited(|v| {
+            v["modules"]["noise"]["inputs"]
+                .as_array_mut()
+                .unwrap()
+                .push(serde_json::json!({"name": "obs_latent", "shape": ["E", 7]}))
+        }));
+        assert_eq!(f, "modules.noise.inputs");
+        assert!(r.contains("exactly one"), "{r}");
+
+        let (f, _) = invalid_field(edited(|v| v["trained"]["imu_labels"][0][2] = 21.into()));
+        assert_eq!(f, "trained.imu_labels[0]");
+    }
+
+    #[test]
+    fn noise_may_read_obs_latent() {
+        let m = edited(|v| {
+            v["modules"]["noise"]["inputs"] =
+                serde_json::json!([{"name": "obs_latent", "shape": ["E", 7]}])
+        })
+        .unwrap();
+        assert!(m.modules.noise.input("obs_latent").is_some());
+    }
+}

@@ -1,0 +1,793 @@
+//! [`OnnxModels`]: the four learned modules in ONNX Runtime, behind [`crate::filter::Models`].
+//!
+//! One session per module; the E members go through each module in one batched call. Inputs are
+//! wired by name (see `models/README.md` for the contract) into float32 tensors allocated once;
+//! the observation and the action are normalised here with the manifest's statistics (the state
+//! already is in model units, as the filter keeps it). Masks come from one seeded
+//! [`MaskSampler`]: transition masks at each predict, sensor masks at each update, each mask in
+//! manifest order. Once warm, a step allocates nothing on the Rust side.
+//!
+//! ```no_run
+//! use tensegrity_denkf::filter::{DenkfFilter, Observation};
+//! use tensegrity_denkf::onnx::{OnnxModels, OnnxOptions};
+//!
+//! let models = OnnxModels::open("models/test-paper-sized", OnnxOptions::default().with_seed(7))?;
+//! let mut filter = DenkfFilter::new(models.filter_config(), models)?;
+//! let (imu, labels, present) = ([0.0; 30], [1u8, 5, 9, 14, 18], [true; 5]);
+//! filter.step(&[100.0; 40], Some(Observation::new(&imu, &labels, &present)))?; // initialises
+//! let est = filter.step(&[100.0; 40], Some(Observation::new(&imu, &labels, &present)))?;
+//! println!("{:?}", est.position());
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use nalgebra::{DMatrix, DVector};
+use ort::environment::Environment;
+
+use crate::filter::{FilterConfig, ModelError, ModelStage, Models, Observation};
+use crate::onnx::manifest::{Manifest, ManifestError, Shape, STAGES};
+use crate::onnx::masks::{DropoutRule, MaskSampler};
+use crate::onnx::runtime::{init_runtime, RuntimeLocation};
+use crate::onnx::session::{Direction, ModuleSession, Optimization, SessionError};
+
+/// Options of [`OnnxModels`]. Build with `OnnxOptions::default()` and the `with_*` methods.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OnnxOptions {
+    /// Ensemble size E: the batch of every call. Default 32.
+    pub ensemble_size: usize,
+    /// ONNX Runtime intra-op threads per session (>= 1). Default 1.
+    pub intra_threads: usize,
+    /// Seed of the mask stream (and of the filter config [`OnnxModels::filter_config`] makes).
+    /// Default 0.
+    pub seed: u64,
+    /// Graph optimisation level. Default [`Optimization::All`].
+    pub optimization: Optimization,
+    /// Draw dropout masks (true) or feed all-ones masks, the deterministic networks (false).
+    /// Default true.
+    pub stochastic: bool,
+}
+
+impl Default for OnnxOptions {
+    fn default() -> Self {
+        OnnxOptions {
+            ensemble_size: 32,
+            intra_threads: 1,
+            seed: 0,
+            optimization: Optimization::All,
+            stochastic: true,
+        }
+    }
+}
+
+impl OnnxOptions {
+    /// Set the ensemble size E.
+    pub fn with_ensemble_size(mut self, e: usize) -> Self {
+        self.ensemble_size = e;
+        self
+    }
+
+    /// Set the intra-op threads per session.
+    pub fn with_intra_threads(mut self, n: usize) -> Self {
+        self.intra_threads = n;
+        self
+    }
+
+    /// Set the mask seed.
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.seed = seed;
+        self
+    }
+
+    /// Set the graph optimisation level.
+    pub fn with_optimization(mut self, o: Optimization) -> Self {
+        self.optimization = o;
+        self
+    }
+
+    /// Draw masks (true) or use all-ones masks (false).
+    pub fn with_stochastic(mut self, on: bool) -> Self {
+        self.stochastic = on;
+        self
+    }
+}
+
+/// Why the models could not be loaded. Every variant names the manifest or the file.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// ONNX Runtime itself is not available (see [`crate::onnx::runtime`]).
+    #[error("ONNX Runtime is not available: {0}")]
+    Runtime(String),
+    /// The manifest was refused.
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    /// A module file was refused.
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    /// An option is out of range.
+    #[error("invalid ONNX model option `{field}`: {reason}")]
+    InvalidOptions {
+        /// The option.
+        field: &'static str,
+        /// Why.
+        reason: String,
+    },
+}
+
+/// The process's ONNX Runtime environment, created on first use by
+/// [`init_runtime`] and shared afterwards (ONNX Runtime allows one
+/// environment per process: code that also needs one should take it from here).
+pub fn shared_environment() -> Result<(&'static RuntimeLocation, &'static Environment), LoadError> {
+    static ENV: OnceLock<Result<(RuntimeLocation, Environment), String>> = OnceLock::new();
+    match ENV.get_or_init(|| init_runtime().map_err(|e| e.to_string())) {
+        Ok((loc, env)) => Ok((loc, env)),
+        Err(e) => Err(LoadError::Runtime(e.clone())),
+    }
+}
+
+/// Time spent inside ONNX Runtime, per module, since the last [`OnnxModels::reset_timing`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RunTiming {
+    /// Transition: total time inside `Run` and number of runs.
+    pub transition: (Duration, u64),
+    /// Sensor.
+    pub sensor: (Duration, u64),
+    /// Observation.
+    pub observation: (Duration, u64),
+    /// Noise.
+    pub noise: (Duration, u64),
+}
+
+impl RunTiming {
+    /// The total time inside ONNX Runtime.
+    pub fn total(&self) -> Duration {
+        self.transition.0 + self.sensor.0 + self.observation.0 + self.noise.0
+    }
+}
+
+/// A mask input: session input index and its rule.
+#[derive(Debug, Clone, Copy)]
+struct MaskInput {
+    index: usize,
+    rule: DropoutRule,
+}
+
+/// A session plus where its contract inputs/outputs sit.
+#[derive(Debug)]
+struct Module {
+    session: ModuleSession,
+    masks: Vec<MaskInput>,
+}
+
+impl Module {
+    /// Session index of the contract tensor `name` (present: the session was checked against the
+    /// validated manifest; an error otherwise rather than a panic later).
+    fn find(&self, direction: Direction, name: &str) -> Result<usize, SessionError> {
+        let index = match direction {
+            Direction::Input => self.session.input_index(name),
+            Direction::Output => self.session.output_index(name),
+        };
+        index.ok_or_else(|| SessionError::MissingTensor {
+            path: self.session.path().to_path_buf(),
+            direction,
+            name: name.to_string(),
+            expected: Shape(vec![]),
+        })
+    }
+
+    fn input(&self, name: &str) -> Result<usize, SessionError> {
+        self.find(Direction::Input, name)
+    }
+
+    fn output(&self, name: &str) -> Result<usize, SessionError> {
+        self.find(Direction::Output, name)
+    }
+}
+
+/// Indices of the contract tensors in each session.
+#[derive(Debug, Clone, Copy)]
+struct Wiring {
+    t_state: usize,
+    t_action: usize,
+    t_rate: usize,
+    t_next: usize,
+    s_obs: usize,
+    s_loc: usize,
+    s_present: usize,
+    s_latent: usize,
+    s_features: usize,
+    o_state: usize,
+    o_pred: usize,
+    n_input: usize,
+    /// Whether the noise model reads `features` (true) or `obs_latent` (false).
+    n_reads_features: bool,
+    n_r: usize,
+}
+
+/// The ONNX-backed [`Models`]: transition, sensor, observation and noise sessions.
+#[derive(Debug)]
+pub struct OnnxModels {
+    dir: PathBuf,
+    manifest: Manifest,
+    options: OnnxOptions,
+    transition: Module,
+    sensor: Module,
+    observation: Module,
+    noise: Module,
+    wiring: Wiring,
+    sampler: MaskSampler,
+    /// The normalised observation, `(value - mean) / std` in f64 then rounded to f32.
+    obs_norm: Vec<f32>,
+    /// The normalised action, likewise.
+    action_norm: Vec<f32>,
+    /// IMU labels as f32 (one row of `imu_location`).
+    labels: Vec<f32>,
+    /// IMU presence 0/1 (one row of `imu_present`).
+    present: Vec<f32>,
+}
+
+impl OnnxModels {
+    /// Load `dir` (manifest + four ONNX files) with the process's shared environment
+    /// ([`shared_environment`]).
+    pub fn open(dir: impl AsRef<Path>, options: OnnxOptions) -> Result<Self, LoadError> {
+        let (_, env) = shared_environment()?;
+        Self::load(dir, env, options)
+    }
+
+    /// Load `dir` with a given ONNX Runtime environment. Checks the manifest, then every file's
+    /// inputs and outputs (names, float32, `[E, width]` with a dynamic E) against it.
+    pub fn load(
+        dir: impl AsRef<Path>,
+        env: &Environment,
+        options: OnnxOptions,
+    ) -> Result<Self, LoadError> {
+        if options.ensemble_size < 2 {
+            return Err(LoadError::InvalidOptions {
+                field: "ensemble_size",
+                reason: format!("{} < 2", options.ensemble_size),
+            });
+        }
+        if options.intra_threads == 0 {
+            return Err(LoadError::InvalidOptions {
+                field: "intra_threads",
+                reason: "must be >= 1".into(),
+            });
+        }
+        let dir = dir.as_ref().to_path_buf();
+        let manifest = Manifest::load(&dir)?;
+        let open = |stage: ModelStage| -> Result<Module, LoadError> {
+            let spec = manifest.modules.get(stage);
+            let session = ModuleSession::open(
+                env,
+                stage,
+                &dir,
+                spec,
+                options.ensemble_size,
+                options.intra_threads,
+                options.optimization,
+            )?;
+            let mut module = Module {
+                session,
+                masks: Vec::with_capacity(spec.masks.len()),
+            };
+            for m in &spec.masks {
+                let index = module.input(&m.name)?;
+                module.masks.push(MaskInput {
+                    index,
+                    rule: DropoutRule::new(m.p),
+                });
+            }
+            Ok(module)
+        };
+        let transition = open(ModelStage::Transition)?;
+        let sensor = open(ModelStage::Sensor)?;
+        let observation = open(ModelStage::Observation)?;
+        let noise = open(ModelStage::Noise)?;
+        let n_reads_features = noise.session.input_index("features").is_some();
+        let wiring = Wiring {
+            t_state: transition.input("state")?,
+            t_action: transition.input("action")?,
+            t_rate: transition.input("rate_hz")?,
+            t_next: transition.output("state_next")?,
+            s_obs: sensor.input("obs")?,
+            s_loc: sensor.input("imu_location")?,
+            s_present: sensor.input("imu_present")?,
+            s_latent: sensor.output("obs_latent")?,
+            s_features: sensor.output("features")?,
+            o_state: observation.input("state")?,
+            o_pred: observation.output("obs_pred")?,
+            n_input: noise.input(if n_reads_features {
+                "features"
+            } else {
+                "obs_latent"
+            })?,
+            n_reads_features,
+            n_r: noise.output("r_diag")?,
+        };
+        let d = manifest.dims;
+        let largest_mask = STAGES
+            .iter()
+            .flat_map(|s| manifest.modules.get(*s).masks.iter())
+            .map(|m| m.size * options.ensemble_size)
+            .max()
+            .unwrap_or(0);
+        let mut models = OnnxModels {
+            sampler: MaskSampler::with_capacity(options.seed, largest_mask),
+            obs_norm: vec![0.0; d.obs_raw],
+            action_norm: vec![0.0; d.action],
+            labels: vec![0.0; d.imu_slots],
+            present: vec![0.0; d.imu_slots],
+            dir,
+            manifest,
+            options,
+            transition,
+            sensor,
+            observation,
+            noise,
+            wiring,
+        };
+        // Deterministic mode: the all-ones masks are written once here.
+        if !models.options.stochastic {
+            for stage in [ModelStage::Transition, ModelStage::Sensor] {
+                models.fill_masks(stage).map_err(|e| SessionError::Setup {
+                    stage,
+                    path: models.module(stage).session.path().to_path_buf(),
+                    what: "mask initialisation",
+                    source: e,
+                })?;
+            }
+        }
+        tracing::debug!(dir = %models.dir.display(), name = %models.manifest.name, "ONNX models loaded");
+        Ok(models)
+    }
+
+    /// The model directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The checked manifest.
+    pub fn manifest(&self) -> &Manifest {
+        &self.manifest
+    }
+
+    /// The options in use.
+    pub fn options(&self) -> &OnnxOptions {
+        &self.options
+    }
+
+    /// Ensemble size E (the batch of every call).
+    pub fn ensemble_size(&self) -> usize {
+        self.options.ensemble_size
+    }
+
+    /// A filter configuration that matches these models: E, S, O, the state normalisation and
+    /// the seed. The other fields keep their defaults.
+    pub fn filter_config(&self) -> FilterConfig {
+        let d = &self.manifest.dims;
+        FilterConfig::default()
+            .with_ensemble_size(self.options.ensemble_size)
+            .with_dims(d.state, d.obs_latent)
+            .with_normalisation(self.manifest.state_normalisation())
+            .with_seed(self.options.seed)
+    }
+
+    /// Switch between drawn masks (true) and all-ones masks (false).
+    pub fn set_stochastic(&mut self, on: bool) -> Result<(), ModelError> {
+        self.options.stochastic = on;
+        if !on {
+            for stage in [ModelStage::Transition, ModelStage::Sensor] {
+                self.fill_masks(stage)
+                    .map_err(|e| ModelError::backend("writing the all-ones masks", e))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Restart the mask stream from a new seed.
+    pub fn reseed(&mut self, seed: u64) {
+        self.options.seed = seed;
+        self.sampler.reseed(seed);
+    }
+
+    /// The graph input names of a module, in session order.
+    pub fn input_names(&self, stage: ModelStage) -> &[String] {
+        self.module(stage).session.input_names()
+    }
+
+    /// The graph output names of a module, in session order.
+    pub fn output_names(&self, stage: ModelStage) -> &[String] {
+        self.module(stage).session.output_names()
+    }
+
+    /// The module's input `name` as fed in its last call (`[E, width]` row-major, model
+    /// units), e.g. the masks drawn: for diagnostics, recording and tests.
+    pub fn last_input(&self, stage: ModelStage, name: &str) -> Option<&[f32]> {
+        let s = &self.module(stage).session;
+        s.input_index(name).and_then(|i| s.input(i))
+    }
+
+    /// Time spent inside ONNX Runtime since the last [`Self::reset_timing`].
+    pub fn timing(&self) -> RunTiming {
+        RunTiming {
+            transition: self.transition.session.run_stats(),
+            sensor: self.sensor.session.run_stats(),
+            observation: self.observation.session.run_stats(),
+            noise: self.noise.session.run_stats(),
+        }
+    }
+
+    /// Zero the run timing.
+    pub fn reset_timing(&mut self) {
+        for stage in STAGES {
+            self.module_mut(stage).session.reset_run_stats();
+        }
+    }
+
+    fn module(&self, stage: ModelStage) -> &Module {
+        match stage {
+            ModelStage::Transition => &self.transition,
+            ModelStage::Sensor => &self.sensor,
+            ModelStage::Observation => &self.observation,
+            ModelStage::Noise => &self.noise,
+        }
+    }
+
+    fn module_mut(&mut self, stage: ModelStage) -> &mut Module {
+        match stage {
+            ModelStage::Transition => &mut self.transition,
+            ModelStage::Sensor => &mut self.sensor,
+            ModelStage::Observation => &mut self.observation,
+            ModelStage::Noise => &mut self.noise,
+        }
+    }
+
+    /// Draw (or, deterministic, set to 1) every mask of a module.
+    fn fill_masks(&mut self, stage: ModelStage) -> Result<(), ort::Error> {
+        let stochastic = self.options.stochastic;
+        let module = match stage {
+            ModelStage::Transition => &mut self.transition,
+            ModelStage::Sensor => &mut self.sensor,
+            ModelStage::Observation => &mut self.observation,
+            ModelStage::Noise => &mut self.noise,
+        };
+        for m in &module.masks {
+            let data = module.session.input_mut(m.index)?;
+            if stochastic {
+                self.sampler.fill(data, m.rule);
+            } else {
+                data.fill(1.0);
+            }
+        }
+        Ok(())
+    }
+
+    /// Run a module; `read(k, data)` gets every output (session order).
+    fn run(
+        &mut self,
+        stage: ModelStage,
+        read: impl FnMut(usize, &[f32]),
+    ) -> Result<(), ModelError> {
+        let module = self.module_mut(stage);
+        module.session.run(read).map_err(|e| {
+            ModelError::backend(
+                format!(
+                    "running the {stage} model {}",
+                    module.session.path().display()
+                ),
+                e,
+            )
+        })
+    }
+
+    fn check_ensemble(
+        &self,
+        what: &'static str,
+        m: &DMatrix<f64>,
+        rows: usize,
+    ) -> Result<(), ModelError> {
+        if m.nrows() != rows {
+            return Err(ModelError::InputLength {
+                what,
+                expected: rows,
+                got: m.nrows(),
+            });
+        }
+        if m.ncols() != self.options.ensemble_size {
+            return Err(ModelError::InputLength {
+                what: "ensemble size (columns)",
+                expected: self.options.ensemble_size,
+                got: m.ncols(),
+            });
+        }
+        Ok(())
+    }
+}
+
+fn backend(stage: ModelStage, e: ort::Error) -> ModelError {
+    ModelError::backend(format!("writing the {stage} model's inputs"), e)
+}
+
+/// `dst[j*w..(j+1)*w] = row` for every member j.
+fn broadcast_rows(dst: &mut [f32], row: &[f32]) {
+    for chunk in dst.chunks_exact_mut(row.len()) {
+        chunk.copy_from_slice(row);
+    }
+}
+
+/// f64 (column-major S x E = row-major [E, S]) into f32 (round to nearest), AVX2 where present.
+fn cast_into(dst: &mut [f32], src: &[f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above; the body is safe code.
+        unsafe { cast_avx2(dst, src) };
+        return;
+    }
+    cast_any(dst, src);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn cast_avx2(dst: &mut [f32], src: &[f64]) {
+    cast_any(dst, src);
+}
+
+#[inline(always)]
+fn cast_any(dst: &mut [f32], src: &[f64]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = *s as f32;
+    }
+}
+
+/// f32 into f64 (exact), AVX2 where present.
+fn widen_into(dst: &mut [f64], src: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above; the body is safe code.
+        unsafe { widen_avx2(dst, src) };
+        return;
+    }
+    widen_any(dst, src);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn widen_avx2(dst: &mut [f64], src: &[f32]) {
+    widen_any(dst, src);
+}
+
+#[inline(always)]
+fn widen_any(dst: &mut [f64], src: &[f32]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = *s as f64;
+    }
+}
+
+impl Models for OnnxModels {
+    fn feature_dim(&self) -> usize {
+        self.manifest.dims.features
+    }
+
+    fn transition(
+        &mut self,
+        x: &DMatrix<f64>,
+        action: &[f64],
+        rate_hz: f64,
+        out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        let stage = ModelStage::Transition;
+        let d = self.manifest.dims;
+        self.check_ensemble("state rows", x, d.state)?;
+        self.check_ensemble("transition output rows", out, d.state)?;
+        if action.len() != d.action {
+            return Err(ModelError::InputLength {
+                what: "action",
+                expected: d.action,
+                got: action.len(),
+            });
+        }
+        if !(rate_hz.is_finite() && rate_hz > 0.0) {
+            return Err(ModelError::InvalidInput {
+                what: "rate_hz",
+                reason: format!("{rate_hz} is not a rate > 0"),
+            });
+        }
+        let stats = &self.manifest.normalisation.action;
+        for (i, a) in action.iter().enumerate() {
+            self.action_norm[i] = ((a - stats.mean[i]) / stats.std[i]) as f32;
+        }
+        if !self.action_norm.iter().all(|v| v.is_finite()) {
+            return Err(ModelError::InvalidInput {
+                what: "action",
+                reason: "not finite after normalisation".into(),
+            });
+        }
+        let w = self.wiring;
+        let s = &mut self.transition.session;
+        cast_into(
+            s.input_mut(w.t_state).map_err(|e| backend(stage, e))?,
+            x.as_slice(),
+        );
+        broadcast_rows(
+            s.input_mut(w.t_action).map_err(|e| backend(stage, e))?,
+            &self.action_norm,
+        );
+        s.input_mut(w.t_rate)
+            .map_err(|e| backend(stage, e))?
+            .fill(rate_hz as f32);
+        if self.options.stochastic {
+            self.fill_masks(stage).map_err(|e| backend(stage, e))?;
+        }
+        // Output lengths are checked by the session against [E, width]; `out` is S x E (checked).
+        self.run(stage, |k, y| {
+            if k == w.t_next {
+                widen_into(out.as_mut_slice(), y)
+            }
+        })
+    }
+
+    fn sensor(
+        &mut self,
+        obs: &Observation<'_>,
+        y_out: &mut DMatrix<f64>,
+        features_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        let stage = ModelStage::Sensor;
+        let d = self.manifest.dims;
+        self.check_ensemble("sensor output rows", y_out, d.obs_latent)?;
+        self.check_ensemble("sensor feature rows", features_out, d.features)?;
+        if obs.values.len() != d.obs_raw {
+            return Err(ModelError::InputLength {
+                what: "observation values",
+                expected: d.obs_raw,
+                got: obs.values.len(),
+            });
+        }
+        if obs.imu_labels.len() != d.imu_slots {
+            return Err(ModelError::InputLength {
+                what: "imu_labels",
+                expected: d.imu_slots,
+                got: obs.imu_labels.len(),
+            });
+        }
+        if !(obs.imu_present.is_empty() || obs.imu_present.len() == d.imu_slots) {
+            return Err(ModelError::InputLength {
+                what: "imu_present",
+                expected: d.imu_slots,
+                got: obs.imu_present.len(),
+            });
+        }
+        let positions = self.manifest.embeddings.positional.positions;
+        for (k, &l) in obs.imu_labels.iter().enumerate() {
+            if l == 0 || l as usize > positions {
+                return Err(ModelError::InvalidInput {
+                    what: "imu_labels",
+                    reason: format!("slot {k} has label {l}, expected 1..={positions}"),
+                });
+            }
+            self.labels[k] = l as f32;
+            self.present[k] = if obs.imu_present.get(k).copied().unwrap_or(true) {
+                1.0
+            } else {
+                0.0
+            };
+        }
+        let stats = &self.manifest.normalisation.obs;
+        for (i, v) in obs.values.iter().enumerate() {
+            self.obs_norm[i] = ((v - stats.mean[i]) / stats.std[i]) as f32;
+        }
+        if !self.obs_norm.iter().all(|v| v.is_finite()) {
+            return Err(ModelError::InvalidInput {
+                what: "observation values",
+                reason: "not finite after normalisation".into(),
+            });
+        }
+        let w = self.wiring;
+        let s = &mut self.sensor.session;
+        broadcast_rows(
+            s.input_mut(w.s_obs).map_err(|e| backend(stage, e))?,
+            &self.obs_norm,
+        );
+        broadcast_rows(
+            s.input_mut(w.s_loc).map_err(|e| backend(stage, e))?,
+            &self.labels,
+        );
+        broadcast_rows(
+            s.input_mut(w.s_present).map_err(|e| backend(stage, e))?,
+            &self.present,
+        );
+        if self.options.stochastic {
+            self.fill_masks(stage).map_err(|e| backend(stage, e))?;
+        }
+        self.run(stage, |k, v| {
+            if k == w.s_latent {
+                widen_into(y_out.as_mut_slice(), v)
+            } else if k == w.s_features {
+                widen_into(features_out.as_mut_slice(), v)
+            }
+        })
+    }
+
+    fn observation(
+        &mut self,
+        x: &DMatrix<f64>,
+        hx_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        let stage = ModelStage::Observation;
+        let d = self.manifest.dims;
+        self.check_ensemble("state rows", x, d.state)?;
+        self.check_ensemble("observation output rows", hx_out, d.obs_latent)?;
+        let w = self.wiring;
+        cast_into(
+            self.observation
+                .session
+                .input_mut(w.o_state)
+                .map_err(|e| backend(stage, e))?,
+            x.as_slice(),
+        );
+        self.run(stage, |k, y| {
+            if k == w.o_pred {
+                widen_into(hx_out.as_mut_slice(), y)
+            }
+        })
+    }
+
+    /// r_zeta per member (`r_diag [E, O]`), reduced to one diagonal: the mean over the members
+    /// (computed in f64).
+    fn noise(
+        &mut self,
+        features: &DMatrix<f64>,
+        y: &DMatrix<f64>,
+        r_out: &mut DVector<f64>,
+    ) -> Result<(), ModelError> {
+        let stage = ModelStage::Noise;
+        let d = self.manifest.dims;
+        let w = self.wiring;
+        let src = if w.n_reads_features {
+            self.check_ensemble("feature rows", features, d.features)?;
+            features
+        } else {
+            self.check_ensemble("sensor output rows", y, d.obs_latent)?;
+            y
+        };
+        if r_out.len() != d.obs_latent {
+            return Err(ModelError::InputLength {
+                what: "r_diag",
+                expected: d.obs_latent,
+                got: r_out.len(),
+            });
+        }
+        cast_into(
+            self.noise
+                .session
+                .input_mut(w.n_input)
+                .map_err(|e| backend(stage, e))?,
+            src.as_slice(),
+        );
+        let (o, e) = (d.obs_latent, self.options.ensemble_size);
+        r_out.fill(0.0);
+        self.run(stage, |k, r| {
+            if k == w.n_r {
+                for row in r.chunks_exact(o) {
+                    for (acc, v) in r_out.iter_mut().zip(row) {
+                        *acc += *v as f64;
+                    }
+                }
+            }
+        })?;
+        *r_out /= e as f64;
+        Ok(())
+    }
+
+    fn reset(&mut self) {
+        self.sampler.reset();
+    }
+}
+
+// The node moves the filter into its own task: the models must be `Send`.
+const _: fn() = || {
+    fn assert_send<T: Send>() {}
+    assert_send::<OnnxModels>();
+};

@@ -1,0 +1,591 @@
+//! The estimator pipeline, sans-io: validated inputs -> synchroniser -> DEnKF stepping at
+//! `rate_hz` on a clock the caller gives. The live node and `denkf replay` drive this very code;
+//! only where the messages and the clock come from differs (the network and the wall or ROS
+//! clock, or a bag and its log time), so a replay reproduces a live run.
+//!
+//! ```no_run
+//! use tensegrity_denkf::msg::{sensor_msgs::Imu, PressureCommand};
+//! use tensegrity_denkf::onnx::OnnxModels;
+//! use tensegrity_denkf::params::DenkfParams;
+//! use tensegrity_denkf::pipeline::{onnx_options, Pipeline};
+//!
+//! let text = std::fs::read_to_string("launch_configs/arm_default.yaml")?;
+//! let params = DenkfParams::from_params_file(&text, "denkf")?;
+//! let models = OnnxModels::open(&params.model_dir, onnx_options(&params))?;
+//! let mut pipeline = Pipeline::new(params, models)?;
+//! # let (now_ns, imu, command) = (1_i64, Imu::default(), PressureCommand::default());
+//! // For each message, as it arrives (`now_ns` on the pipeline's clock):
+//! while let Some(out) = pipeline.tick(now_ns) {
+//!     if let Some(m) = &out.messages {
+//!         println!("{:?}", m.pose.pose.pose.position); // publish m.pose, m.ensemble, ...
+//!     }
+//! }
+//! if let Err(why) = pipeline.push_imu(0, now_ns, &imu) {
+//!     eprintln!("IMU 0 refused: {why}");
+//! }
+//! pipeline.push_pressure(now_ns, &command).ok();
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! # Inputs
+//! [`Pipeline::push_imu`] and [`Pipeline::push_pressure`] check each message before the
+//! synchroniser sees it: the six values used (linear acceleration, angular velocity) or every
+//! pressure finite, exactly `pressure_count` pressures, a non-zero header stamp, strictly after
+//! the input's previous accepted stamp. A refused message is counted per input and
+//! [`RejectReason`] and returned as a [`Rejection`] for the caller to log; nothing panics. The
+//! synchroniser (`sync.*` params) is keyed by the header stamps; the arrival times only feed
+//! the rate counters and the timeout.
+//!
+//! # The tick rule
+//! Ticks are scheduled at `t0 + round(k * 1e9 / rate_hz)` ns, `t0` being the clock value of the
+//! first [`Pipeline::tick`] call. A call performs the earliest due tick, if any, and returns its
+//! output; call it in a loop until `None` (a caller that fell behind catches up tick by tick; a
+//! clock that goes backwards just makes no tick due). The output is stamped with the scheduled
+//! tick time. At each tick:
+//! - **the newest complete set that arrived since the previous tick** is the observation; sets
+//!   it replaced before any tick could use them are counted as `superseded_sets` (a set is never
+//!   used twice, and an older set is never used after a newer one);
+//! - no new set: the filter **predicts only**; the tick is flagged as a **sensor timeout** when
+//!   no set has arrived for more than `sensor_timeout` (default 2 / rate_hz) on the pipeline's
+//!   clock, or none ever did;
+//! - the action is the **newest accepted pressure command**, converted from pascals to the
+//!   unit the models' manifest names (`kPa` for the test models: Pa / 1000);
+//! - before a first set has initialised the ensemble (the authors' start: the sensor model's
+//!   output is the state) the tick only counts as `waiting` and publishes nothing.
+//!
+//! Per tick the pipeline copies 30 values and builds the output messages; nothing else
+//! allocates (the filter and the synchroniser are preallocated).
+
+mod counters;
+mod error;
+#[cfg(test)]
+mod tests;
+
+pub use counters::{InputCounters, PipelineCounters};
+pub use error::{PipelineError, RejectReason, Rejection};
+
+use crate::filter::{
+    DenkfFilter, Estimate, FilterConfig, FilterError, Models, Observation, StepKind,
+};
+use crate::msg::geometry_msgs::{
+    Point, Pose, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Transform,
+    TransformStamped, Vector3,
+};
+use crate::msg::sensor_msgs::Imu;
+use crate::msg::std_msgs::Header;
+use crate::msg::{EnsembleState, PressureCommand, Time, VirtualForce};
+use crate::onnx::{OnnxModels, OnnxOptions};
+use crate::params::{DenkfParams, SyncPolicyName};
+use crate::sync::{
+    ApproximateTime, ApproximateTimeOptions, ExactTime, ExactTimeOptions, MatchedSet, Nanos,
+    SyncPolicy,
+};
+
+/// Values per IMU in the observation: accel xyz (m/s^2), then gyro xyz (rad/s).
+pub const VALUES_PER_IMU: usize = 6;
+
+/// What the pipeline needs from the models beyond [`Models`]: the filter configuration they
+/// fit, and the shapes and units of their raw inputs.
+pub trait PipelineModels: Models {
+    /// A filter configuration matching the models (E, S, O, state normalisation, seed); the
+    /// pipeline sets the rate and the virtual-force fields from the params.
+    fn base_config(&self) -> FilterConfig;
+    /// Length of the raw observation the sensor model takes (6 per IMU).
+    fn obs_raw_dim(&self) -> usize;
+    /// Unit of each action value (`Pa`, `kPa`, `MPa` or `bar`); its length is the action size.
+    fn action_units(&self) -> Vec<String>;
+}
+
+impl PipelineModels for OnnxModels {
+    fn base_config(&self) -> FilterConfig {
+        self.filter_config()
+    }
+    fn obs_raw_dim(&self) -> usize {
+        self.manifest().dims.obs_raw
+    }
+    fn action_units(&self) -> Vec<String> {
+        self.manifest().units.action.clone()
+    }
+}
+
+/// The ONNX options the params ask for: ensemble size, seed, intra-op threads.
+pub fn onnx_options(params: &DenkfParams) -> OnnxOptions {
+    OnnxOptions::default()
+        .with_ensemble_size(params.ensemble_size)
+        .with_seed(params.seed)
+        .with_intra_threads(params.intra_op_threads)
+}
+
+/// Factor from pascals to `unit`.
+pub fn pascal_factor(unit: &str) -> Option<f64> {
+    match unit.trim() {
+        "Pa" => Some(1.0),
+        "kPa" => Some(1e-3),
+        "MPa" => Some(1e-6),
+        "bar" => Some(1e-5),
+        _ => None,
+    }
+}
+
+/// What a tick did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TickOutcome {
+    /// No estimate yet (no set has initialised the filter, or no pressure command yet).
+    Waiting,
+    /// The ensemble was drawn from this tick's set.
+    Initialised,
+    /// Predicted and corrected with this tick's set.
+    Updated,
+    /// Predicted only: no new set since the previous tick.
+    PredictedOnly,
+    /// Predicted only: the set was refused by the filter (see [`Pipeline::filter`]).
+    ObservationRefused,
+    /// The filter failed; the ensemble is dropped and the next set re-initialises it.
+    FilterError,
+}
+
+/// The messages one tick publishes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputMessages {
+    /// The tip pose in `frames.base`, with the 6x6 (position, rotation vector) covariance.
+    pub pose: PoseWithCovarianceStamped,
+    /// Mean, covariance and members of the ensemble.
+    pub ensemble: EnsembleState,
+    /// The virtual force of this step.
+    pub virtual_force: VirtualForce,
+    /// `frames.base` -> `frames.tip`, when `publish_tf`.
+    pub tf: Option<TransformStamped>,
+}
+
+/// The result of one tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutput {
+    /// The scheduled tick time on the pipeline's clock (ns); the messages' header stamp.
+    pub stamp_ns: Nanos,
+    /// What the tick did.
+    pub outcome: TickOutcome,
+    /// Predicted only and no set for more than `sensor_timeout` (or never).
+    pub sensor_timeout: bool,
+    /// What to publish; `None` when the tick produced no estimate.
+    pub messages: Option<OutputMessages>,
+    /// The counters after this tick.
+    pub counters: PipelineCounters,
+}
+
+/// Inputs as the synchroniser holds them: `Copy`, no allocation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Slot {
+    Imu([f64; VALUES_PER_IMU]),
+    Pressure,
+}
+
+/// The estimator pipeline (see the [module docs](self) for the rules).
+pub struct Pipeline<M: PipelineModels> {
+    params: DenkfParams,
+    filter: DenkfFilter<M>,
+    sync: Box<dyn SyncPolicy<Slot> + Send>,
+    /// Scratch the synchroniser appends to.
+    emitted: Vec<MatchedSet<Slot>>,
+    /// The newest set not yet used by a tick.
+    latest: Option<MatchedSet<Slot>>,
+    /// Clock value of the last set's arrival.
+    last_set_arrival_ns: Option<Nanos>,
+    /// Last accepted header stamp per input.
+    last_stamp: Vec<Option<Nanos>>,
+    /// Pa -> model unit, per action value.
+    action_factor: Vec<f64>,
+    /// The newest command in the models' unit.
+    action: Vec<f64>,
+    have_action: bool,
+    obs: Vec<f64>,
+    present: Vec<bool>,
+    labels: Vec<u8>,
+    t0_ns: Option<Nanos>,
+    period_ns: f64,
+    timeout_ns: Nanos,
+    counters: PipelineCounters,
+    last_filter_error: Option<FilterError>,
+}
+
+impl<M: PipelineModels> std::fmt::Debug for Pipeline<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pipeline")
+            .field("params", &self.params)
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+fn seconds_to_ns(s: f64) -> Nanos {
+    (s * 1e9).round() as Nanos
+}
+
+impl<M: PipelineModels> Pipeline<M> {
+    /// Builds the synchroniser and the filter from validated params and loaded models. Fails
+    /// when they do not fit: 6 values per IMU topic, `pressure_count` actions in a known unit,
+    /// `ensemble_size` members.
+    pub fn new(params: DenkfParams, models: M) -> Result<Self, PipelineError> {
+        let n_imu = params.imu_topics.len();
+        let n_inputs = n_imu + 1;
+        if models.obs_raw_dim() != VALUES_PER_IMU * n_imu {
+            return Err(PipelineError::Mismatch {
+                key: "imu_topics",
+                reason: format!(
+                    "{n_imu} IMUs give {} values, the sensor model takes {}",
+                    VALUES_PER_IMU * n_imu,
+                    models.obs_raw_dim()
+                ),
+            });
+        }
+        let units = models.action_units();
+        if units.len() != params.pressure_count {
+            return Err(PipelineError::Mismatch {
+                key: "pressure_count",
+                reason: format!(
+                    "{} pressures, the transition model takes {} actions",
+                    params.pressure_count,
+                    units.len()
+                ),
+            });
+        }
+        let action_factor = units
+            .iter()
+            .map(|u| pascal_factor(u).ok_or_else(|| PipelineError::ActionUnit { unit: u.clone() }))
+            .collect::<Result<Vec<_>, _>>()?;
+        let base = models.base_config();
+        if base.ensemble_size != params.ensemble_size {
+            return Err(PipelineError::Mismatch {
+                key: "ensemble_size",
+                reason: format!(
+                    "{} members asked, the models were loaded for {}",
+                    params.ensemble_size, base.ensemble_size
+                ),
+            });
+        }
+        let vf = &params.virtual_force;
+        let config = base
+            .with_seed(params.seed)
+            .with_rate_hz(params.rate_hz)
+            .with_virtual_force_p(vf.p)
+            .with_position_scale(vf.position_scale)
+            .with_contact_threshold(vf.contact_threshold);
+        let filter = DenkfFilter::new(config, models)?;
+        let s = &params.sync;
+        let sync: Box<dyn SyncPolicy<Slot> + Send> = match s.policy {
+            SyncPolicyName::Approximate => {
+                let mut options = ApproximateTimeOptions::new(s.queue_size)
+                    .with_max_interval(seconds_to_ns(s.max_interval))
+                    .with_age_penalty(s.age_penalty);
+                if !s.inter_message_lower_bound.is_empty() {
+                    let bounds: Vec<Nanos> = s
+                        .inter_message_lower_bound
+                        .iter()
+                        .map(|b| seconds_to_ns(*b))
+                        .collect();
+                    options = options.with_inter_message_lower_bounds(&bounds);
+                }
+                Box::new(ApproximateTime::new(n_inputs, options)?)
+            }
+            SyncPolicyName::Exact => Box::new(ExactTime::new(
+                n_inputs,
+                ExactTimeOptions::new(s.queue_size),
+            )?),
+        };
+        let counters = PipelineCounters {
+            n_inputs,
+            ..PipelineCounters::default()
+        };
+        Ok(Self {
+            period_ns: 1e9 / params.rate_hz,
+            timeout_ns: seconds_to_ns(params.sensor_timeout_s()),
+            labels: params.imu_labels.clone(),
+            obs: vec![0.0; VALUES_PER_IMU * n_imu],
+            present: vec![false; n_imu],
+            action: vec![0.0; params.pressure_count],
+            action_factor,
+            have_action: false,
+            last_stamp: vec![None; n_inputs],
+            emitted: Vec::with_capacity(4),
+            latest: None,
+            last_set_arrival_ns: None,
+            t0_ns: None,
+            counters,
+            last_filter_error: None,
+            sync,
+            filter,
+            params,
+        })
+    }
+
+    /// The params in use.
+    pub fn params(&self) -> &DenkfParams {
+        &self.params
+    }
+
+    /// The filter (its state, last rejection, models).
+    pub fn filter(&self) -> &DenkfFilter<M> {
+        &self.filter
+    }
+
+    /// The counters now.
+    pub fn counters(&self) -> &PipelineCounters {
+        &self.counters
+    }
+
+    /// Why the last [`TickOutcome::FilterError`] tick failed (for the caller to log).
+    pub fn last_filter_error(&self) -> Option<&FilterError> {
+        self.last_filter_error.as_ref()
+    }
+
+    /// Input index of the pressure command (after the IMUs).
+    pub fn pressure_input(&self) -> usize {
+        self.params.imu_topics.len()
+    }
+
+    /// Clock time of the next due tick, once the first tick has fixed the schedule.
+    pub fn next_tick_ns(&self) -> Option<Nanos> {
+        self.t0_ns.map(|_| self.tick_time(self.counters.ticks))
+    }
+
+    fn tick_time(&self, k: u64) -> Nanos {
+        self.t0_ns.unwrap_or(0) + (k as f64 * self.period_ns).round() as Nanos
+    }
+
+    /// Counts the arrival and checks the stamp; the value checks are the caller's.
+    fn admit(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos) -> Result<(), Rejection> {
+        let c = &mut self.counters.input[input];
+        c.received += 1;
+        c.first_arrival_ns.get_or_insert(arrival_ns);
+        c.last_arrival_ns = Some(arrival_ns);
+        if stamp == 0 {
+            return Err(Rejection::ZeroStamp);
+        }
+        if let Some(previous) = self.last_stamp[input] {
+            if stamp <= previous {
+                return Err(Rejection::StampBackwards { previous, stamp });
+            }
+        }
+        Ok(())
+    }
+
+    fn reject(&mut self, input: usize, why: Rejection) -> Rejection {
+        self.counters.input[input].rejected[why.reason().index()] += 1;
+        why
+    }
+
+    fn feed(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos, slot: Slot) {
+        self.last_stamp[input] = Some(stamp);
+        self.counters.input[input].accepted += 1;
+        // The index is in range by construction: push cannot fail.
+        if self
+            .sync
+            .push(input, stamp, slot, &mut self.emitted)
+            .is_ok()
+        {
+            for set in self.emitted.drain(..) {
+                self.counters.sets += 1;
+                if self.latest.replace(set).is_some() {
+                    self.counters.superseded_sets += 1;
+                }
+                self.last_set_arrival_ns = Some(arrival_ns);
+            }
+        }
+        self.counters.sync_dropped = self.sync.stats().total_dropped();
+    }
+
+    /// One IMU message of the IMU topic `topic_index` (params order), arrived at `arrival_ns`
+    /// on the pipeline's clock. A refused message is counted and returned for the caller to log.
+    pub fn push_imu(
+        &mut self,
+        topic_index: usize,
+        arrival_ns: Nanos,
+        imu: &Imu,
+    ) -> Result<(), Rejection> {
+        if topic_index >= self.params.imu_topics.len() {
+            return Err(Rejection::UnknownInput { index: topic_index });
+        }
+        let stamp = imu.header.stamp.as_nanos();
+        if let Err(why) = self.admit(topic_index, arrival_ns, stamp) {
+            return Err(self.reject(topic_index, why));
+        }
+        let (a, w) = (&imu.linear_acceleration, &imu.angular_velocity);
+        let values = [a.x, a.y, a.z, w.x, w.y, w.z];
+        if !values.iter().all(|v| v.is_finite()) {
+            return Err(self.reject(topic_index, Rejection::NonFinite));
+        }
+        self.feed(topic_index, arrival_ns, stamp, Slot::Imu(values));
+        Ok(())
+    }
+
+    /// One pressure command (Pa), arrived at `arrival_ns`. The newest accepted one is the action.
+    pub fn push_pressure(
+        &mut self,
+        arrival_ns: Nanos,
+        command: &PressureCommand,
+    ) -> Result<(), Rejection> {
+        let input = self.pressure_input();
+        let stamp = command.header.stamp.as_nanos();
+        if let Err(why) = self.admit(input, arrival_ns, stamp) {
+            return Err(self.reject(input, why));
+        }
+        if command.pressures.len() != self.action.len() {
+            let why = Rejection::WrongPressureCount {
+                expected: self.action.len(),
+                got: command.pressures.len(),
+            };
+            return Err(self.reject(input, why));
+        }
+        if !command.pressures.iter().all(|v| v.is_finite()) {
+            return Err(self.reject(input, Rejection::NonFinite));
+        }
+        for ((a, p), f) in self
+            .action
+            .iter_mut()
+            .zip(&command.pressures)
+            .zip(&self.action_factor)
+        {
+            *a = p * f;
+        }
+        self.have_action = true;
+        self.feed(input, arrival_ns, stamp, Slot::Pressure);
+        Ok(())
+    }
+
+    /// Performs the earliest tick due at `now_ns` (see the tick rule in the module docs), or
+    /// returns `None` when none is due. Call in a loop until `None`.
+    pub fn tick(&mut self, now_ns: Nanos) -> Option<StepOutput> {
+        if self.t0_ns.is_none() {
+            self.t0_ns = Some(now_ns);
+        }
+        let stamp_ns = self.tick_time(self.counters.ticks);
+        if now_ns < stamp_ns {
+            return None;
+        }
+        self.counters.ticks += 1;
+        let set = self.latest.take();
+        let have_obs = set.is_some();
+        if let Some(set) = &set {
+            for (i, p) in self.present.iter_mut().enumerate() {
+                *p = false;
+                if let Some(Slot::Imu(v)) = set.message(i) {
+                    self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
+                    *p = true;
+                }
+            }
+        }
+        let sensor_timeout = !have_obs
+            && self
+                .last_set_arrival_ns
+                .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns);
+        let obs = have_obs.then(|| Observation::new(&self.obs, &self.labels, &self.present));
+        let result = if self.have_action {
+            Some(self.filter.step(&self.action, obs))
+        } else {
+            None
+        };
+        let (outcome, messages) = match result {
+            None | Some(Err(FilterError::NotInitialised)) => (TickOutcome::Waiting, None),
+            Some(Err(e)) => {
+                self.last_filter_error = Some(e);
+                (TickOutcome::FilterError, None)
+            }
+            Some(Ok(est)) => {
+                let outcome = match est.kind {
+                    StepKind::Initialised => TickOutcome::Initialised,
+                    StepKind::Updated => TickOutcome::Updated,
+                    StepKind::Predicted => TickOutcome::PredictedOnly,
+                    StepKind::Rejected => TickOutcome::ObservationRefused,
+                };
+                (outcome, Some(build_messages(&self.params, stamp_ns, est)))
+            }
+        };
+        let c = &mut self.counters;
+        match outcome {
+            TickOutcome::Waiting => c.waiting += 1,
+            TickOutcome::Initialised => c.initialised += 1,
+            TickOutcome::Updated => c.updated += 1,
+            TickOutcome::PredictedOnly => c.predicted_only += 1,
+            TickOutcome::ObservationRefused => c.observation_refused += 1,
+            TickOutcome::FilterError => c.filter_errors += 1,
+        }
+        let sensor_timeout = sensor_timeout && outcome == TickOutcome::PredictedOnly;
+        if sensor_timeout {
+            c.timeouts += 1;
+        }
+        Some(StepOutput {
+            stamp_ns,
+            outcome,
+            sensor_timeout,
+            messages,
+            counters: *c,
+        })
+    }
+}
+
+/// The messages of one estimate, stamped `stamp_ns`.
+fn build_messages(params: &DenkfParams, stamp_ns: Nanos, est: &Estimate) -> OutputMessages {
+    let header = Header {
+        stamp: Time::from_nanos(stamp_ns),
+        frame_id: params.frames.base.clone(),
+    };
+    let [x, y, z] = est.position();
+    let [qx, qy, qz, qw] = est.orientation();
+    let s = est.mean.len();
+    let mut covariance = Vec::with_capacity(s * s);
+    for r in 0..s {
+        for c in 0..s {
+            covariance.push(est.covariance[(r, c)]);
+        }
+    }
+    let tf = params.publish_tf.then(|| TransformStamped {
+        header: header.clone(),
+        child_frame_id: params.frames.tip.clone(),
+        transform: Transform {
+            translation: Vector3 { x, y, z },
+            rotation: Quaternion {
+                x: qx,
+                y: qy,
+                z: qz,
+                w: qw,
+            },
+        },
+    });
+    OutputMessages {
+        pose: PoseWithCovarianceStamped {
+            header: header.clone(),
+            pose: PoseWithCovariance {
+                pose: Pose {
+                    position: Point { x, y, z },
+                    orientation: Quaternion {
+                        x: qx,
+                        y: qy,
+                        z: qz,
+                        w: qw,
+                    },
+                },
+                covariance: est.pose_covariance_row_major(),
+            },
+        },
+        ensemble: EnsembleState {
+            header: header.clone(),
+            ensemble_size: est.ensemble_size as u32,
+            state_dim: s as u32,
+            rate_hz: params.rate_hz,
+            used_observation: est.used_observation(),
+            mean: est.mean.as_slice().to_vec(),
+            covariance,
+            // Members are S x E column-major: member by member, i.e. E x S row-major.
+            members: est.members.as_slice().to_vec(),
+        },
+        virtual_force: VirtualForce {
+            header,
+            delta: est.virtual_force,
+            p: params.virtual_force.p,
+            position_scale: params.virtual_force.position_scale,
+            residual: est.residual.as_slice().to_vec(),
+            contact_threshold: params.virtual_force.contact_threshold,
+            contact: est.contact,
+        },
+        tf,
+    }
+}

@@ -1,0 +1,273 @@
+//! Unit tests of the tick rule and the input checks, over a toy [`Models`].
+
+use super::*;
+use crate::filter::ModelError;
+use crate::msg::geometry_msgs::Vector3;
+use nalgebra::{DMatrix, DVector};
+
+/// x' = x, the sensor reports the identity pose shifted by the first IMU value on x; it records
+/// what it was given.
+#[derive(Default)]
+struct Toy {
+    last_obs0: f64,
+    last_action0: f64,
+}
+
+impl Models for Toy {
+    fn feature_dim(&self) -> usize {
+        0
+    }
+    fn transition(
+        &mut self,
+        x: &DMatrix<f64>,
+        action: &[f64],
+        _rate_hz: f64,
+        out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        self.last_action0 = action[0];
+        for j in 0..x.ncols() {
+            for i in 0..x.nrows() {
+                out[(i, j)] = x[(i, j)] + 1e-3 * ((i * 7 + j) % 5) as f64;
+            }
+        }
+        Ok(())
+    }
+    fn sensor(
+        &mut self,
+        obs: &Observation<'_>,
+        y: &mut DMatrix<f64>,
+        _f: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        self.last_obs0 = obs.values[0];
+        for j in 0..y.ncols() {
+            for i in 0..y.nrows() {
+                let base = if i == 6 { 1.0 } else { 0.0 };
+                let shift = if i == 0 { obs.values[0] } else { 0.0 };
+                y[(i, j)] = base + shift + 1e-2 * ((i + 3 * j) % 7) as f64;
+            }
+        }
+        Ok(())
+    }
+    fn observation(&mut self, x: &DMatrix<f64>, hx: &mut DMatrix<f64>) -> Result<(), ModelError> {
+        hx.copy_from(x);
+        Ok(())
+    }
+    fn noise(
+        &mut self,
+        _f: &DMatrix<f64>,
+        _y: &DMatrix<f64>,
+        r: &mut DVector<f64>,
+    ) -> Result<(), ModelError> {
+        r.fill(1e-4);
+        Ok(())
+    }
+}
+
+impl PipelineModels for Toy {
+    fn base_config(&self) -> FilterConfig {
+        FilterConfig::default().with_ensemble_size(8)
+    }
+    fn obs_raw_dim(&self) -> usize {
+        30
+    }
+    fn action_units(&self) -> Vec<String> {
+        vec!["kPa".to_string(); 40]
+    }
+}
+
+const MS: Nanos = 1_000_000;
+
+fn params(policy: &str) -> DenkfParams {
+    let text = format!(
+        "denkf:\n  ros__parameters:\n    imu_topics: [/i1, /i2, /i3, /i4, /i5]\n    \
+         imu_labels: [1, 5, 9, 14, 18]\n    pressure_topic: /p\n    rate_hz: 10.0\n    \
+         ensemble_size: 8\n    sync:\n      policy: {policy}\n"
+    );
+    DenkfParams::from_params_file(&text, "denkf").unwrap()
+}
+
+fn pipeline() -> Pipeline<Toy> {
+    Pipeline::new(params("exact"), Toy::default()).unwrap()
+}
+
+fn imu(stamp: Nanos, ax: f64) -> Imu {
+    let mut m = Imu::default();
+    m.header.stamp = Time::from_nanos(stamp);
+    m.linear_acceleration = Vector3 {
+        x: ax,
+        y: 0.0,
+        z: 9.81,
+    };
+    m
+}
+
+fn pressure(stamp: Nanos, n: usize) -> PressureCommand {
+    PressureCommand {
+        header: Header {
+            stamp: Time::from_nanos(stamp),
+            frame_id: String::new(),
+        },
+        pressures: vec![150_000.0; n],
+    }
+}
+
+/// One complete set stamped `stamp`, arriving at `stamp`.
+fn push_set(p: &mut Pipeline<Toy>, stamp: Nanos, ax: f64) {
+    for i in 0..5 {
+        p.push_imu(i, stamp, &imu(stamp, ax)).unwrap();
+    }
+    p.push_pressure(stamp, &pressure(stamp, 40)).unwrap();
+}
+
+#[test]
+fn ticks_follow_the_rate_and_catch_up() {
+    let mut p = pipeline();
+    let first = p.tick(5 * MS).unwrap();
+    assert_eq!(first.outcome, TickOutcome::Waiting);
+    assert_eq!(first.stamp_ns, 5 * MS);
+    assert!(p.tick(50 * MS).is_none());
+    let mut stamps = Vec::new();
+    while let Some(out) = p.tick(1005 * MS) {
+        stamps.push(out.stamp_ns);
+    }
+    assert_eq!(stamps.len(), 10);
+    assert_eq!(stamps[0], 105 * MS);
+    assert_eq!(*stamps.last().unwrap(), 1005 * MS);
+    assert_eq!(p.next_tick_ns(), Some(1105 * MS));
+}
+
+#[test]
+fn predict_only_on_timeout() {
+    let mut p = pipeline();
+    assert_eq!(p.tick(0).unwrap().outcome, TickOutcome::Waiting);
+    push_set(&mut p, 50 * MS, 0.0);
+    let init = p.tick(100 * MS).unwrap();
+    assert_eq!(init.outcome, TickOutcome::Initialised);
+    assert!(init.messages.is_some());
+    // 150 ms since the set: a gap, not yet a timeout (2 / 10 Hz = 200 ms).
+    let gap = p.tick(200 * MS).unwrap();
+    assert_eq!(gap.outcome, TickOutcome::PredictedOnly);
+    assert!(!gap.sensor_timeout);
+    let late = p.tick(300 * MS).unwrap();
+    assert_eq!(late.outcome, TickOutcome::PredictedOnly);
+    assert!(late.sensor_timeout);
+    let m = late.messages.unwrap();
+    assert!(!m.ensemble.used_observation);
+    assert_eq!(m.pose.header.frame_id, "base");
+    assert_eq!(m.tf.unwrap().child_frame_id, "tip");
+    push_set(&mut p, 350 * MS, 0.0);
+    let back = p.tick(400 * MS).unwrap();
+    assert_eq!(back.outcome, TickOutcome::Updated);
+    let c = back.counters;
+    assert_eq!((c.ticks, c.waiting, c.initialised, c.updated), (5, 1, 1, 1));
+    assert_eq!((c.predicted_only, c.timeouts), (2, 1));
+    assert!((c.predict_only_share() - 0.5).abs() < 1e-12);
+}
+
+#[test]
+fn older_unused_sets_are_superseded() {
+    let mut p = pipeline();
+    p.tick(0);
+    push_set(&mut p, 10 * MS, 0.0);
+    assert_eq!(p.tick(100 * MS).unwrap().outcome, TickOutcome::Initialised);
+    push_set(&mut p, 110 * MS, 0.01);
+    push_set(&mut p, 120 * MS, 0.02);
+    push_set(&mut p, 130 * MS, 0.03);
+    let out = p.tick(200 * MS).unwrap();
+    assert_eq!(out.outcome, TickOutcome::Updated);
+    assert_eq!(out.counters.sets, 4);
+    assert_eq!(out.counters.superseded_sets, 2);
+    // The newest set went in.
+    assert_eq!(p.filter().models().last_obs0, 0.03);
+    // Pa -> kPa for the models.
+    assert!((p.filter().models().last_action0 - 150.0).abs() < 1e-9);
+    // A set is used once: the next tick predicts.
+    assert_eq!(
+        p.tick(300 * MS).unwrap().outcome,
+        TickOutcome::PredictedOnly
+    );
+}
+
+#[test]
+fn backwards_zero_and_duplicate_stamps_are_rejected() {
+    let mut p = pipeline();
+    p.push_imu(0, 0, &imu(100 * MS, 0.0)).unwrap();
+    assert_eq!(
+        p.push_imu(0, 1, &imu(90 * MS, 0.0)),
+        Err(Rejection::StampBackwards {
+            previous: 100 * MS,
+            stamp: 90 * MS
+        })
+    );
+    assert!(matches!(
+        p.push_imu(0, 2, &imu(100 * MS, 0.0)),
+        Err(Rejection::StampBackwards { .. })
+    ));
+    assert_eq!(p.push_imu(1, 3, &imu(0, 0.0)), Err(Rejection::ZeroStamp));
+    assert_eq!(
+        p.push_pressure(4, &pressure(100 * MS, 40))
+            .and(p.push_pressure(5, &pressure(50 * MS, 40))),
+        Err(Rejection::StampBackwards {
+            previous: 100 * MS,
+            stamp: 50 * MS
+        })
+    );
+    // Another input is independent; a later stamp is fine again.
+    p.push_imu(1, 6, &imu(95 * MS, 0.0)).unwrap();
+    p.push_imu(0, 7, &imu(110 * MS, 0.0)).unwrap();
+    let c = p.counters();
+    assert_eq!(c.input[0].rejected_for(RejectReason::StampBackwards), 2);
+    assert_eq!(c.input[1].rejected_for(RejectReason::ZeroStamp), 1);
+    assert_eq!(c.input[5].rejected_for(RejectReason::StampBackwards), 1);
+    assert_eq!(c.rejected_total(), 4);
+    assert_eq!((c.input[0].received, c.input[0].accepted), (4, 2));
+}
+
+#[test]
+fn wrong_pressure_count_and_non_finite_values_are_rejected() {
+    let mut p = pipeline();
+    assert_eq!(
+        p.push_pressure(0, &pressure(10 * MS, 39)),
+        Err(Rejection::WrongPressureCount {
+            expected: 40,
+            got: 39
+        })
+    );
+    let mut nan = pressure(20 * MS, 40);
+    nan.pressures[7] = f64::NAN;
+    assert_eq!(p.push_pressure(1, &nan), Err(Rejection::NonFinite));
+    assert_eq!(
+        p.push_imu(2, 2, &imu(10 * MS, f64::INFINITY)),
+        Err(Rejection::NonFinite)
+    );
+    assert_eq!(
+        p.push_imu(7, 3, &imu(10 * MS, 0.0)),
+        Err(Rejection::UnknownInput { index: 7 })
+    );
+    let c = p.counters();
+    assert_eq!(c.rejected_for(RejectReason::WrongPressureCount), 1);
+    assert_eq!(c.rejected_for(RejectReason::NonFinite), 2);
+    // Without an accepted command the pipeline waits.
+    assert_eq!(p.tick(0).unwrap().outcome, TickOutcome::Waiting);
+}
+
+#[test]
+fn approximate_policy_and_mismatches() {
+    let mut p = Pipeline::new(params("approximate"), Toy::default()).unwrap();
+    p.tick(0);
+    for k in 1..=3 {
+        push_set(&mut p, k * 30 * MS, 0.0);
+    }
+    // ApproximateTime emits a set once a later message proves it optimal.
+    assert!(p.counters().sets >= 1);
+    let mut wrong = params("exact");
+    wrong.pressure_count = 39;
+    let e = Pipeline::new(wrong, Toy::default()).unwrap_err();
+    assert!(e.to_string().contains("pressure_count"), "{e}");
+    let mut wrong = params("exact");
+    wrong.ensemble_size = 16;
+    let e = Pipeline::new(wrong, Toy::default()).unwrap_err();
+    assert!(e.to_string().contains("ensemble_size"), "{e}");
+    assert_eq!(pascal_factor("kPa"), Some(1e-3));
+    assert_eq!(pascal_factor("psi"), None);
+}

@@ -1,0 +1,229 @@
+//! `denkf replay` as a user runs it, with the random-weight test models: one pose per tick,
+//! symmetric PSD covariances, bit-for-bit reproducible per seed, the faults bag's rejections and
+//! predict-only steps reported, bad params refused with the key named.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use nalgebra::Matrix6;
+use tensegrity_denkf::bag::BagReader;
+use tensegrity_denkf::msg::geometry_msgs::PoseWithCovarianceStamped;
+use tensegrity_denkf::msg::sensor_msgs::Imu;
+use tensegrity_denkf::msg::EnsembleState;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn replay(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .current_dir(root())
+        .arg("replay")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn replay_ok(args: &[&str]) -> String {
+    let out = replay(args);
+    assert!(
+        out.status.success(),
+        "denkf replay {args:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The number after `key` in the summary (e.g. `"non_finite="`).
+fn number_after(text: &str, key: &str) -> u64 {
+    let at = text
+        .find(key)
+        .unwrap_or_else(|| panic!("no {key:?} in:\n{text}"))
+        + key.len();
+    text[at..]
+        .trim_start()
+        .chars()
+        .take_while(char::is_ascii_digit)
+        .collect::<String>()
+        .parse()
+        .unwrap_or_else(|_| panic!("no number after {key:?} in:\n{text}"))
+}
+
+/// The raw CDR payloads of a topic, in log-time order.
+fn payloads(bag: &Path, topic: &str) -> Vec<Vec<u8>> {
+    let mut v: Vec<_> = BagReader::open(bag)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.topic.name == topic)
+        .map(|m| (m.log_time_ns, m.data))
+        .collect();
+    v.sort_by_key(|(t, _)| *t);
+    v.into_iter().map(|(_, d)| d).collect()
+}
+
+fn decoded<T: tensegrity_denkf::msg::RosMessage>(bag: &Path, topic: &str) -> Vec<T> {
+    let mut v: Vec<_> = BagReader::open(bag)
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|m| m.topic.name == topic)
+        .map(|m| (m.log_time_ns, m.decode::<T>().unwrap()))
+        .collect();
+    v.sort_by_key(|(t, _)| *t);
+    v.into_iter().map(|(_, m)| m).collect()
+}
+
+#[test]
+fn demo_bag_one_pose_per_tick_psd_and_reproducible() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = |name: &str| dir.path().join(name);
+    let params = "launch_configs/replay_test_models.yaml";
+    let run = |name: &str, seed: &str| {
+        let path = out(name);
+        let stdout = replay_ok(&[
+            "bags/demo_30hz.mcap",
+            "--params-file",
+            params,
+            "--out",
+            path.to_str().unwrap(),
+            "--seed",
+            seed,
+        ]);
+        (path, stdout)
+    };
+    let (a, stdout) = run("a.mcap", "3");
+    assert!(stdout.contains("untrained"), "{stdout}");
+    assert!(
+        stdout.contains("accuracy vs /sim/tip_pose_true"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("steps/s"), "{stdout}");
+
+    // One pose per tick: duration 59.97 s at 30 Hz.
+    let poses: Vec<PoseWithCovarianceStamped> = decoded(&a, "/denkf/pose");
+    let expected = 59.969 * 30.0;
+    assert!(
+        (poses.len() as f64 - expected).abs() <= 2.0,
+        "{} poses",
+        poses.len()
+    );
+    assert_eq!(payloads(&a, "/tf").len(), poses.len());
+    assert_eq!(payloads(&a, "/denkf/virtual_force").len(), poses.len());
+    let period_ns = 1e9 / 30.0;
+    for w in poses.windows(2) {
+        let dt = (w[1].header.stamp.as_nanos() - w[0].header.stamp.as_nanos()) as f64;
+        assert!((dt - period_ns).abs() <= 1.0, "tick spacing {dt} ns");
+    }
+    for p in &poses {
+        assert_eq!(p.header.frame_id, "base");
+        let c = Matrix6::from_row_slice(&p.pose.covariance);
+        let scale = c.amax().max(1e-300);
+        assert!(
+            (c - c.transpose()).amax() <= 1e-12 * scale,
+            "asymmetric {c}"
+        );
+        let min_eig = c.symmetric_eigen().eigenvalues.min();
+        assert!(min_eig >= -1e-9 * scale, "not PSD: {min_eig}");
+    }
+    let ensembles: Vec<EnsembleState> = decoded(&a, "/denkf/ensemble");
+    assert_eq!(ensembles.len(), poses.len());
+    assert_eq!(ensembles[5].members.len(), 32 * 7);
+    assert_eq!(ensembles[5].covariance.len(), 49);
+
+    // Same seed: the same bits; another seed: other estimates.
+    let (b, _) = run("b.mcap", "3");
+    let (c, _) = run("c.mcap", "4");
+    for topic in [
+        "/denkf/pose",
+        "/denkf/ensemble",
+        "/denkf/virtual_force",
+        "/tf",
+    ] {
+        assert_eq!(payloads(&a, topic), payloads(&b, topic), "{topic}");
+    }
+    assert_ne!(payloads(&a, "/denkf/pose"), payloads(&c, "/denkf/pose"));
+}
+
+#[test]
+fn faults_bag_reports_rejections_and_predicts_through_the_silent_window() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(root().join("launch_configs/replay_test_models.yaml"))
+        .unwrap()
+        .replace("rate_hz: 30.0", "rate_hz: 50.0")
+        .replace(
+            "model_dir: models/test-paper-sized",
+            &format!(
+                "model_dir: {}",
+                root().join("models/test-paper-sized").display()
+            ),
+        );
+    let params = dir.path().join("faults.yaml");
+    std::fs::write(&params, text).unwrap();
+    let out = dir.path().join("faults_est.mcap");
+    let stdout = replay_ok(&[
+        "bags/faults_50hz.mcap",
+        "--params-file",
+        params.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(number_after(&stdout, "non_finite=") > 0, "{stdout}");
+    assert!(number_after(&stdout, "sensor timeouts") > 0, "{stdout}");
+    assert!(number_after(&stdout, "predicted-only") > 0, "{stdout}");
+    assert_eq!(number_after(&stdout, "filter errors"), 0, "{stdout}");
+
+    // The silent IMU: the longest gap between its messages.
+    let stamps: Vec<i64> =
+        decoded::<Imu>(&root().join("bags/faults_50hz.mcap"), "/arm/imu/mount_09")
+            .iter()
+            .map(|m| m.header.stamp.as_nanos())
+            .collect();
+    let (gap_start, gap_end) = stamps
+        .windows(2)
+        .map(|w| (w[0], w[1]))
+        .max_by_key(|(a, b)| b - a)
+        .unwrap();
+    assert!(gap_end - gap_start > 1_000_000_000, "no silent window");
+    let ensembles: Vec<EnsembleState> = decoded(&out, "/denkf/ensemble");
+    let margin = 100_000_000; // sets complete a little after their stamps
+    let inside: Vec<&EnsembleState> = ensembles
+        .iter()
+        .filter(|e| {
+            let t = e.header.stamp.as_nanos();
+            t > gap_start + margin && t < gap_end
+        })
+        .collect();
+    assert!(inside.len() > 40, "{} steps in the window", inside.len());
+    assert!(inside.iter().all(|e| !e.used_observation));
+    // And the filter updates again afterwards.
+    assert!(ensembles
+        .iter()
+        .any(|e| e.header.stamp.as_nanos() > gap_end + margin && e.used_observation));
+}
+
+#[test]
+fn bad_params_fail_with_the_key_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let base =
+        std::fs::read_to_string(root().join("launch_configs/replay_test_models.yaml")).unwrap();
+    for (from, to, key) in [
+        ("ensemble_size: 32", "ensemble_sise: 32", "ensemble_sise"),
+        ("p: 10.0", "p: 0.5", "virtual_force.p"),
+        (
+            "intra_op_threads: 1",
+            "intra_op_threads: 0",
+            "intra_op_threads",
+        ),
+    ] {
+        assert!(base.contains(from), "{from}");
+        let params = dir.path().join("bad.yaml");
+        std::fs::write(&params, base.replace(from, to)).unwrap();
+        let out = replay(&[
+            "bags/demo_30hz.mcap",
+            "--params-file",
+            params.to_str().unwrap(),
+        ]);
+        assert!(!out.status.success());
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(key), "{key}: {stderr}");
+    }
+}
