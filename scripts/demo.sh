@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The main job on the embedded default: the shipped demo bag (the simulated arm, 60 s at 30 Hz,
 # with human pushes) through the estimator's input pipeline: what is in it, how its six inputs
-# synchronise under the shipped configuration, and plots of the run.
-# (Replay through the learned filter arrives with the trained models; see README.)
+# synchronise under the shipped configuration, the whole estimator pipeline over it (sync ->
+# DEnKF on ONNX Runtime -> estimates bag), and plots of the run. The only models shipped so far
+# are the random-weight test models, so the accuracy figures printed are not meaningful yet.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh >/dev/null
@@ -16,6 +17,9 @@ $denkf bag info "$bag"
 echo
 echo "== synchronisation with launch_configs/arm_default.yaml"
 $denkf sync-report "$bag" --params-file launch_configs/arm_default.yaml --summary-only
+echo
+echo "== replay through the DEnKF (test models: the pipeline runs, the accuracy means nothing yet)"
+$denkf replay "$bag" --params-file launch_configs/replay_test_models.yaml --out "$out/estimates.mcap"
 echo
 echo "== plots"
 .venv/bin/python scripts/plot_run.py "$bag" --out "$out"

@@ -13,7 +13,7 @@ use crate::filter::stats::{
     average_quaternions, column_quaternion, covariance_into, normalise_quaternion, pose_covariance,
     row_means, row_std,
 };
-use crate::filter::update::{check_finite, UpdateInfo, UpdateWorkspace};
+use crate::filter::update::{all_finite, check_finite, UpdateInfo, UpdateWorkspace};
 use crate::filter::virtual_force::scaled_minkowski_norm;
 
 /// The filter's lifecycle.
@@ -235,7 +235,7 @@ impl<M: Models> DenkfFilter<M> {
         let shape = self.x.shape();
         check_shape_only(ModelStage::Transition, &mut self.x_next, shape)?;
         std::mem::swap(&mut self.x, &mut self.x_next);
-        if !self.x.iter().all(|v| v.is_finite()) {
+        if !all_finite(self.x.as_slice()) {
             self.state = FilterState::Uninitialised;
             return Err(FilterError::NonFiniteEnsemble { after: "predict" });
         }
@@ -251,7 +251,7 @@ impl<M: Models> DenkfFilter<M> {
         if let Some(o) = obs {
             match self.correct(&o) {
                 Ok(i) => {
-                    if !self.x.iter().all(|v| v.is_finite()) {
+                    if !all_finite(self.x.as_slice()) {
                         self.state = FilterState::Uninitialised;
                         return Err(FilterError::NonFiniteEnsemble { after: "update" });
                     }
@@ -343,7 +343,7 @@ impl<M: Models> DenkfFilter<M> {
             &self.config.initial_spread,
             &mut self.x,
         );
-        if !self.x.iter().all(|v| v.is_finite()) {
+        if !all_finite(self.x.as_slice()) {
             return Err(FilterError::NonFiniteEnsemble {
                 after: "initialisation",
             });
@@ -459,7 +459,7 @@ fn check_output(
             got,
         });
     }
-    if !m.iter().all(|v| v.is_finite()) {
+    if !all_finite(m.as_slice()) {
         return Err(FilterError::NonFiniteModelOutput { stage });
     }
     Ok(())
@@ -479,7 +479,7 @@ fn check_output_vec(
             got,
         });
     }
-    if !v.iter().all(|x| x.is_finite()) {
+    if !all_finite(v.as_slice()) {
         return Err(FilterError::NonFiniteModelOutput { stage });
     }
     Ok(())

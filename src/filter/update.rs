@@ -265,8 +265,18 @@ pub(crate) fn check_shape(
     }
 }
 
+/// Whether every value is finite. Branch-free (an OR over the exponent test of each value), so
+/// the compiler vectorises it: the hot path scans every model output once per step.
+pub(crate) fn all_finite(values: &[f64]) -> bool {
+    const EXPONENT: u64 = 0x7ff0_0000_0000_0000;
+    values
+        .iter()
+        .fold(0u64, |any, v| any | u64::from(v.to_bits() & EXPONENT == EXPONENT))
+        == 0
+}
+
 pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), FilterError> {
-    if values.iter().all(|v| v.is_finite()) {
+    if all_finite(values) {
         Ok(())
     } else {
         Err(FilterError::NonFinite { what })
@@ -405,5 +415,22 @@ mod tests {
             UpdateWorkspace::new(1, 1, 1),
             Err(FilterError::EnsembleTooSmall { size: 1 })
         ));
+    }
+}
+
+#[cfg(test)]
+mod finite_tests {
+    use super::all_finite;
+
+    #[test]
+    fn all_finite_finds_every_kind_of_non_finite() {
+        let mut values = vec![0.0, -1.5, 1e308, f64::MIN_POSITIVE, -0.0, 5e-324];
+        assert!(all_finite(&values));
+        assert!(all_finite(&[]));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -f64::NAN] {
+            values.push(bad);
+            assert!(!all_finite(&values), "{bad} not found");
+            values.pop();
+        }
     }
 }
