@@ -316,8 +316,14 @@ fn publishes_the_arm_live_to_a_cyclone_peer() {
     assert_eq!(sent, expected_counts, "{}", publisher.describe());
     let log = publisher.stderr();
     // One progress line per wall second (the simulated time it shows depends on the load).
-    let progress_lines = log.lines().filter(|l| l.contains(" / 3.0 s simulated,")).count();
-    assert!(progress_lines >= 2, "{progress_lines} progress lines\n{log}");
+    let progress_lines = log
+        .lines()
+        .filter(|l| l.contains(" / 3.0 s simulated,"))
+        .count();
+    assert!(
+        progress_lines >= 2,
+        "{progress_lines} progress lines\n{log}"
+    );
     assert!(
         (2.9..8.0).contains(&publish_wall),
         "3 s at x1 took {publish_wall:.2} s (start-up included)"

@@ -269,10 +269,9 @@ pub(crate) fn check_shape(
 /// the compiler vectorises it: the hot path scans every model output once per step.
 pub(crate) fn all_finite(values: &[f64]) -> bool {
     const EXPONENT: u64 = 0x7ff0_0000_0000_0000;
-    values
-        .iter()
-        .fold(0u64, |any, v| any | u64::from(v.to_bits() & EXPONENT == EXPONENT))
-        == 0
+    values.iter().fold(0u64, |any, v| {
+        any | u64::from(v.to_bits() & EXPONENT == EXPONENT)
+    }) == 0
 }
 
 pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), FilterError> {
