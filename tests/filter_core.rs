@@ -3,9 +3,6 @@
 //! test model (missing observations, reproducibility, covariance health, quaternion averaging,
 //! virtual force, no allocation once warm).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use proptest::prelude::*;
 use rand::SeedableRng;
@@ -17,45 +14,9 @@ use tensegrity_denkf::filter::{
     Normalisation, Observation, SpreadStatus, StepKind, UpdateWorkspace, POSITION_ROWS,
 };
 
-// ---------------------------------------------------------------------------------------------
-// Allocation counting (per thread, so parallel tests do not disturb each other).
-
-struct Counting;
-
-thread_local! {
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count_one() {
-    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count_one();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        count_one();
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count_one();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations_during(f: impl FnOnce()) -> usize {
-    let before = ALLOCATIONS.with(|c| c.get());
-    f();
-    ALLOCATIONS.with(|c| c.get()) - before
-}
+#[path = "common/alloc_counter.rs"]
+mod alloc_counter;
+use alloc_counter::allocations_during;
 
 // ---------------------------------------------------------------------------------------------
 // The linear test model: x' = x + u + process noise, sensor = obs + noise, h = first O rows of x,
