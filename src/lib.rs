@@ -13,6 +13,8 @@ pub mod dds;
 pub mod filter;
 /// Rust mirrors of the ROS 2 messages used, their `.msg` schemas and CDR encoding.
 pub mod msg;
+/// The live ROS 2 node: subscriptions, rate timer, publishers, diagnostics, `--ros-args`.
+pub mod node;
 /// Locating and loading the ONNX Runtime shared library.
 pub mod onnx;
 /// The estimator's parameters from a ROS 2 params file, validated.

@@ -3,6 +3,7 @@
 pub mod bag_cmd;
 pub mod logging;
 pub mod replay;
+pub mod run_cmd;
 pub mod runtime_cmd;
 pub mod sim_cmd;
 pub mod sync_report;
@@ -30,6 +31,9 @@ pub enum Command {
     Datasets(sim_cmd::DatasetsArgs),
     /// Synchronise a bag's topics with a message_filters policy and report the sets and drops.
     SyncReport(sync_report::SyncReportArgs),
+    /// Run the estimator as a live ROS 2 node (IMU and pressure topics in; pose, ensemble,
+    /// virtual force, /tf, /diagnostics out).
+    Run(run_cmd::RunArgs),
     /// Run the estimator over a bag on bag time; write the estimates, print a summary and accuracy.
     Replay(replay::ReplayArgs),
     /// Check that ONNX Runtime can be found and loaded; print where it came from.
@@ -41,6 +45,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bag(cmd) => bag_cmd::run(cmd),
         Command::Replay(args) => replay::run(args),
+        Command::Run(args) => run_cmd::run(args),
         Command::Runtime(args) => runtime_cmd::run(args),
         Command::SyncReport(args) => sync_report::run(args),
         Command::Sim(args) => sim_cmd::run(args),

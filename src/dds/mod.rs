@@ -64,10 +64,12 @@
 
 mod node;
 mod qos;
+mod subscription;
 
 pub use node::{RosContext, RosContextBuilder, RosNode, RosNodeBuilder, RosPublisher};
 pub use qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 pub use ros2_client::qos::WhenFull;
+pub use subscription::{Received, RosSubscription, SubscriptionError};
 
 /// The largest ROS_DOMAIN_ID whose RTPS ports fit in 16 bits (7400 + 250 * id + offsets).
 pub const MAX_DOMAIN_ID: u16 = 232;

@@ -1,0 +1,185 @@
+//! `denkf run`: the estimator as a live ROS 2 node (see [`tensegrity_denkf::node`]).
+//!
+//! `denkf run --params-file F [--seed N] [--ros-args -r __ns:=/arm1 -r __node:=name
+//! -r from:=to -p name:=value --params-file G ...]`. The domain is `ROS_DOMAIN_ID`;
+//! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (or `ROS_LOCALHOST_ONLY=1`) keeps discovery on
+//! loopback. Stops on SIGINT/SIGTERM with exit status 0 and prints a summary.
+
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use tensegrity_denkf::node::ros_args::{
+    apply_overrides, flatten_params, merge_yaml, params_section_key,
+};
+use tensegrity_denkf::node::{run_node, termination, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
+use tensegrity_denkf::onnx::{shared_environment, OnnxModels, MANIFEST_FILE};
+use tensegrity_denkf::params::DenkfParams;
+use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason};
+
+/// Runs the estimator as a ROS 2 node on the live topics.
+///
+/// Parameters come from the params file (section `<node name>`, `/<ns>/<node name>` or
+/// `/**`), then `--ros-args --params-file` files, then `-p` overrides, all validated as the
+/// file is. A relative `model_dir` is looked up against the params file's directory's parent,
+/// then the current directory.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// ROS 2 params file [default: launch_configs/arm_default.yaml].
+    #[arg(long)]
+    pub params_file: Option<PathBuf>,
+    /// Override the params' `seed`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Record the inputs (log time = arrival time, under the params' topic names) and the
+    /// outputs to this bag (.mcap file or rosbag2 directory); `denkf replay` of it with the same
+    /// params file and seed reproduces the estimates.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// ROS 2 arguments: `--ros-args` then -r/--remap FROM:=TO (`__ns`, `__node`, topics),
+    /// -p/--param NAME:=VALUE, --params-file FILE, optionally ended by `--`.
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "--ros-args ..."
+    )]
+    pub ros_args: Vec<String>,
+}
+
+/// A relative `model_dir`: the params file's directory's parent first, then the cwd.
+fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::Result<PathBuf> {
+    let dir = Path::new(model_dir);
+    if dir.is_absolute() {
+        return Ok(dir.to_path_buf());
+    }
+    let mut tried = Vec::new();
+    if let Some(root) = params_file.parent().and_then(Path::parent) {
+        tried.push(root.join(dir));
+    }
+    tried.push(dir.to_path_buf());
+    for candidate in &tried {
+        if candidate.join(MANIFEST_FILE).is_file() {
+            return Ok(candidate.clone());
+        }
+    }
+    bail!(
+        "model_dir `{model_dir}`: no {MANIFEST_FILE} in {}",
+        tried
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(" nor ")
+    )
+}
+
+fn read_yaml(path: &Path) -> anyhow::Result<serde_yaml::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_yaml::from_str(&text).with_context(|| format!("{}: not YAML", path.display()))
+}
+
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let ros = RosArgs::parse(&args.ros_args)?;
+    if let Some(level) = &ros.log_level {
+        tracing::info!("--log-level {level} ignored: set RUST_LOG instead");
+    }
+    let names = ros.names(DEFAULT_NODE_NAME);
+    let params_file = args
+        .params_file
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("launch_configs/arm_default.yaml"));
+    let mut doc = read_yaml(&params_file)?;
+    for extra in &ros.params_files {
+        merge_yaml(&mut doc, read_yaml(Path::new(extra))?);
+    }
+    let serde_yaml::Value::Mapping(mut doc) = doc else {
+        bail!("{}: not a ROS 2 params file", params_file.display());
+    };
+    let key = params_section_key(&doc, &names).unwrap_or_else(|| names.name.clone());
+    apply_overrides(&mut doc, &key, &ros.params)?;
+    let text = serde_yaml::to_string(&doc)?;
+    let mut params = DenkfParams::from_params_file(&text, &key).with_context(|| {
+        format!(
+            "{} (node {})",
+            params_file.display(),
+            names.fully_qualified()
+        )
+    })?;
+    if let Some(seed) = args.seed {
+        params.seed = seed;
+    }
+    let declared = doc
+        .get(key.as_str())
+        .and_then(|s| s.get("ros__parameters"))
+        .map(flatten_params)
+        .unwrap_or_default();
+
+    let model_dir = resolve_model_dir(&params.model_dir, &params_file)?;
+    let (_, env) = shared_environment().context("loading ONNX Runtime")?;
+    let models = OnnxModels::load(&model_dir, env, onnx_options(&params))
+        .with_context(|| format!("loading the models of {}", model_dir.display()))?;
+    let model = format!("{} ({})", models.manifest().name, model_dir.display());
+    let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model)
+        .with_parameters(&declared)
+        .with_record(args.record.clone());
+    let inputs: Vec<String> = setup
+        .imu_topics
+        .iter()
+        .chain([&setup.pressure_topic])
+        .cloned()
+        .collect();
+    let rate_hz = params.rate_hz;
+    let pipeline = Pipeline::new(params, models).context("building the pipeline")?;
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the tokio runtime")?;
+    let summary = runtime.block_on(run_node(pipeline, setup, async {
+        match termination().await {
+            Ok(name) => name,
+            Err(e) => {
+                tracing::warn!("cannot watch for SIGINT/SIGTERM: {e}");
+                std::future::pending().await
+            }
+        }
+    }))?;
+    runtime.shutdown_timeout(Duration::from_secs(1));
+
+    let c = summary.counters;
+    println!(
+        "run: {:.1} s, stopped by {} (models {model})",
+        summary.wall_s, summary.stopped_by
+    );
+    println!("rate_hz: {rate_hz}");
+    println!("ticks: {}  published: {}", c.ticks, summary.published);
+    println!(
+        "  initialised {}, updated {}, predicted-only {} (sensor timeouts {}), observation refused {}, waiting {}, filter errors {}",
+        c.initialised, c.updated, c.predicted_only, c.timeouts, c.observation_refused, c.waiting, c.filter_errors
+    );
+    println!("predict_only_share: {:.4}", c.predict_only_share());
+    println!(
+        "sets: {}  superseded: {}  sync_dropped: {}",
+        c.sets, c.superseded_sets, c.sync_dropped
+    );
+    let reasons: Vec<String> = RejectReason::ALL
+        .iter()
+        .map(|r| format!("{}={}", r.name(), c.rejected_for(*r)))
+        .collect();
+    println!("rejections: {} ({})", c.rejected_total(), reasons.join(" "));
+    for (i, (name, ic)) in inputs.iter().zip(c.inputs()).enumerate() {
+        println!(
+            "  {name:<28} {:>6} msgs {:>7.2} Hz  rejected {}  undecodable {}",
+            ic.received,
+            ic.rate_hz(),
+            ic.rejected_total(),
+            summary.stats.decode_errors.get(i).copied().unwrap_or(0)
+        );
+    }
+    println!(
+        "mean step latency: {:.3} ms  publish failures: {}",
+        summary.stats.latency_total_mean_s * 1e3,
+        summary.stats.publish_failures
+    );
+    Ok(())
+}

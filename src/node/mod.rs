@@ -1,0 +1,895 @@
+//! The live ROS 2 shell around the estimator [`Pipeline`]: subscriptions, the rate timer,
+//! publishers, `/diagnostics`, declared parameters. It drives the very pipeline `denkf replay`
+//! drives, so a live run and the replay of its recording give the same estimates for the same
+//! seed; only where messages and the clock come from differs.
+//!
+//! ```no_run
+//! # async fn demo(pipeline: tensegrity_denkf::pipeline::Pipeline<tensegrity_denkf::onnx::OnnxModels>) -> Result<(), Box<dyn std::error::Error>> {
+//! use tensegrity_denkf::node::{run_node, termination, NodeSetup, RosArgs};
+//! let args = RosArgs::parse(["--ros-args", "-r", "__ns:=/arm1"])?;
+//! let setup = NodeSetup::new(pipeline.params(), &args, "denkf", "test-paper-sized");
+//! let summary = run_node(pipeline, setup, async { termination().await.unwrap_or("error") }).await?;
+//! println!("{} ticks", summary.counters.ticks);
+//! # Ok(()) }
+//! ```
+//!
+//! # Topics and QoS
+//! | topic | type | QoS |
+//! |---|---|---|
+//! | each of `imu_topics` (in) | `sensor_msgs/Imu` | sensor data: best effort, keep last 5, volatile |
+//! | `pressure_topic` (in) | `tensegrity_denkf_msgs/PressureCommand` | reliable, keep last 10, volatile |
+//! | `~/pose` | `geometry_msgs/PoseWithCovarianceStamped` | reliable, keep last 10 |
+//! | `~/ensemble` | `tensegrity_denkf_msgs/EnsembleState` | reliable, keep last 10 |
+//! | `~/virtual_force` | `tensegrity_denkf_msgs/VirtualForce` | reliable, keep last 10 |
+//! | `/tf` (when `publish_tf`) | `tf2_msgs/TFMessage` | reliable, keep last 100 (tf2's broadcaster) |
+//! | `/diagnostics` (1 Hz) | `diagnostic_msgs/DiagnosticArray` | reliable, keep last 10 |
+//!
+//! `~/x` is the ROS 2 private name `<namespace>/<node name>/x` (`/denkf/pose` by default). Every
+//! name goes through `--ros-args -r from:=to` remapping ([`RosArgs::remap`]). A best-effort
+//! subscription matches both best-effort and reliable IMU writers.
+//!
+//! # Clock and stamps
+//! The node's clock is ROS time without `/clock`: the system clock read once at start-up,
+//! advanced by the monotonic clock (so an NTP step does not make the filter catch up or stall).
+//! - Each input's **arrival** time is read on that clock when it is taken from DDS (raised, if
+//!   need be, so that arrivals never decrease and never precede a tick already performed); the
+//!   pipeline's rate counters and sensor timeout use it.
+//! - Ticks are due at `t0 + round(k * 1e9 / rate_hz)` ns on it, `t0` being the **first input's
+//!   arrival** (as replay's schedule starts at the first message); a timer wakes the node at
+//!   each due time. Each tick comes after the inputs that arrived before its due time; an input
+//!   arriving exactly at it comes after, as in `denkf replay`.
+//! - The outputs' **header stamps are the scheduled tick times** on the node's clock, not the
+//!   inputs' stamps: an estimate stamped T is the filter's state at T, made from the inputs
+//!   that had arrived before T.
+//! - The **inputs' header stamps** only key the synchroniser (and must increase per topic);
+//!   they need not be on the node's clock (the simulator stamps from 2026-01-01).
+//!
+//! So a recording of the inputs with their arrival times as log times (`denkf run --record`)
+//! replays (`denkf replay`, same params file and seed) to the very estimates the node
+//! published, up to its last input (checked in `tests/node_live.rs`).
+//!
+//! # Robustness
+//! Undecodable samples are counted per input ([`RosSubscription`]); refused inputs
+//! ([`Rejection`](crate::pipeline::Rejection)) are counted by the pipeline and logged at most
+//! once per [`REJECTION_LOG_PERIOD`] per input and reason; filter errors likewise. Nothing
+//! here panics on input.
+
+pub mod diagnostics;
+pub mod ros_args;
+
+pub use diagnostics::{diagnostics_message, DiagnosticsInput, NodeStats};
+pub use ros_args::{NodeNames, RosArgs, RosArgsError};
+
+use crate::bag::QosProfile;
+use crate::dds::{
+    DdsError, RosContext, RosNode, RosPublisher, RosSubscription, SubscriptionError, WhenFull,
+};
+use crate::msg::diagnostic_msgs::DiagnosticArray;
+use crate::msg::geometry_msgs::PoseWithCovarianceStamped;
+use crate::msg::sensor_msgs::Imu;
+use crate::msg::tf2_msgs::TFMessage;
+use crate::msg::{EnsembleState, PressureCommand, RosMessage, VirtualForce};
+use crate::pipeline::{
+    Pipeline, PipelineCounters, PipelineModels, RejectReason, StepOutput, TickOutcome,
+};
+use crate::sync::Nanos;
+use ros2_client::ParameterValue;
+use std::collections::HashMap;
+use std::future::Future;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc;
+use tokio::time::Instant;
+
+/// The node's default base name (`denkf run` without `-r __node:=`).
+pub const DEFAULT_NODE_NAME: &str = "denkf";
+/// How often `/diagnostics` is published.
+pub const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
+/// At most one log line per input and rejection reason in this period.
+pub const REJECTION_LOG_PERIOD: Duration = Duration::from_secs(5);
+/// How long a reliable output publisher waits for a full send window before dropping.
+pub const OUTPUT_WHEN_FULL: WhenFull = WhenFull::Wait(Duration::from_millis(10));
+
+/// Why the node could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// Joining DDS, creating the node or a publisher.
+    #[error(transparent)]
+    Dds(#[from] DdsError),
+    /// Creating a subscription.
+    #[error(transparent)]
+    Subscription(#[from] SubscriptionError),
+    /// Creating the recording.
+    #[error("recording: {0}")]
+    Record(String),
+}
+
+/// Everything about the node's wiring: names, topics (resolved and remapped), QoS, parameters.
+#[derive(Debug, Clone)]
+pub struct NodeSetup {
+    /// Namespace and base name.
+    pub names: NodeNames,
+    /// The IMU topics, resolved and remapped, params order.
+    pub imu_topics: Vec<String>,
+    /// The pressure topic.
+    pub pressure_topic: String,
+    /// `~/pose`.
+    pub pose_topic: String,
+    /// `~/ensemble`.
+    pub ensemble_topic: String,
+    /// `~/virtual_force`.
+    pub virtual_force_topic: String,
+    /// `/tf`, when `publish_tf`.
+    pub tf_topic: Option<String>,
+    /// `/diagnostics`.
+    pub diagnostics_topic: String,
+    /// QoS of the IMU subscriptions.
+    pub imu_qos: QosProfile,
+    /// QoS of the pressure subscription.
+    pub pressure_qos: QosProfile,
+    /// QoS of the pose, ensemble and virtual-force publishers.
+    pub output_qos: QosProfile,
+    /// Parameters to declare (served by the parameter services, read-only).
+    pub parameters: Vec<(String, ParameterValue)>,
+    /// The models' name, for the logs and the diagnostics.
+    pub model: String,
+    /// Record inputs (at their arrival times) and outputs to this bag.
+    pub record: Option<std::path::PathBuf>,
+}
+
+impl NodeSetup {
+    /// The wiring for `params` under `args` (`default_name` unless `-r __node:=`).
+    pub fn new(
+        params: &crate::params::DenkfParams,
+        args: &RosArgs,
+        default_name: &str,
+        model: &str,
+    ) -> Self {
+        let names = args.names(default_name);
+        let topic = |t: &str| args.remap(&names, t);
+        Self {
+            imu_topics: params.imu_topics.iter().map(|t| topic(t)).collect(),
+            pressure_topic: topic(&params.pressure_topic),
+            pose_topic: topic("~/pose"),
+            ensemble_topic: topic("~/ensemble"),
+            virtual_force_topic: topic("~/virtual_force"),
+            tf_topic: params.publish_tf.then(|| topic("/tf")),
+            diagnostics_topic: topic("/diagnostics"),
+            imu_qos: QosProfile::sensor_data(5),
+            pressure_qos: QosProfile::reliable(10),
+            output_qos: QosProfile::reliable(10),
+            parameters: Vec::new(),
+            model: model.to_string(),
+            record: None,
+            names,
+        }
+    }
+
+    /// The same, recording to `path` (a `.mcap` file or a rosbag2 directory).
+    pub fn with_record(mut self, path: Option<std::path::PathBuf>) -> Self {
+        self.record = path;
+        self
+    }
+
+    /// The same, declaring these parameters (dotted names, YAML values).
+    pub fn with_parameters(mut self, parameters: &[(String, serde_yaml::Value)]) -> Self {
+        self.parameters = parameters
+            .iter()
+            .map(|(k, v)| (k.clone(), parameter_value(v)))
+            .collect();
+        self
+    }
+}
+
+/// A YAML value as a ROS 2 parameter value (arrays typed by their elements; an empty one is a
+/// double array; mappings and mixed arrays as their YAML text).
+pub fn parameter_value(v: &serde_yaml::Value) -> ParameterValue {
+    use serde_yaml::Value as Y;
+    match v {
+        Y::Null => ParameterValue::NotSet,
+        Y::Bool(b) => ParameterValue::Boolean(*b),
+        Y::Number(n) => match n.as_i64() {
+            Some(i) => ParameterValue::Integer(i),
+            None => ParameterValue::Double(n.as_f64().unwrap_or(f64::NAN)),
+        },
+        Y::String(s) => ParameterValue::String(s.clone()),
+        Y::Sequence(items) => {
+            if items.is_empty() {
+                ParameterValue::DoubleArray(Vec::new())
+            } else if items.iter().all(|i| i.is_bool()) {
+                ParameterValue::BooleanArray(items.iter().filter_map(Y::as_bool).collect())
+            } else if items.iter().all(|i| i.is_i64()) {
+                ParameterValue::IntegerArray(items.iter().filter_map(Y::as_i64).collect())
+            } else if items.iter().all(|i| i.is_number()) {
+                ParameterValue::DoubleArray(items.iter().filter_map(Y::as_f64).collect())
+            } else if items.iter().all(|i| i.is_string()) {
+                ParameterValue::StringArray(
+                    items
+                        .iter()
+                        .filter_map(|i| i.as_str().map(str::to_string))
+                        .collect(),
+                )
+            } else {
+                ParameterValue::String(serde_yaml::to_string(v).unwrap_or_default())
+            }
+        }
+        other => ParameterValue::String(serde_yaml::to_string(other).unwrap_or_default()),
+    }
+}
+
+/// The node's clock: the system clock at start, advanced by the monotonic clock.
+#[derive(Debug, Clone, Copy)]
+pub struct NodeClock {
+    start: Instant,
+    wall0_ns: Nanos,
+}
+
+impl NodeClock {
+    /// Reads the system clock now.
+    pub fn start() -> Self {
+        let wall0_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as Nanos)
+            .unwrap_or(0);
+        Self {
+            start: Instant::now(),
+            wall0_ns,
+        }
+    }
+
+    /// Nanoseconds since the Unix epoch, now.
+    pub fn now_ns(&self) -> Nanos {
+        self.wall0_ns + self.start.elapsed().as_nanos() as Nanos
+    }
+
+    /// The monotonic instant of clock value `ns`.
+    pub fn instant_at(&self, ns: Nanos) -> Instant {
+        self.start + Duration::from_nanos((ns - self.wall0_ns).max(0) as u64)
+    }
+}
+
+/// Resolves on SIGINT or SIGTERM with the signal's name.
+pub async fn termination() -> std::io::Result<&'static str> {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        let mut term = signal(SignalKind::terminate())?;
+        tokio::select! {
+            r = tokio::signal::ctrl_c() => r.map(|()| "SIGINT"),
+            _ = term.recv() => Ok("SIGTERM"),
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        tokio::signal::ctrl_c().await.map(|()| "SIGINT")
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone)]
+pub struct NodeSummary {
+    /// The pipeline's counters at the end.
+    pub counters: PipelineCounters,
+    /// Node-side measurements over the whole run.
+    pub stats: NodeStats,
+    /// Output sets published.
+    pub published: u64,
+    /// Seconds run.
+    pub wall_s: f64,
+    /// What stopped it.
+    pub stopped_by: &'static str,
+}
+
+enum Input {
+    Imu(usize, Box<Imu>, Nanos),
+    Pressure(PressureCommand, Nanos),
+}
+
+impl Input {
+    fn arrival_ns(&self) -> Nanos {
+        match self {
+            Input::Imu(_, _, t) | Input::Pressure(_, t) => *t,
+        }
+    }
+
+    fn set_arrival_ns(&mut self, ns: Nanos) {
+        match self {
+            Input::Imu(_, _, t) | Input::Pressure(_, t) => *t = ns,
+        }
+    }
+}
+
+struct Outputs {
+    pose: RosPublisher<PoseWithCovarianceStamped>,
+    ensemble: RosPublisher<EnsembleState>,
+    virtual_force: RosPublisher<VirtualForce>,
+    tf: Option<RosPublisher<TFMessage>>,
+    diagnostics: RosPublisher<DiagnosticArray>,
+    failures: u64,
+}
+
+impl Outputs {
+    fn create(node: &mut RosNode, setup: &NodeSetup) -> Result<Self, DdsError> {
+        let q = &setup.output_qos;
+        Ok(Self {
+            pose: node.publisher_with(&setup.pose_topic, q, OUTPUT_WHEN_FULL)?,
+            ensemble: node.publisher_with(&setup.ensemble_topic, q, OUTPUT_WHEN_FULL)?,
+            virtual_force: node.publisher_with(&setup.virtual_force_topic, q, OUTPUT_WHEN_FULL)?,
+            tf: setup
+                .tf_topic
+                .as_deref()
+                .map(|t| node.publisher_with(t, &QosProfile::reliable(100), OUTPUT_WHEN_FULL))
+                .transpose()?,
+            diagnostics: node.publisher_with(
+                &setup.diagnostics_topic,
+                &QosProfile::reliable(10),
+                OUTPUT_WHEN_FULL,
+            )?,
+            failures: 0,
+        })
+    }
+
+    fn send<T: RosMessage>(failures: &mut u64, p: &RosPublisher<T>, m: T) {
+        match p.publish(m) {
+            Ok(()) => {}
+            Err(DdsError::WouldBlock { .. }) => {
+                *failures += 1;
+                tracing::debug!(topic = p.topic(), "send window full: output dropped");
+            }
+            Err(e) => {
+                *failures += 1;
+                tracing::warn!(topic = p.topic(), "publishing failed: {e}");
+            }
+        }
+    }
+
+    /// Publishes a step's messages; true when there were any.
+    fn publish(&mut self, out: StepOutput) -> bool {
+        let Some(m) = out.messages else {
+            return false;
+        };
+        let f = &mut self.failures;
+        Self::send(f, &self.pose, m.pose);
+        Self::send(f, &self.ensemble, m.ensemble);
+        Self::send(f, &self.virtual_force, m.virtual_force);
+        if let (Some(p), Some(tf)) = (&self.tf, m.tf) {
+            Self::send(
+                f,
+                p,
+                TFMessage {
+                    transforms: vec![tf],
+                },
+            );
+        }
+        true
+    }
+}
+
+/// Rate-limited warnings, one key at a time.
+#[derive(Debug, Default)]
+struct RateLimited {
+    last: HashMap<(usize, RejectReason), (Instant, u64)>,
+}
+
+impl RateLimited {
+    /// `Some(suppressed since the last line)` when a line may be logged now.
+    fn allow(&mut self, key: (usize, RejectReason), now: Instant) -> Option<u64> {
+        match self.last.get_mut(&key) {
+            None => {
+                self.last.insert(key, (now, 0));
+                Some(0)
+            }
+            Some((at, suppressed)) => {
+                if now.duration_since(*at) >= REJECTION_LOG_PERIOD {
+                    let n = *suppressed;
+                    *at = now;
+                    *suppressed = 0;
+                    Some(n)
+                } else {
+                    *suppressed += 1;
+                    None
+                }
+            }
+        }
+    }
+}
+
+/// Subscribes, publishes and ticks `pipeline` until `stop` resolves (with a name for the log),
+/// then leaves the graph in order (readers and writers, node, spinner, participant). Needs a
+/// tokio runtime with the time driver.
+pub async fn run_node<M, F>(
+    pipeline: Pipeline<M>,
+    setup: NodeSetup,
+    stop: F,
+) -> Result<NodeSummary, NodeError>
+where
+    M: PipelineModels,
+    F: Future<Output = &'static str>,
+{
+    let context = RosContext::builder().build()?;
+    // The validator also sees the declarations: it refuses sets only once the node is up.
+    let frozen = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let frozen_in = Arc::clone(&frozen);
+    let mut options = ros2_client::NodeOptions::new()
+        .enable_rosout(false)
+        .start_parameter_services(true)
+        .parameter_validator(Box::new(move |name, _| {
+            if frozen_in.load(Ordering::Relaxed) {
+                Err(format!(
+                    "{name}: the estimator reads its parameters at start-up only (restart with -p {name}:=...)"
+                ))
+            } else {
+                Ok(())
+            }
+        }));
+    for (name, value) in &setup.parameters {
+        options = options.declare_parameter(name, value.clone());
+    }
+    let mut node = context
+        .node(&setup.names.name)
+        .namespace(&setup.names.namespace)
+        .options(options)
+        .build()?;
+    frozen.store(true, Ordering::Relaxed);
+    let spinner = node.start_spinner()?;
+    let clock = NodeClock::start();
+
+    let (tx, mut rx) = mpsc::channel::<Input>(1024);
+    let mut decode_counters: Vec<Arc<AtomicU64>> = Vec::new();
+    let mut forwarders = Vec::new();
+    for (i, topic) in setup.imu_topics.iter().enumerate() {
+        let sub: RosSubscription<Imu> = node.subscription(topic, &setup.imu_qos)?;
+        decode_counters.push(sub.decode_error_counter());
+        let tx = tx.clone();
+        forwarders.push(tokio::spawn(async move {
+            loop {
+                let r = sub.take().await;
+                let arrival = clock.now_ns();
+                if tx
+                    .send(Input::Imu(i, Box::new(r.message), arrival))
+                    .await
+                    .is_err()
+                {
+                    break;
+                }
+            }
+        }));
+    }
+    let sub: RosSubscription<PressureCommand> =
+        node.subscription(&setup.pressure_topic, &setup.pressure_qos)?;
+    decode_counters.push(sub.decode_error_counter());
+    forwarders.push(tokio::spawn(async move {
+        loop {
+            let r = sub.take().await;
+            let arrival = clock.now_ns();
+            if tx.send(Input::Pressure(r.message, arrival)).await.is_err() {
+                break;
+            }
+        }
+    }));
+    let outputs = Outputs::create(&mut node, &setup)?;
+    let inputs: Vec<String> = setup
+        .imu_topics
+        .iter()
+        .chain([&setup.pressure_topic])
+        .cloned()
+        .collect();
+    tracing::info!(
+        node = %node.name(),
+        domain_id = context.domain_id(),
+        loopback_only = context.loopback_only(),
+        rate_hz = pipeline.params().rate_hz,
+        model = %setup.model,
+        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}",
+        inputs.len(),
+        inputs,
+        setup.pose_topic,
+        setup.ensemble_topic,
+        setup.virtual_force_topic,
+        setup.tf_topic.as_deref().map(|t| format!(", {t}")).unwrap_or_default(),
+        setup.diagnostics_topic,
+    );
+
+    let recorder = match &setup.record {
+        Some(path) => Some(Recorder::create(path, &setup, pipeline.params())?),
+        None => None,
+    };
+    let mut state = LoopState {
+        pipeline,
+        outputs,
+        queue: std::collections::VecDeque::new(),
+        logged: RateLimited::default(),
+        latency_window: (0.0, 0.0, 0),
+        latency_total: (0.0, 0),
+        published: 0,
+        first_output: true,
+        inputs,
+        recorder,
+        time_floor: Nanos::MIN,
+    };
+    let mut stop = std::pin::pin!(stop);
+    let mut diag_before = *state.pipeline.counters();
+    let mut diag_at = Instant::now();
+    let mut next_diag = diag_at + DIAGNOSTICS_PERIOD;
+    let started = Instant::now();
+    let fq = setup.names.fully_qualified();
+
+    let stopped_by = loop {
+        // The schedule starts at the first input's arrival (as replay's at the first message).
+        let tick_at = state
+            .pipeline
+            .next_tick_ns()
+            .map(|ns| clock.instant_at(ns))
+            .unwrap_or_else(|| Instant::now() + Duration::from_secs(3600));
+        tokio::select! {
+            biased;
+            name = &mut stop => break name,
+            _ = tokio::time::sleep_until(tick_at) => state.advance(&clock, &mut rx),
+            _ = tokio::time::sleep_until(next_diag) => {
+                let now_i = Instant::now();
+                let now = *state.pipeline.counters();
+                let (sum, max, n) = state.latency_window;
+                let stats = NodeStats {
+                    latency_mean_s: if n > 0 { sum / n as f64 } else { 0.0 },
+                    latency_max_s: max,
+                    latency_total_mean_s: state.latency_total_mean_s(),
+                    decode_errors: decode_counters.iter().map(|c| c.load(Ordering::Relaxed)).collect(),
+                    publish_failures: state.outputs.failures,
+                };
+                let msg = diagnostics_message(clock.now_ns(), &DiagnosticsInput {
+                    node: &fq,
+                    inputs: &state.inputs,
+                    model: &setup.model,
+                    rate_hz: state.pipeline.params().rate_hz,
+                    now: &now,
+                    before: &diag_before,
+                    window_s: now_i.duration_since(diag_at).as_secs_f64(),
+                    stats: &stats,
+                });
+                Outputs::send(&mut state.outputs.failures, &state.outputs.diagnostics, msg);
+                diag_before = now;
+                diag_at = now_i;
+                state.latency_window = (0.0, 0.0, 0);
+                while next_diag <= now_i {
+                    next_diag += DIAGNOSTICS_PERIOD;
+                }
+            }
+            input = rx.recv() => match input {
+                Some(input) => {
+                    let input = state.admit(input);
+                    state.queue.push_back(input);
+                    state.advance(&clock, &mut rx);
+                }
+                None => break "the subscriptions ended",
+            },
+        }
+    };
+    tracing::info!("{stopped_by}: stopping");
+
+    // Readers and writers first, then the node (its spinner ends), then the participant.
+    for f in &forwarders {
+        f.abort();
+    }
+    for f in forwarders {
+        let _ = f.await;
+    }
+    let stats = NodeStats {
+        latency_mean_s: 0.0,
+        latency_max_s: 0.0,
+        latency_total_mean_s: state.latency_total_mean_s(),
+        decode_errors: decode_counters
+            .iter()
+            .map(|c| c.load(Ordering::Relaxed))
+            .collect(),
+        publish_failures: state.outputs.failures,
+    };
+    if let Some(r) = state.recorder.take() {
+        r.finish();
+    }
+    drop(state.outputs);
+    drop(node);
+    if tokio::time::timeout(Duration::from_secs(1), spinner)
+        .await
+        .is_err()
+    {
+        tracing::debug!("the spinner did not stop within 1 s");
+    }
+    drop(context);
+    Ok(NodeSummary {
+        counters: *state.pipeline.counters(),
+        stats,
+        published: state.published,
+        wall_s: started.elapsed().as_secs_f64(),
+        stopped_by,
+    })
+}
+
+/// The main loop's state: the pipeline and everything around it.
+struct LoopState<M: PipelineModels> {
+    pipeline: Pipeline<M>,
+    outputs: Outputs,
+    /// Inputs taken from the channel, not yet handed to the pipeline (arrival order).
+    queue: std::collections::VecDeque<Input>,
+    logged: RateLimited,
+    /// Step latency in the diagnostics window: sum, max (s), count.
+    latency_window: (f64, f64, u64),
+    /// Since the start: sum (s), count.
+    latency_total: (f64, u64),
+    published: u64,
+    first_output: bool,
+    inputs: Vec<String>,
+    recorder: Option<Recorder>,
+    /// No input is given an arrival time before this: the previous input's, or the previous
+    /// tick's stamp. So arrival times increase in push order and no input lands before a tick
+    /// already performed, which is the order replay rebuilds from log times.
+    time_floor: Nanos,
+}
+
+impl<M: PipelineModels> LoopState<M> {
+    fn latency_total_mean_s(&self) -> f64 {
+        if self.latency_total.1 > 0 {
+            self.latency_total.0 / self.latency_total.1 as f64
+        } else {
+            0.0
+        }
+    }
+
+    /// An input taken from the channel, its arrival time raised to the floor if below it.
+    fn admit(&mut self, mut input: Input) -> Input {
+        if input.arrival_ns() < self.time_floor {
+            input.set_arrival_ns(self.time_floor);
+        }
+        self.time_floor = input.arrival_ns();
+        input
+    }
+
+    /// Hands one input to the pipeline (and the recording); logs a refusal, rate-limited.
+    fn push(&mut self, input: Input) {
+        if let Some(r) = &mut self.recorder {
+            r.input(&input);
+        }
+        let n_imu = self.inputs.len() - 1;
+        let (index, result) = match input {
+            Input::Imu(i, imu, t) => (i, self.pipeline.push_imu(i, t, &imu)),
+            Input::Pressure(c, t) => (n_imu, self.pipeline.push_pressure(t, &c)),
+        };
+        if let Err(why) = result {
+            if let Some(suppressed) = self.logged.allow((index, why.reason()), Instant::now()) {
+                tracing::warn!(
+                    topic = %self.inputs[index],
+                    suppressed,
+                    "input rejected: {why} (at most one line per {} s per topic and reason)",
+                    REJECTION_LOG_PERIOD.as_secs()
+                );
+            }
+        }
+    }
+
+    /// Takes what the channel holds, then hands the inputs and performs the ticks due now in
+    /// the order replay does with log times: each tick after the inputs that arrived before
+    /// its scheduled time (an input arriving exactly at it comes after). The schedule starts
+    /// at the first input's arrival (tick 0, which only waits).
+    fn advance(&mut self, clock: &NodeClock, rx: &mut mpsc::Receiver<Input>) {
+        while let Ok(input) = rx.try_recv() {
+            let input = self.admit(input);
+            self.queue.push_back(input);
+        }
+        // Read after the channel: every queued arrival is at or before `now`.
+        let now = clock.now_ns();
+        loop {
+            let due = match self.pipeline.next_tick_ns() {
+                Some(due) => due,
+                None => match self.queue.front() {
+                    Some(first) => first.arrival_ns(),
+                    None => return,
+                },
+            };
+            while self.queue.front().is_some_and(|i| i.arrival_ns() < due) {
+                if let Some(input) = self.queue.pop_front() {
+                    self.push(input);
+                }
+            }
+            if due > now {
+                break;
+            }
+            self.tick(due);
+        }
+        while let Some(input) = self.queue.pop_front() {
+            self.push(input);
+        }
+    }
+
+    /// The pipeline's tick due at `due` (the first call fixes the schedule there); publishes
+    /// and records its output.
+    fn tick(&mut self, due: Nanos) {
+        let t = std::time::Instant::now();
+        let Some(out) = self.pipeline.tick(due) else {
+            return;
+        };
+        let dt = t.elapsed().as_secs_f64();
+        self.time_floor = self.time_floor.max(out.stamp_ns);
+        self.latency_window.0 += dt;
+        self.latency_window.1 = self.latency_window.1.max(dt);
+        self.latency_window.2 += 1;
+        self.latency_total.0 += dt;
+        self.latency_total.1 += 1;
+        if out.outcome == TickOutcome::FilterError {
+            if let Some(e) = self.pipeline.last_filter_error() {
+                let key = (usize::MAX, RejectReason::NonFinite);
+                if self.logged.allow(key, Instant::now()).is_some() {
+                    tracing::warn!(error = %e, "filter step failed; the next set re-initialises");
+                }
+            }
+        }
+        if let Some(r) = &mut self.recorder {
+            r.output(&out);
+        }
+        if self.outputs.publish(out) {
+            self.published += 1;
+            if self.first_output {
+                self.first_output = false;
+                tracing::info!("first estimate published");
+            }
+        }
+    }
+}
+
+/// Writes what the node took and published to a rosbag2 MCAP bag: the inputs under the params'
+/// topic names with their **arrival** times as log times (so `denkf replay` with the same params
+/// file and seed reproduces the estimates), the outputs at their stamps.
+struct Recorder {
+    bag: crate::bag::BagWriter,
+    imus: Vec<crate::bag::TopicId>,
+    pressure: crate::bag::TopicId,
+    pose: crate::bag::TopicId,
+    ensemble: crate::bag::TopicId,
+    virtual_force: crate::bag::TopicId,
+    failed: bool,
+}
+
+impl Recorder {
+    fn create(
+        path: &std::path::Path,
+        setup: &NodeSetup,
+        params: &crate::params::DenkfParams,
+    ) -> Result<Self, NodeError> {
+        let fail = |e: crate::bag::BagError| NodeError::Record(e.to_string());
+        let mut bag = crate::bag::BagWriter::create(path, crate::bag::BagWriterOptions::default())
+            .map_err(fail)?;
+        let mut imus = Vec::new();
+        for t in &params.imu_topics {
+            imus.push(bag.add_topic::<Imu>(t, &setup.imu_qos).map_err(fail)?);
+        }
+        let q = &setup.output_qos;
+        Ok(Self {
+            pressure: bag
+                .add_topic::<PressureCommand>(&params.pressure_topic, &setup.pressure_qos)
+                .map_err(fail)?,
+            pose: bag
+                .add_topic::<PoseWithCovarianceStamped>(&setup.pose_topic, q)
+                .map_err(fail)?,
+            ensemble: bag
+                .add_topic::<EnsembleState>(&setup.ensemble_topic, q)
+                .map_err(fail)?,
+            virtual_force: bag
+                .add_topic::<VirtualForce>(&setup.virtual_force_topic, q)
+                .map_err(fail)?,
+            imus,
+            bag,
+            failed: false,
+        })
+    }
+
+    fn check(&mut self, r: Result<(), crate::bag::BagError>) {
+        if let Err(e) = r {
+            if !self.failed {
+                tracing::warn!("recording: {e} (recording stopped)");
+            }
+            self.failed = true;
+        }
+    }
+
+    fn input(&mut self, input: &Input) {
+        if self.failed {
+            return;
+        }
+        let t = input.arrival_ns().max(0) as u64;
+        let r = match input {
+            Input::Imu(i, imu, _) => self.bag.write(self.imus[*i], t, t, imu.as_ref()),
+            Input::Pressure(c, _) => self.bag.write(self.pressure, t, t, c),
+        };
+        self.check(r);
+    }
+
+    fn output(&mut self, out: &StepOutput) {
+        let Some(m) = &out.messages else { return };
+        if self.failed {
+            return;
+        }
+        let t = out.stamp_ns.max(0) as u64;
+        let r = self
+            .bag
+            .write(self.pose, t, t, &m.pose)
+            .and_then(|()| self.bag.write(self.ensemble, t, t, &m.ensemble))
+            .and_then(|()| self.bag.write(self.virtual_force, t, t, &m.virtual_force));
+        self.check(r);
+    }
+
+    fn finish(self) {
+        match self.bag.finish() {
+            Ok(s) => tracing::info!(
+                "recorded {} messages to {}",
+                s.message_count,
+                s.path.display()
+            ),
+            Err(e) => tracing::warn!("finishing the recording: {e}"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yaml_values_become_typed_parameters() {
+        let y = |t: &str| parameter_value(&serde_yaml::from_str(t).unwrap());
+        assert_eq!(y("3"), ParameterValue::Integer(3));
+        assert_eq!(y("3.5"), ParameterValue::Double(3.5));
+        assert_eq!(y("true"), ParameterValue::Boolean(true));
+        assert_eq!(y("base"), ParameterValue::String("base".into()));
+        assert_eq!(y("[1, 5]"), ParameterValue::IntegerArray(vec![1, 5]));
+        assert_eq!(y("[1, 0.5]"), ParameterValue::DoubleArray(vec![1.0, 0.5]));
+        assert_eq!(y("[]"), ParameterValue::DoubleArray(vec![]));
+        assert_eq!(
+            y("[/a, /b]"),
+            ParameterValue::StringArray(vec!["/a".into(), "/b".into()])
+        );
+    }
+
+    #[test]
+    fn rejection_logs_are_rate_limited() {
+        let mut r = RateLimited::default();
+        let t0 = Instant::now();
+        let key = (0, RejectReason::NonFinite);
+        assert_eq!(r.allow(key, t0), Some(0));
+        assert_eq!(r.allow(key, t0 + Duration::from_secs(1)), None);
+        assert_eq!(r.allow(key, t0 + Duration::from_secs(2)), None);
+        assert_eq!(r.allow((1, RejectReason::NonFinite), t0), Some(0));
+        assert_eq!(r.allow(key, t0 + REJECTION_LOG_PERIOD), Some(2));
+    }
+
+    #[test]
+    fn private_names_and_remaps_reach_the_setup() {
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/launch_configs/sim_demo.yaml"
+        ))
+        .unwrap();
+        let params = crate::params::DenkfParams::from_params_file(&text, "denkf").unwrap();
+        let setup = NodeSetup::new(&params, &RosArgs::default(), DEFAULT_NODE_NAME, "m");
+        assert_eq!(setup.pose_topic, "/denkf/pose");
+        assert_eq!(setup.ensemble_topic, "/denkf/ensemble");
+        assert_eq!(setup.virtual_force_topic, "/denkf/virtual_force");
+        assert_eq!(setup.tf_topic.as_deref(), Some("/tf"));
+        assert_eq!(setup.diagnostics_topic, "/diagnostics");
+        let args = RosArgs::parse([
+            "--ros-args",
+            "-r",
+            "__ns:=/arm1",
+            "-r",
+            "/arm/imu/mount_01:=imu1",
+            "-r",
+            "~/pose:=/pose",
+        ])
+        .unwrap();
+        let setup = NodeSetup::new(&params, &args, DEFAULT_NODE_NAME, "m");
+        assert_eq!(setup.imu_topics[0], "/arm1/imu1");
+        assert_eq!(setup.imu_topics[1], "/arm/imu/mount_05");
+        assert_eq!(setup.pose_topic, "/pose");
+        assert_eq!(setup.ensemble_topic, "/arm1/denkf/ensemble");
+        assert_eq!(setup.imu_qos, QosProfile::sensor_data(5));
+        assert_eq!(setup.pressure_qos, QosProfile::reliable(10));
+    }
+}

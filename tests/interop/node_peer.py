@@ -1,0 +1,404 @@
+#!/usr/bin/env python3
+"""A Cyclone DDS peer reading `denkf run`'s outputs, standing in for an rclpy tool.
+
+  node_peer.py listen OUT.json --domain D [--node /denkf] [--timeout S] [--idle S] [--trim S]
+      Subscribes (reliable, as rclpy's default QoS) to <node>/pose, <node>/ensemble,
+      <node>/virtual_force, /tf and /diagnostics: DDS topics rt/<name>, type names
+      <pkg>::msg::dds_::<Type>_, final (XCDR1) types. Prints "ready" once its readers exist, then
+      takes samples until none arrived on the pose topic for --idle seconds after the first, or
+      --timeout seconds in all. Checks each sample: finite values, frame `base`, unit
+      quaternion, 6x6 pose covariance and SxS ensemble covariance symmetric and positive
+      semi-definite (numpy eigvalsh >= -1e-9), ensemble sizes consistent. Writes OUT.json:
+      {"topics": {topic: {"count", "rate_arrival_hz", "rate_stamp_hz", "steady_count"}},
+       "used_observation": n, "ensemble_count": n, "min_eig_pose", "min_eig_ensemble",
+       "max_asym_pose", "max_asym_ensemble", "diagnostics": {"count", "last": {key: value},
+       "level", "name"}, "errors": [...]}.
+      The rates are over the steady part: samples arrived more than --trim seconds after the
+      topic's first and before its last. Exits 1 if a check failed or no pose arrived.
+
+  node_peer.py bad --domain D [--duration S]
+      Publishes bad inputs for --duration seconds at 20 Hz, as a faulty driver would:
+      /arm/imu/mount_01 (best effort) alternating NaN values and zero stamps, and
+      /arm/pressure/command (reliable) with 3 pressures instead of 40. Prints "sent N".
+"""
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+
+import numpy as np
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.idl import IdlStruct
+from cyclonedds.idl.types import array, float64, int32, sequence, uint8, uint32
+from cyclonedds.internal import InvalidSample
+from cyclonedds.qos import Policy, Qos
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+
+
+@dataclasses.dataclass
+class Time(IdlStruct, typename='builtin_interfaces::msg::dds_::Time_'):
+    sec: int32
+    nanosec: uint32
+
+
+@dataclasses.dataclass
+class Header(IdlStruct, typename='std_msgs::msg::dds_::Header_'):
+    stamp: Time
+    frame_id: str
+
+
+@dataclasses.dataclass
+class Point(IdlStruct, typename='geometry_msgs::msg::dds_::Point_'):
+    x: float64
+    y: float64
+    z: float64
+
+
+@dataclasses.dataclass
+class Vector3(IdlStruct, typename='geometry_msgs::msg::dds_::Vector3_'):
+    x: float64
+    y: float64
+    z: float64
+
+
+@dataclasses.dataclass
+class Quaternion(IdlStruct, typename='geometry_msgs::msg::dds_::Quaternion_'):
+    x: float64
+    y: float64
+    z: float64
+    w: float64
+
+
+@dataclasses.dataclass
+class Pose(IdlStruct, typename='geometry_msgs::msg::dds_::Pose_'):
+    position: Point
+    orientation: Quaternion
+
+
+@dataclasses.dataclass
+class PoseWithCovariance(IdlStruct, typename='geometry_msgs::msg::dds_::PoseWithCovariance_'):
+    pose: Pose
+    covariance: array[float64, 36]
+
+
+@dataclasses.dataclass
+class PoseWithCovarianceStamped(IdlStruct, typename='geometry_msgs::msg::dds_::PoseWithCovarianceStamped_'):
+    header: Header
+    pose: PoseWithCovariance
+
+
+@dataclasses.dataclass
+class EnsembleState(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::EnsembleState_'):
+    header: Header
+    ensemble_size: uint32
+    state_dim: uint32
+    rate_hz: float64
+    used_observation: bool
+    mean: sequence[float64]
+    covariance: sequence[float64]
+    members: sequence[float64]
+
+
+@dataclasses.dataclass
+class VirtualForce(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::VirtualForce_'):
+    header: Header
+    delta: float64
+    p: float64
+    position_scale: float64
+    residual: sequence[float64]
+    contact_threshold: float64
+    contact: bool
+
+
+@dataclasses.dataclass
+class Transform(IdlStruct, typename='geometry_msgs::msg::dds_::Transform_'):
+    translation: Vector3
+    rotation: Quaternion
+
+
+@dataclasses.dataclass
+class TransformStamped(IdlStruct, typename='geometry_msgs::msg::dds_::TransformStamped_'):
+    header: Header
+    child_frame_id: str
+    transform: Transform
+
+
+@dataclasses.dataclass
+class TFMessage(IdlStruct, typename='tf2_msgs::msg::dds_::TFMessage_'):
+    transforms: sequence[TransformStamped]
+
+
+@dataclasses.dataclass
+class KeyValue(IdlStruct, typename='diagnostic_msgs::msg::dds_::KeyValue_'):
+    key: str
+    value: str
+
+
+@dataclasses.dataclass
+class DiagnosticStatus(IdlStruct, typename='diagnostic_msgs::msg::dds_::DiagnosticStatus_'):
+    level: uint8
+    name: str
+    message: str
+    hardware_id: str
+    values: sequence[KeyValue]
+
+
+@dataclasses.dataclass
+class DiagnosticArray(IdlStruct, typename='diagnostic_msgs::msg::dds_::DiagnosticArray_'):
+    header: Header
+    status: sequence[DiagnosticStatus]
+
+
+def stamp_ns(header):
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
+
+
+def finite(values):
+    return all(math.isfinite(v) for v in values)
+
+
+class Checks:
+    def __init__(self):
+        self.errors = []
+        self.min_eig = {'pose': math.inf, 'ensemble': math.inf}
+        self.max_asym = {'pose': 0.0, 'ensemble': 0.0}
+        self.used_observation = 0
+        self.ensemble_count = 0
+        self.diag_last = None
+
+    def error(self, text):
+        if len(self.errors) < 200:
+            self.errors.append(text)
+
+    def matrix(self, kind, values, n, where):
+        c = np.asarray(values, dtype=float)
+        if c.size != n * n:
+            self.error(f'{where}: {c.size} covariance values, expected {n}x{n}')
+            return
+        if not np.all(np.isfinite(c)):
+            self.error(f'{where}: non-finite covariance')
+            return
+        c = c.reshape(n, n)
+        asym = float(np.max(np.abs(c - c.T))) if n else 0.0
+        scale = max(1.0, float(np.max(np.abs(c)))) if n else 1.0
+        self.max_asym[kind] = max(self.max_asym[kind], asym)
+        if asym > 1e-12 * scale:
+            self.error(f'{where}: covariance not symmetric (max |C - C^T| = {asym:.3g})')
+        eig = float(np.min(np.linalg.eigvalsh(c))) if n else 0.0
+        self.min_eig[kind] = min(self.min_eig[kind], eig)
+        if eig < -1e-9:
+            self.error(f'{where}: covariance not PSD (min eigenvalue {eig:.3g})')
+
+    def header(self, where, msg, frame='base'):
+        if msg.header.frame_id != frame:
+            self.error(f'{where}: frame_id {msg.header.frame_id!r}, expected {frame!r}')
+
+    def pose(self, msg):
+        where = f'pose at {stamp_ns(msg.header)}'
+        self.header(where, msg)
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        if not finite([p.x, p.y, p.z, q.x, q.y, q.z, q.w]):
+            self.error(f'{where}: non-finite pose')
+            return
+        qn = math.sqrt(q.x**2 + q.y**2 + q.z**2 + q.w**2)
+        if abs(qn - 1.0) > 1e-6:
+            self.error(f'{where}: quaternion norm {qn}')
+        self.matrix('pose', list(msg.pose.covariance), 6, where)
+
+    def ensemble(self, msg):
+        where = f'ensemble at {stamp_ns(msg.header)}'
+        self.header(where, msg)
+        self.ensemble_count += 1
+        if msg.used_observation:
+            self.used_observation += 1
+        s, e = msg.state_dim, msg.ensemble_size
+        if len(msg.mean) != s or len(msg.members) != s * e:
+            self.error(f'{where}: {len(msg.mean)} mean / {len(msg.members)} member values for S={s}, E={e}')
+        if not finite(list(msg.mean)) or not finite(list(msg.members)):
+            self.error(f'{where}: non-finite mean or members')
+        self.matrix('ensemble', list(msg.covariance), s, where)
+
+    def virtual_force(self, msg):
+        where = f'virtual_force at {stamp_ns(msg.header)}'
+        self.header(where, msg)
+        if not finite([msg.delta, msg.p, msg.position_scale]) and not math.isinf(msg.p):
+            self.error(f'{where}: non-finite delta')
+        if not msg.delta >= 0.0:
+            self.error(f'{where}: delta {msg.delta} < 0')
+
+    def tf(self, msg):
+        for t in msg.transforms:
+            self.header('tf', t)
+            if t.child_frame_id != 'tip':
+                self.error(f'tf: child_frame_id {t.child_frame_id!r}, expected tip')
+
+    def diagnostics(self, msg):
+        if not msg.status:
+            self.error('diagnostics: no status')
+            return
+        s = msg.status[0]
+        self.diag_last = {'level': int(s.level), 'name': s.name, 'message': s.message,
+                          'values': {kv.key: kv.value for kv in s.values}}
+
+
+def steady_rate(times, trim):
+    """(samples per second in the window from `trim` s after the first sample to `trim` s before
+    the last, count in it): a fixed window, so a late or bunched sample moves it by one count."""
+    if len(times) < 2:
+        return 0.0, 0
+    lo, hi = times[0] + trim, times[-1] - trim
+    mid = [t for t in times if lo <= t < hi]
+    if hi <= lo:
+        return 0.0, len(mid)
+    return len(mid) / (hi - lo), len(mid)
+
+
+def listen(args):
+    reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
+                   Policy.History.KeepLast(64))
+    checks = Checks()
+    node = args.node.rstrip('/')
+    topics = [
+        (f'{node}/pose', PoseWithCovarianceStamped, checks.pose, True),
+        (f'{node}/ensemble', EnsembleState, checks.ensemble, True),
+        (f'{node}/virtual_force', VirtualForce, checks.virtual_force, True),
+        ('/tf', TFMessage, checks.tf, False),
+        ('/diagnostics', DiagnosticArray, checks.diagnostics, True),
+    ]
+    participant = DomainParticipant(args.domain)
+    readers = []
+    for name, ty, check, stamped in topics:
+        topic = Topic(participant, 'rt' + name, ty)
+        readers.append((name, DataReader(participant, topic, qos=reliable), check, stamped))
+
+    started = time.time()
+    arrivals = {name: [] for name, *_ in readers}
+    stamps = {name: [] for name, *_ in readers}
+    print('ready', flush=True)
+    pose_topic = f'{node}/pose'
+    while True:
+        now = time.time()
+        if now - started > args.timeout:
+            break
+        last = arrivals[pose_topic][-1] if arrivals[pose_topic] else None
+        if last is not None and now - last > args.idle:
+            break
+        got = False
+        for name, reader, check, stamped in readers:
+            for msg in reader.take(N=256):
+                if isinstance(msg, InvalidSample):
+                    continue
+                got = True
+                arrivals[name].append(time.time())
+                if stamped:
+                    stamps[name].append(stamp_ns(msg.header) * 1e-9)
+                try:
+                    check(msg)
+                except Exception as e:  # a check's own failure is a finding, not a crash
+                    checks.error(f'{name}: check failed: {e!r}')
+        if not got:
+            time.sleep(0.002)
+
+    report = {'topics': {}, 'errors': checks.errors, 'used_observation': checks.used_observation,
+              'ensemble_count': checks.ensemble_count}
+    for name in arrivals:
+        rate_a, steady = steady_rate(arrivals[name], args.trim)
+        rate_s, _ = steady_rate(sorted(stamps[name]), args.trim) if stamps[name] else (0.0, 0)
+        report['topics'][name] = {'count': len(arrivals[name]), 'rate_arrival_hz': rate_a,
+                                  'rate_stamp_hz': rate_s, 'steady_count': steady}
+    # Delivery delay: peer arrival minus the header stamp (the scheduled tick time, on the same
+    # machine's clock): tick compute + publish + DDS delivery + this peer's polling (2 ms).
+    pose_stamps = stamps[pose_topic]
+    if pose_stamps:
+        delay = np.array(arrivals[pose_topic]) - np.array(pose_stamps)
+        report['pose_delay_ms'] = {'p50': float(np.percentile(delay, 50) * 1e3),
+                                   'p95': float(np.percentile(delay, 95) * 1e3),
+                                   'max': float(np.max(delay) * 1e3),
+                                   'series': [round(float(d) * 1e3, 2) for d in delay]}
+    for kind in ('pose', 'ensemble'):
+        report[f'min_eig_{kind}'] = None if math.isinf(checks.min_eig[kind]) else checks.min_eig[kind]
+        report[f'max_asym_{kind}'] = checks.max_asym[kind]
+    report['diagnostics'] = {'count': len(arrivals['/diagnostics']), 'last': checks.diag_last}
+    if not arrivals[pose_topic]:
+        checks.error(f'no pose arrived in {args.timeout} s')
+    with open(args.out, 'w') as f:
+        json.dump(report, f, allow_nan=False, indent=1)
+    for name, r in report['topics'].items():
+        print(f'{name:<24} {r["count"]:>6}  steady {r["rate_arrival_hz"]:.2f} Hz (arrival), '
+              f'{r["rate_stamp_hz"]:.2f} Hz (stamps)', flush=True)
+    for e in checks.errors[:20]:
+        print('error:', e, file=sys.stderr)
+    return 1 if checks.errors else 0
+
+
+@dataclasses.dataclass
+class Imu(IdlStruct, typename='sensor_msgs::msg::dds_::Imu_'):
+    header: Header
+    orientation: Quaternion
+    orientation_covariance: array[float64, 9]
+    angular_velocity: Vector3
+    angular_velocity_covariance: array[float64, 9]
+    linear_acceleration: Vector3
+    linear_acceleration_covariance: array[float64, 9]
+
+
+@dataclasses.dataclass
+class PressureCommand(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::PressureCommand_'):
+    header: Header
+    pressures: sequence[float64]
+
+
+def bad(args):
+    participant = DomainParticipant(args.domain)
+    best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
+    reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
+                   Policy.History.KeepLast(10))
+    imu_w = DataWriter(participant, Topic(participant, 'rt/arm/imu/mount_01', Imu), qos=best_effort)
+    cmd_w = DataWriter(participant, Topic(participant, 'rt/arm/pressure/command', PressureCommand),
+                       qos=reliable)
+    zero9 = [0.0] * 9
+    start = time.time()
+    n = 0
+    while time.time() - start < args.duration:
+        now_ns = time.time_ns() + 1
+        stamp = Time(sec=now_ns // 10**9, nanosec=now_ns % 10**9)
+        nan = float('nan')
+        if n % 2 == 0:
+            imu = Imu(Header(stamp, 'imu_mount_01'), Quaternion(0, 0, 0, 1), zero9,
+                      Vector3(nan, 0, 0), zero9, Vector3(0, 0, nan), zero9)
+        else:
+            imu = Imu(Header(Time(sec=0, nanosec=0), 'imu_mount_01'), Quaternion(0, 0, 0, 1), zero9,
+                      Vector3(0, 0, 0), zero9, Vector3(0, 0, 9.8), zero9)
+        imu_w.write(imu)
+        cmd_w.write(PressureCommand(Header(stamp, 'base'), [1.0, 2.0, 3.0]))
+        n += 1
+        time.sleep(0.05)
+    time.sleep(0.3)
+    print(f'sent {n}', flush=True)
+    return 0
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = parser.add_subparsers(dest='command', required=True)
+    p = sub.add_parser('listen')
+    p.add_argument('out')
+    p.add_argument('--domain', type=int, required=True)
+    p.add_argument('--node', default='/denkf')
+    p.add_argument('--timeout', type=float, default=30.0)
+    p.add_argument('--idle', type=float, default=1.0)
+    p.add_argument('--trim', type=float, default=1.0)
+    b = sub.add_parser('bad')
+    b.add_argument('--domain', type=int, required=True)
+    b.add_argument('--duration', type=float, default=3.0)
+    args = parser.parse_args()
+    sys.exit(listen(args) if args.command == 'listen' else bad(args))
+
+
+if __name__ == '__main__':
+    main()

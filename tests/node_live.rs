@@ -1,0 +1,596 @@
+//! `denkf run` live: the node beside `denkf sim --publish`, read by a Cyclone DDS peer
+//! (`tests/interop/node_peer.py`, the DDS under rmw_cyclonedds) standing in for an rclpy tool.
+//!
+//! Every DDS participant here lives in a private network namespace with only loopback: each test
+//! checks that it runs in one and otherwise re-runs itself inside
+//! `../shared/tools/loopback-netns`, so no discovery packet reaches the LAN. Each test uses its
+//! own ROS_DOMAIN_ID.
+
+mod common;
+
+use serde_json::Value;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+const IN_NETNS: &str = "DENKF_TEST_IN_LOOPBACK_NETNS";
+
+fn interfaces() -> Vec<String> {
+    std::fs::read_to_string("/proc/self/net/dev")
+        .unwrap_or_default()
+        .lines()
+        .skip(2)
+        .filter_map(|l| l.split(':').next())
+        .map(|n| n.trim().to_string())
+        .collect()
+}
+
+/// True inside a loopback-only namespace; otherwise re-runs `test` inside `loopback-netns`,
+/// asserts that it passed there, and returns false.
+fn in_loopback_netns(test: &str) -> bool {
+    let ifaces = interfaces();
+    if ifaces == ["lo"] {
+        return true;
+    }
+    assert!(
+        std::env::var_os(IN_NETNS).is_none(),
+        "inside loopback-netns but the namespace has {ifaces:?}, not just lo"
+    );
+    let netns = common::root().join("../shared/tools/loopback-netns");
+    assert!(
+        netns.exists(),
+        "{} not found: the DDS tests only run in a loopback-only network namespace",
+        netns.display()
+    );
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let status = Command::new(&netns)
+        .arg(exe)
+        .args(["--exact", test, "--nocapture", "--test-threads=1"])
+        .env(IN_NETNS, "1")
+        .status()
+        .expect("starting loopback-netns (it needs root)");
+    assert!(
+        status.success(),
+        "{test} inside loopback-netns failed: {status}"
+    );
+    false
+}
+
+/// `denkf` with a domain, loopback-only discovery and quiet DDS logs.
+fn denkf(domain: u16) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_denkf"));
+    cmd.current_dir(common::root())
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_DISTRO", "jazzy")
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("RUST_LOG", "info,rustdds=error,ros2_client=warn");
+    cmd
+}
+
+/// A child whose stdout and stderr go to files in `dir`.
+struct Logged {
+    child: Child,
+    out: PathBuf,
+    err: PathBuf,
+    name: String,
+}
+
+impl Logged {
+    fn spawn(mut cmd: Command, dir: &Path, name: &str) -> Self {
+        let out = dir.join(format!("{name}.out"));
+        let err = dir.join(format!("{name}.err"));
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(File::create(&out).unwrap())
+            .stderr(File::create(&err).unwrap())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        Self {
+            child,
+            out,
+            err,
+            name: name.to_string(),
+        }
+    }
+
+    fn stdout(&self) -> String {
+        std::fs::read_to_string(&self.out).unwrap_or_default()
+    }
+
+    fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.err).unwrap_or_default()
+    }
+
+    fn describe(&self) -> String {
+        format!(
+            "--- {0} stdout\n{1}\n--- {0} stderr\n{2}",
+            self.name,
+            self.stdout(),
+            self.stderr()
+        )
+    }
+
+    fn wait_for(&mut self, what: &str, limit: Duration, pred: impl Fn(&str, &str) -> bool) {
+        let deadline = Instant::now() + limit;
+        loop {
+            if pred(&self.stdout(), &self.stderr()) {
+                return;
+            }
+            if let Some(status) = self.child.try_wait().unwrap() {
+                panic!(
+                    "{} exited ({status}) before {what}\n{}",
+                    self.name,
+                    self.describe()
+                );
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                panic!(
+                    "no {what} from {} in {limit:?}\n{}",
+                    self.name,
+                    self.describe()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn finish(&mut self, limit: Duration) -> ExitStatus {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!(
+                    "{} still running after {limit:?}\n{}",
+                    self.name,
+                    self.describe()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn signal(&self, signal: &str) {
+        let ok = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -{signal} {}", self.name);
+    }
+}
+
+impl Drop for Logged {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+#[test]
+fn node_estimates_live_beside_the_simulator() {
+    if !in_loopback_netns("node_estimates_live_beside_the_simulator") {
+        return;
+    }
+    const DOMAIN: u16 = 64;
+    const RATE_HZ: f64 = 30.0;
+    let dir = tempfile::tempdir().unwrap();
+
+    let recording = dir.path().join("live.mcap");
+    let mut node_cmd = denkf(DOMAIN);
+    node_cmd
+        .args([
+            "run",
+            "--params-file",
+            "launch_configs/sim_demo.yaml",
+            "--record",
+        ])
+        .arg(&recording);
+    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+
+    let peer_json = dir.path().join("peer.json");
+    let mut peer_cmd = Command::new(common::python());
+    peer_cmd
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .arg("listen")
+        .arg(&peer_json)
+        .args(["--domain", &DOMAIN.to_string()])
+        .args(["--timeout", "30", "--idle", "1.0", "--trim", "1.0"]);
+    let mut peer = Logged::spawn(peer_cmd, dir.path(), "node_peer.py");
+    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
+        out.contains("ready")
+    });
+
+    let mut sim_cmd = denkf(DOMAIN);
+    sim_cmd.args([
+        "sim",
+        "--publish",
+        "--duration",
+        "6",
+        "--seed",
+        "3",
+        "--imu-locations",
+        "1,5,9,14,18",
+    ]);
+    let mut sim = Logged::spawn(sim_cmd, dir.path(), "denkf-sim");
+    let sim_status = sim.finish(Duration::from_secs(30));
+    assert!(sim_status.success(), "{}", sim.describe());
+    node.signal("TERM");
+    let node_status = node.finish(Duration::from_secs(10));
+    assert!(
+        node_status.success(),
+        "the node did not exit 0 on SIGTERM ({node_status})\n{}",
+        node.describe()
+    );
+    let peer_status = peer.finish(Duration::from_secs(20));
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&peer_json).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("the peer's JSON: {e}\n{}", peer.describe()));
+    assert!(
+        peer_status.success(),
+        "the peer failed ({peer_status})\n{}\n{report:#}",
+        peer.describe()
+    );
+    assert_eq!(report["errors"], Value::Array(vec![]), "peer errors");
+
+    // The node's own summary: it ran the pipeline on all six inputs and exited on SIGTERM.
+    let out = node.stdout();
+    assert!(out.contains("stopped by SIGTERM"), "{}", node.describe());
+    assert!(out.contains("rejections: 0"), "{}", node.describe());
+
+    eprintln!("topic                  count  steady  arrival Hz  stamp Hz");
+    for topic in [
+        "/denkf/pose",
+        "/denkf/ensemble",
+        "/denkf/virtual_force",
+        "/tf",
+    ] {
+        let t = &report["topics"][topic];
+        let count = t["count"].as_u64().unwrap();
+        let rate = t["rate_arrival_hz"].as_f64().unwrap();
+        let stamp_rate = t["rate_stamp_hz"].as_f64().unwrap();
+        eprintln!(
+            "{topic:<22} {count:>5} {:>7} {rate:>11.3} {stamp_rate:>9.3}",
+            t["steady_count"]
+        );
+        // 6 s of input at 30 Hz, less start-up: well over 100 estimates.
+        assert!(count >= 100, "{topic}: {count} messages");
+        assert!(
+            (rate - RATE_HZ).abs() <= 0.05 * RATE_HZ,
+            "{topic}: {rate:.2} Hz on arrival over the steady part, expected {RATE_HZ} +- 5%"
+        );
+        if topic != "/tf" {
+            assert!(
+                (stamp_rate - RATE_HZ).abs() <= 0.01 * RATE_HZ,
+                "{topic}: stamps at {stamp_rate:.3} Hz"
+            );
+        }
+    }
+    eprintln!(
+        "pose delivery delay after the tick time (ms): {}",
+        report["pose_delay_ms"]
+    );
+    let pose = report["topics"]["/denkf/pose"]["count"].as_u64().unwrap();
+    assert!(pose > 0);
+    let ensembles = report["ensemble_count"].as_u64().unwrap();
+    let used = report["used_observation"].as_u64().unwrap();
+    eprintln!(
+        "used_observation {used}/{ensembles}; min eigenvalue pose {} ensemble {}; max asymmetry pose {} ensemble {}",
+        report["min_eig_pose"], report["min_eig_ensemble"], report["max_asym_pose"], report["max_asym_ensemble"]
+    );
+    assert!(
+        used * 10 >= ensembles * 8,
+        "only {used} of {ensembles} ensemble messages used an observation"
+    );
+    assert!(report["min_eig_pose"].as_f64().unwrap() >= -1e-9);
+    assert!(report["min_eig_ensemble"].as_f64().unwrap() >= -1e-9);
+
+    let diag = &report["diagnostics"];
+    let n_diag = diag["count"].as_u64().unwrap();
+    assert!(n_diag >= 4, "{n_diag} diagnostics messages in ~7 s at 1 Hz");
+    let last = &diag["last"];
+    assert_eq!(last["name"], "/denkf: estimator");
+    let values = &last["values"];
+    for key in [
+        "input./arm/imu/mount_01.rate_hz",
+        "input./arm/pressure/command.rate_hz",
+        "sync_dropped",
+        "rejected",
+        "step_latency_mean_ms",
+        "predict_only_share",
+        "model",
+    ] {
+        assert!(
+            values.get(key).is_some(),
+            "diagnostics lack {key}: {last:#}"
+        );
+    }
+    assert!(
+        values["model"]
+            .as_str()
+            .unwrap()
+            .contains("test-paper-sized"),
+        "{last:#}"
+    );
+    eprintln!(
+        "diagnostics: {n_diag} messages; last: level {} `{}`, step latency mean {} ms",
+        last["level"], last["message"], values["step_latency_mean_ms"]
+    );
+
+    // Live and replay run the same pipeline: replaying the recorded inputs (log time = arrival)
+    // with the same params and seed gives the very estimates the node published.
+    let replayed = dir.path().join("replayed.mcap");
+    let out = denkf(DOMAIN)
+        .arg("replay")
+        .arg(&recording)
+        .args(["--params-file", "launch_configs/sim_demo.yaml", "--out"])
+        .arg(&replayed)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let cat = |bag: &Path, topic: &str| {
+        let out = denkf(DOMAIN)
+            .args(["bag", "cat", "--topic", topic])
+            .arg(bag)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    // Replay ticks only up to the last recorded input; the node went on predicting until
+    // SIGTERM, so the replay's estimates are the live ones up to there.
+    let mut compared = 0;
+    for topic in ["/denkf/pose", "/denkf/ensemble", "/denkf/virtual_force"] {
+        let live = cat(&recording, topic);
+        let again = cat(&replayed, topic);
+        let (n, m) = (live.lines().count(), again.lines().count());
+        assert!(
+            m >= 100 && m <= n,
+            "{topic}: {n} live, {m} replayed estimates"
+        );
+        assert!(
+            live.starts_with(&again),
+            "{topic}: the replay differs from the live run"
+        );
+        compared += m;
+    }
+    eprintln!("replay of the live recording: {compared} estimates identical to the live ones");
+}
+
+#[test]
+fn run_refuses_bad_ros_args_and_params_before_joining_dds() {
+    if !in_loopback_netns("run_refuses_bad_ros_args_and_params_before_joining_dds") {
+        return;
+    }
+    let run = |extra: &[&str]| {
+        let out = denkf(65)
+            .args(["run", "--params-file", "launch_configs/sim_demo.yaml"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{extra:?} accepted");
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let e = run(&["--ros-args", "-p", "rate_hz:=-1.0"]);
+    assert!(e.contains("rate_hz"), "{e}");
+    let e = run(&["--ros-args", "-p", "no_such_key:=1"]);
+    assert!(e.contains("no_such_key"), "{e}");
+    let e = run(&["--ros-args", "-p", "sync.queue_size:=0"]);
+    assert!(e.contains("sync.queue_size"), "{e}");
+    let e = run(&["--ros-args", "--bogus"]);
+    assert!(e.contains("--bogus"), "{e}");
+    let e = run(&["--ros-args", "-r", "__ns:=relative"]);
+    assert!(e.contains("__ns"), "{e}");
+    let e = run(&["stray"]);
+    assert!(e.contains("stray"), "{e}");
+    // A renamed node needs its own section (or `/**`), as in ROS 2.
+    let e = run(&["--ros-args", "-r", "__node:=other"]);
+    assert!(e.contains("other"), "{e}");
+}
+
+#[test]
+fn run_honours_namespace_name_and_sigint() {
+    if !in_loopback_netns("run_honours_namespace_name_and_sigint") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    // A params file for the renamed node, via `--ros-args --params-file` under `/**`.
+    let text = std::fs::read_to_string(common::root().join("launch_configs/sim_demo.yaml"))
+        .unwrap()
+        .replace("denkf:\n", "/**:\n");
+    let wildcard = dir.path().join("wild.yaml");
+    std::fs::write(&wildcard, text).unwrap();
+    let mut cmd = denkf(66);
+    cmd.args(["run", "--params-file"]).arg(&wildcard).args([
+        "--ros-args",
+        "-r",
+        "__ns:=/arm1",
+        "-r",
+        "__node:=est",
+        "-r",
+        "/diagnostics:=/diag",
+        "-p",
+        "rate_hz:=10.0",
+        "-p",
+        "publish_tf:=false",
+    ]);
+    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let err = node.stderr();
+    assert!(err.contains("/arm1/est/pose"), "{err}");
+    assert!(err.contains("/arm1/est/virtual_force"), "{err}");
+    assert!(err.contains("/diag") && !err.contains("/tf"), "{err}");
+    std::thread::sleep(Duration::from_millis(500));
+    node.signal("INT");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "SIGINT: {status}\n{}", node.describe());
+    let out = node.stdout();
+    assert!(out.contains("stopped by SIGINT"), "{}", node.describe());
+    assert!(out.contains("rate_hz: 10"), "{}", node.describe());
+}
+
+#[test]
+fn run_counts_and_survives_bad_inputs() {
+    if !in_loopback_netns("run_counts_and_survives_bad_inputs") {
+        return;
+    }
+    const DOMAIN: u16 = 67;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = denkf(DOMAIN);
+    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
+    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let out = Command::new(common::python())
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .args(["bad", "--domain", &DOMAIN.to_string(), "--duration", "3"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    node.signal("INT");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{}", node.describe());
+    let stdout = node.stdout();
+    let count = |key: &str| -> u64 {
+        stdout
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix(&format!("{key}=")))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in\n{stdout}"))
+    };
+    // ~60 messages per topic in 3 s at 20 Hz, a few lost before discovery.
+    assert!(count("non_finite") >= 20, "{stdout}");
+    assert!(count("zero_stamp") >= 20, "{stdout}");
+    assert!(count("wrong_pressure_count") >= 40, "{stdout}");
+    // Rate-limited: one line per topic and reason per 5 s, not one per message.
+    let lines = node
+        .stderr()
+        .lines()
+        .filter(|l| l.contains("input rejected"))
+        .count();
+    assert!(
+        (3..=6).contains(&lines),
+        "{lines} rejection lines\n{}",
+        node.describe()
+    );
+    assert!(stdout.contains("published: 0"), "{stdout}");
+}
+
+#[test]
+fn run_serves_its_parameters() {
+    if !in_loopback_netns("run_serves_its_parameters") {
+        return;
+    }
+    use ros2_client::rcl_interfaces::{ListParametersRequest, ListParametersResponse};
+    use ros2_client::{Name, NodeOptions, ServiceMapping, ServiceTypeName};
+    use tensegrity_denkf::bag::QosProfile;
+    use tensegrity_denkf::dds::{to_ros2_qos, RosContext, DEFAULT_WHEN_FULL};
+
+    const DOMAIN: u16 = 68;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = denkf(DOMAIN);
+    cmd.args([
+        "run",
+        "--params-file",
+        "launch_configs/sim_demo.yaml",
+        "--ros-args",
+        "-p",
+        "sync.queue_size:=7",
+    ]);
+    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let names = runtime.block_on(async {
+        let context = RosContext::builder()
+            .domain_id(DOMAIN)
+            .loopback_only(true)
+            .build()
+            .unwrap();
+        let mut probe = context
+            .node("param_probe")
+            .options(
+                NodeOptions::new()
+                    .enable_rosout(false)
+                    .start_parameter_services(false),
+            )
+            .build()
+            .unwrap();
+        let _spinner = probe.start_spinner().unwrap();
+        let qos = to_ros2_qos(&QosProfile::reliable(1), DEFAULT_WHEN_FULL);
+        let client = probe
+            .inner_mut()
+            .create_client::<ListParametersRequest, ListParametersResponse>(
+                ServiceMapping::Enhanced,
+                &Name::new("/denkf", "list_parameters").unwrap(),
+                &ServiceTypeName::new("rcl_interfaces", "ListParameters"),
+                qos.clone(),
+                qos,
+            )
+            .unwrap();
+        tokio::time::timeout(
+            Duration::from_secs(10),
+            client.wait_for_service(probe.inner_mut()),
+        )
+        .await
+        .expect("no list_parameters service in 10 s");
+        let response = tokio::time::timeout(
+            Duration::from_secs(10),
+            client.async_call_service(ListParametersRequest {
+                prefixes: vec![],
+                depth: 0,
+            }),
+        )
+        .await
+        .expect("no answer in 10 s")
+        .expect("list_parameters failed");
+        response.result.names
+    });
+    node.signal("TERM");
+    assert!(node.finish(Duration::from_secs(10)).success());
+    for name in [
+        "rate_hz",
+        "imu_topics",
+        "sync.queue_size",
+        "model_dir",
+        "seed",
+    ] {
+        assert!(
+            names.iter().any(|n| n == name),
+            "{name} not listed: {names:?}"
+        );
+    }
+    eprintln!("list_parameters: {} names: {names:?}", names.len());
+}
