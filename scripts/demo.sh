@@ -23,3 +23,4 @@ $denkf replay "$bag" --params-file launch_configs/replay_test_models.yaml --out 
 echo
 echo "== plots"
 .venv/bin/python scripts/plot_run.py "$bag" --out "$out"
+.venv/bin/python scripts/plot_estimates.py "$out/estimates.mcap" "$bag" --out "$out"
