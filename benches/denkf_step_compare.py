@@ -16,7 +16,14 @@ Columns, per ensemble size E (paper-sized test models, one intra-op thread every
   limit          FLOPs of one step (2 x multiply-adds of every Gemm/MatMul at batch E, plus the
                  update's) divided by the single-thread rate of one large ONNX Runtime MatMul
                  (1024 x 1024 x 1024, fp32) measured in the same run.
-  PyTorch eager  TODO: not measured, torch is not installed here (see `pytorch_eager_step`).
+  PyTorch eager  median per-step time of the same step in torch eager mode (benches/torch_step.py:
+                 nn.Modules mirroring the four graphs with the ONNX initializers as weights,
+                 checked against onnxruntime to 1e-5 first; one torch thread, inference_mode,
+                 float64 update with torch.linalg.solve; masks as 16 random bits vs a threshold,
+                 not torch.bernoulli / nn.Dropout). Needs requirements-train.txt
+                 (`scripts/setup.sh --train`); without torch the column says "not installed".
+  memory         peak RSS (/usr/bin/time -v) of `denkf replay` over bags/demo_30hz.mcap with the
+                 test models at E = 32 (launch_configs/replay_test_models.yaml, ~1800 steps).
 """
 
 from __future__ import annotations
@@ -98,19 +105,52 @@ def step_flops(E: int) -> tuple[float, dict]:
     return sum(per_module.values()), per_module
 
 
-def pytorch_eager_step(E: int):
-    """TODO(pytorch): per-step time of the authors' PyTorch DEnKF in eager mode at ensemble size E.
+def pytorch_eager_step(sizes, steps: int, reps: int):
+    """Per-step time of the DEnKF step in torch eager mode at each E (benches/torch_step.py).
 
-    torch is not installed in this environment (TOOLCHAIN.md: ~3 GB of CUDA wheels). To fill the
-    column: build the same four MLPs in torch (load the weights from the ONNX initializers), run
-    predict + update with torch.linalg.solve on one thread (torch.set_num_threads(1)) and return
-    the median seconds per step. Returns None while torch is absent.
+    Runs in a child process (torch's own thread pools and libraries stay out of this one, whose
+    onnxruntime timings are the reference's); the child first asserts that its torch modules match
+    onnxruntime to 1e-5. Returns the child's JSON (parity, results per E, mask costs), or None
+    when torch is not installed (requirements-train.txt).
     """
-    try:
-        import torch  # noqa: F401
-    except ImportError:
+    import importlib.util
+    if importlib.util.find_spec("torch") is None:
         return None
-    return None  # TODO(pytorch): implement when torch is available
+    cmd = [sys.executable, os.path.join(ROOT, "benches", "torch_step.py"), "bench",
+           "--ensemble", *map(str, sizes), "--steps", str(steps), "--reps", str(reps)]
+    print("+", " ".join(cmd), flush=True)
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    out = subprocess.run(cmd, cwd=ROOT, env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+REPLAY_CMD = ["target/release/denkf", "replay", "bags/demo_30hz.mcap",
+              "--params-file", "launch_configs/replay_test_models.yaml"]
+
+
+def replay_memory():
+    """Peak RSS of `denkf replay` with the test models (E = 32 in its params file), under
+    /usr/bin/time -v. Returns {"peak_rss_kb", "steps", "wall"} or None when it cannot run."""
+    binary = os.path.join(ROOT, REPLAY_CMD[0])
+    if not (os.path.exists("/usr/bin/time") and os.path.exists(binary)):
+        return None
+    p = subprocess.run(["/usr/bin/time", "-v", *REPLAY_CMD], cwd=ROOT, capture_output=True, text=True)
+    if p.returncode != 0:
+        print(p.stdout[-2000:], p.stderr[-2000:], file=sys.stderr)
+        return None
+    rss = steps = None
+    for line in p.stderr.splitlines():
+        if "Maximum resident set size" in line:
+            rss = int(line.rsplit(":", 1)[1])
+    for line in p.stdout.splitlines():
+        if line.startswith("steps:"):
+            steps = int(line.split()[1])
+    ens = None
+    with open(os.path.join(ROOT, REPLAY_CMD[-1])) as f:
+        for line in f:
+            if line.strip().startswith("ensemble_size:"):
+                ens = int(line.split(":")[1])
+    return {"peak_rss_kb": rss, "steps": steps, "ensemble_size": ens}
 
 
 def run_cargo(skip_criterion: bool) -> None:
@@ -125,6 +165,51 @@ def run_cargo(skip_criterion: bool) -> None:
     cmd = ["cargo", "bench", "-j", "1", "--bench", "denkf_step"]
     print("+", " ".join(cmd), flush=True)
     subprocess.run(cmd, cwd=ROOT, env=env, check=True)
+    # the binary of the memory figure (the bench profile shares target/release with it)
+    cmd = ["cargo", "build", "-j", "1", "--release", "--bin", "denkf"]
+    print("+", " ".join(cmd), flush=True)
+    subprocess.run(cmd, cwd=ROOT, check=True)
+
+
+def torch_notes(run) -> list:
+    if run is None:
+        return ["- PyTorch eager: not measured, torch is not installed (`scripts/setup.sh --train`",
+                "  installs requirements-train.txt; then rerun this script)."]
+    par = run["parity"]
+    masks = run.get("masks_s_per_step_e32", {})
+    mask_text = ""
+    if masks:
+        mask_text = ("\n  At E = 32 the four masks alone take "
+                     f"{masks['bits_vs_threshold'] * 1e6:.0f} µs per step drawn this way, "
+                     f"{masks['F.dropout'] * 1e6:.0f} µs with `F.dropout`.")
+    modules = max(v for k, v in par["max_abs"].items() if k != "full_step_vs_numpy_reference")
+    full = par["max_abs"]["full_step_vs_numpy_reference"]
+    return [
+        f"- PyTorch eager: `benches/torch_step.py`, torch {run['torch']}, {run['threads']} thread,",
+        "  `inference_mode`; nn.Modules mirroring the four graphs node for node (Gemm = nn.Linear,",
+        "  LeakyReLU 0.01, mask Mul, PE lookup and present spread, the folded TE midpoint steps)",
+        "  with the ONNX initializers as weights. Parity, asserted in the script before timing",
+        f"  (tolerance {par['tolerance']:g}, E = {par['ensemble_size']}, same inputs and masks): largest",
+        f"  |torch - onnxruntime| over every module output {modules:.2g}"
+        + (" (bit-identical on this machine)" if modules == 0 else "") + ";",
+        f"  one full step against the numpy reference (same start and masks) {full:.2g}.",
+        "  Same step as the others, update in float64 with `torch.linalg.solve`. Masks drawn the",
+        "  cheap way (16 random bits from `torch.randint` vs round(p 65536)), not",
+        "  `torch.bernoulli` / `nn.Dropout` as in the authors' code." + mask_text,
+        "  vs PyTorch: PyTorch time / Rust time (median / median; fastest / fastest).",
+    ]
+
+
+def memory_notes(mem) -> list:
+    if not mem or not mem["peak_rss_kb"]:
+        return ["- Memory: not measured (needs /usr/bin/time and target/release/denkf)."]
+    kb = mem["peak_rss_kb"]
+    return [
+        f"- Memory: peak resident set {kb / 1024:.1f} MiB ({kb * 1024 / 1e6:.1f} MB) of the whole `denkf`",
+        f"  process with the test models loaded, E = {mem['ensemble_size']}, {mem['steps']} filter steps"
+        " (bag read, sync, filter, ONNX Runtime):",
+        "  `/usr/bin/time -v " + " ".join(REPLAY_CMD) + "` (\"Maximum resident set size\").",
+    ]
 
 
 def main(argv) -> int:
@@ -138,6 +223,7 @@ def main(argv) -> int:
     args = p.parse_args(argv)
 
     load_before = os.getloadavg()
+    loads = [("start", load_before[0])]
     # The MatMul rate is measured before, between and after the other runs; the best is the limit
     # (other jobs on a shared machine only ever make a run slower).
     rates = [matmul_rate()]
@@ -145,12 +231,24 @@ def main(argv) -> int:
         run_cargo(args.no_criterion)
     with open(args.summary) as f:
         rust = {r["ensemble_size"]: r for r in json.load(f)["results"]}
+    loads.append(("after cargo bench", os.getloadavg()[0]))
     rates.append(matmul_rate())
     py = {}
     for E in SIZES:
         steps = max(10, args.steps // 4) if E >= 512 else args.steps
         py[E] = bench_reference(MODELS, [E], steps=steps, reps=args.reps, warmup=10)[0]
         print(f"python reference E={E}: {py[E]['step_s_median'] * 1e6:.1f} us/step", flush=True)
+    loads.append(("after the Python reference", os.getloadavg()[0]))
+    torch_run = pytorch_eager_step(SIZES, args.steps, args.reps)
+    th = {}
+    if torch_run is not None:
+        th = {r["ensemble_size"]: r for r in torch_run["results"]}
+        for E in SIZES:
+            print(f"pytorch eager E={E}: {th[E]['step_s_median'] * 1e6:.1f} us/step", flush=True)
+        loads.append(("after PyTorch", os.getloadavg()[0]))
+    mem = replay_memory()
+    if mem:
+        print(f"memory: peak RSS {mem['peak_rss_kb'] / 1024:.1f} MiB over {mem['steps']} steps", flush=True)
     rates.append(matmul_rate())
     in_bench = [r["matmul_gflops_best"] for r in rust.values() if r.get("matmul_gflops_best")]
     peak = max([r[0] for r in rates] + in_bench)
@@ -163,10 +261,11 @@ def main(argv) -> int:
     rows = []
     head = ("| E | Rust median / fastest (µs) | criterion (µs) | in ORT | outside ORT | "
             "Python ref median / fastest (µs) | speed-up | MFLOP/step | limit (µs) | Rust / limit | "
-            "PyTorch eager |")
+            "PyTorch eager median / fastest (µs) | vs PyTorch |")
     rows.append(head)
-    rows.append("|" + "---|" * 11)
+    rows.append("|" + "---|" * 12)
     checks = {}
+    per_member = []
     for E in SIZES:
         r, q = rust[E], py[E]
         flops, _ = step_flops(E)
@@ -176,16 +275,22 @@ def main(argv) -> int:
         share_fast = r["ort_s_best"] / fast
         crit = r.get("criterion_median_s")
         speedup, speedup_fast = q["step_s_median"] / step, q["step_s_best"] / fast
-        torch_s = pytorch_eager_step(E)
         crit_text = "-" if crit is None else f"{crit * 1e6:.1f}"
-        torch_text = "TODO" if torch_s is None else f"{torch_s * 1e6:.1f}"
+        if E in th:
+            t_med, t_fast = th[E]["step_s_median"], th[E]["step_s_best"]
+            torch_text = f"{t_med * 1e6:.1f} / {t_fast * 1e6:.1f}"
+            vs_torch = f"{t_med / step:.2f}x / {t_fast / fast:.2f}x"
+        else:
+            torch_text = vs_torch = "not installed"
+        per_member.append((E, fast, step))
         rows.append(
             f"| {E} | {step * 1e6:.1f} / {fast * 1e6:.1f} | {crit_text} | "
             f"{share * 100:.1f} % / {share_fast * 100:.1f} % | "
             f"{(1 - share) * 100:.1f} % / {(1 - share_fast) * 100:.1f} % | "
             f"{q['step_s_median'] * 1e6:.1f} / {q['step_s_best'] * 1e6:.1f} | "
             f"{speedup:.2f}x / {speedup_fast:.2f}x | "
-            f"{flops / 1e6:.2f} | {limit * 1e6:.1f} | {step / limit:.2f} / {fast / limit:.2f} | {torch_text} |")
+            f"{flops / 1e6:.2f} | {limit * 1e6:.1f} | {step / limit:.2f} / {fast / limit:.2f} | {torch_text} | "
+            f"{vs_torch} |")
         if E == 32:
             checks = {
                 "Rust / limit <= 2 (fastest run; median)": (fast / limit, step / limit, fast / limit <= 2.0),
@@ -194,6 +299,19 @@ def main(argv) -> int:
                 "outside ONNX Runtime < 10 % (fastest run; median)":
                     (1 - share_fast, 1 - share, 1 - share_fast < 0.10),
             }
+            if E in th:
+                checks["speed-up over PyTorch eager >= 3 (fastest runs; medians)"] = (
+                    t_fast / fast, t_med / step, t_fast / fast >= 3.0)
+    if mem and mem["peak_rss_kb"]:
+        mib = mem["peak_rss_kb"] / 1024
+        checks["peak resident memory < 100 MB (MiB; MB)"] = (mib, mem["peak_rss_kb"] * 1024 / 1e6,
+                                                             mem["peak_rss_kb"] * 1024 < 100e6)
+    # Linear in E? Least-squares t = a + b E over the fastest runs, and the cost per member.
+    Es = np.array([e for e, _, _ in per_member], float)
+    tf = np.array([f for _, f, _ in per_member])
+    slope, icpt = np.polyfit(Es, tf, 1)
+    resid = np.abs(icpt + slope * Es - tf) / tf
+    per_member_text = ", ".join(f"E = {e}: {f / e * 1e6:.2f}" for e, f, _ in per_member)
     _, split = step_flops(32)
     cpu = "unknown CPU"
     try:
@@ -219,7 +337,9 @@ def main(argv) -> int:
         f"{os.cpu_count()} cores shared with other jobs (load average {load_before[0]:.1f} before, "
         f"{load_after[0]:.1f} after), Python {platform.python_version()}, onnxruntime {ort.__version__}. "
         f"Large-MatMul rate (1 thread, best of {len(rates)} Python calibrations and {len(in_bench)} in the "
-        f"Rust bench): {peak:.1f} GFLOP/s (median of the Python ones {median_rate:.1f}).",
+        f"Rust bench): {peak:.1f} GFLOP/s (median of the Python ones {median_rate:.1f}). "
+        "Load average (1 min) at each phase: " + ", ".join(f"{n} {v:.1f}" for n, v in loads)
+        + "; other engineers' builds and tests share the 2 cores, so medians move between runs.",
         "",
         *rows,
         "",
@@ -235,8 +355,14 @@ def main(argv) -> int:
         "  between, after) and one in the Rust bench before each E (same process as the steps);",
         "  FLOPs at E = 32: "
         + ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in split.items()) + ".",
-        "- PyTorch eager: TODO, torch is not installed here (hook: `pytorch_eager_step` in",
-        "  `benches/denkf_step_compare.py`).",
+        *torch_notes(torch_run),
+        f"- Linear in E? Rust cost per member (fastest runs, µs per member): {per_member_text}.",
+        f"  Least squares t = a + b E over the fastest runs: a = {icpt * 1e6:.0f} µs fixed per step,",
+        f"  b = {slope * 1e6:.2f} µs per member; largest deviation from the line {resid.max() * 100:.0f} %"
+        f" (at E = {int(Es[resid.argmax()])}). Per member at E = 512 / at E = 32: "
+        f"{(tf[-1] / Es[-1]) / (tf[1] / Es[1]):.2f}.",
+        "  So linear in E from E = 32 on; below that the fixed cost of the four calls shows.",
+        *memory_notes(mem),
         "",
         "Targets at E = 32:",
         "",

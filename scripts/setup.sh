@@ -5,8 +5,21 @@
 #     (where `denkf` looks for it; see src/onnx/runtime.rs);
 #   - the Debian tools the DDS tests use (iproute2 for the loopback network namespace).
 # Safe to run again: each step is skipped when already done.
+#
+#   scripts/setup.sh            the above
+#   scripts/setup.sh --train    also requirements-train.txt (PyTorch, ~3 GB of CUDA wheels) into
+#                               the same .venv: for training and the PyTorch column of
+#                               benches/denkf_step_compare.py
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+train=0
+for arg in "$@"; do
+  case "$arg" in
+    --train) train=1 ;;
+    *) echo "setup: unknown argument '$arg' (usage: scripts/setup.sh [--train])" >&2; exit 2 ;;
+  esac
+done
 
 need_apt=()
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
@@ -26,6 +39,16 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "setup: pip install -r requirements.txt"
   .venv/bin/pip install -q --disable-pip-version-check -r requirements.txt
   echo "$want" > "$stamp"
+fi
+
+if [ "$train" = 1 ]; then
+  train_stamp=.venv/.requirements-train.sha
+  train_want=$(sha256sum requirements-train.txt | cut -d' ' -f1)
+  if [ "$(cat "$train_stamp" 2>/dev/null)" != "$train_want" ]; then
+    echo "setup: pip install -r requirements-train.txt (PyTorch: ~3 GB, a few minutes)"
+    .venv/bin/pip install -q --disable-pip-version-check -r requirements-train.txt
+    echo "$train_want" > "$train_stamp"
+  fi
 fi
 
 lib=$(.venv/bin/python -c 'import onnxruntime, os, glob; d = os.path.join(os.path.dirname(onnxruntime.__file__), "capi"); print(sorted(glob.glob(os.path.join(d, "libonnxruntime.so.*")))[-1])')
