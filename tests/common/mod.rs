@@ -2,6 +2,7 @@
 
 #![allow(dead_code)]
 
+pub mod dds;
 pub mod samples;
 
 use std::path::PathBuf;

@@ -1,0 +1,162 @@
+//! What the DDS tests share: running inside a loopback-only network namespace (re-running the
+//! test through `../shared/tools/loopback-netns` when needed, so no discovery packet reaches the
+//! LAN) and child processes whose output goes to files.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+const IN_NETNS: &str = "DENKF_TEST_IN_LOOPBACK_NETNS";
+
+pub fn interfaces() -> Vec<String> {
+    std::fs::read_to_string("/proc/self/net/dev")
+        .unwrap_or_default()
+        .lines()
+        .skip(2)
+        .filter_map(|l| l.split(':').next())
+        .map(|n| n.trim().to_string())
+        .collect()
+}
+
+/// True when the caller is already in a loopback-only namespace and should run the test body;
+/// otherwise runs `test` again inside `loopback-netns` and returns false (the re-run's result
+/// is asserted here).
+pub fn in_loopback_netns(test: &str) -> bool {
+    let ifaces = interfaces();
+    if ifaces == ["lo"] {
+        return true;
+    }
+    assert!(
+        std::env::var_os(IN_NETNS).is_none(),
+        "inside loopback-netns but the namespace has {ifaces:?}, not just lo"
+    );
+    let netns = super::root().join("../shared/tools/loopback-netns");
+    assert!(
+        netns.exists(),
+        "{} not found: the DDS tests only run in a loopback-only network namespace",
+        netns.display()
+    );
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let status = Command::new(&netns)
+        .arg(exe)
+        .args(["--exact", test, "--nocapture", "--test-threads=1"])
+        .env(IN_NETNS, "1")
+        .status()
+        .expect("starting loopback-netns (it needs root)");
+    assert!(
+        status.success(),
+        "{test} inside loopback-netns failed: {status}"
+    );
+    false
+}
+
+/// A child whose stdout and stderr go to files in `dir`.
+pub struct Logged {
+    child: Child,
+    out: PathBuf,
+    err: PathBuf,
+    name: String,
+}
+
+impl Logged {
+    pub fn spawn(mut cmd: Command, dir: &Path, name: &str) -> Self {
+        let out = dir.join(format!("{name}.out"));
+        let err = dir.join(format!("{name}.err"));
+        let child = cmd
+            .stdin(Stdio::null())
+            .stdout(File::create(&out).unwrap())
+            .stderr(File::create(&err).unwrap())
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+        Self {
+            child,
+            out,
+            err,
+            name: name.to_string(),
+        }
+    }
+
+    pub fn stdout(&self) -> String {
+        std::fs::read_to_string(&self.out).unwrap_or_default()
+    }
+
+    pub fn stderr(&self) -> String {
+        std::fs::read_to_string(&self.err).unwrap_or_default()
+    }
+
+    pub fn describe(&self) -> String {
+        format!(
+            "--- {0} stdout\n{1}\n--- {0} stderr\n{2}",
+            self.name,
+            self.stdout(),
+            self.stderr()
+        )
+    }
+
+    /// Waits until `pred(stdout, stderr)` holds; panics after `limit` or if the child exits.
+    pub fn wait_for(&mut self, what: &str, limit: Duration, pred: impl Fn(&str, &str) -> bool) {
+        let deadline = Instant::now() + limit;
+        loop {
+            if pred(&self.stdout(), &self.stderr()) {
+                return;
+            }
+            if let Some(status) = self.child.try_wait().unwrap() {
+                panic!(
+                    "{} exited ({status}) before {what}\n{}",
+                    self.name,
+                    self.describe()
+                );
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                panic!(
+                    "no {what} from {} in {limit:?}\n{}",
+                    self.name,
+                    self.describe()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits for the exit; kills the child and panics after `limit`.
+    pub fn finish(&mut self, limit: Duration) -> ExitStatus {
+        let deadline = Instant::now() + limit;
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!(
+                    "{} still running after {limit:?}\n{}",
+                    self.name,
+                    self.describe()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Sends a signal (`TERM`, `INT`) with kill(1).
+    pub fn signal(&self, signal: &str) {
+        let ok = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -{signal} {}", self.name);
+    }
+}
+
+impl Drop for Logged {
+    fn drop(&mut self) {
+        if matches!(self.child.try_wait(), Ok(None)) {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
