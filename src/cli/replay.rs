@@ -52,7 +52,8 @@ pub struct ReplayArgs {
 }
 
 /// A relative `model_dir`: the params file's directory's parent first, then the cwd.
-fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::Result<PathBuf> {
+/// (Shared with `denkf run`.)
+pub(crate) fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::Result<PathBuf> {
     let dir = Path::new(model_dir);
     if dir.is_absolute() {
         return Ok(dir.to_path_buf());

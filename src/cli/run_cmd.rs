@@ -5,6 +5,7 @@
 //! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (or `ROS_LOCALHOST_ONLY=1`) keeps discovery on
 //! loopback. Stops on SIGINT/SIGTERM with exit status 0 and prints a summary.
 
+use super::replay::resolve_model_dir;
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -12,7 +13,7 @@ use tensegrity_denkf::node::ros_args::{
     apply_overrides, flatten_params, merge_yaml, params_section_key,
 };
 use tensegrity_denkf::node::{run_node, termination, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
-use tensegrity_denkf::onnx::{shared_environment, OnnxModels, MANIFEST_FILE};
+use tensegrity_denkf::onnx::{shared_environment, OnnxModels};
 use tensegrity_denkf::params::DenkfParams;
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason};
 
@@ -43,32 +44,6 @@ pub struct RunArgs {
         value_name = "--ros-args ..."
     )]
     pub ros_args: Vec<String>,
-}
-
-/// A relative `model_dir`: the params file's directory's parent first, then the cwd.
-fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::Result<PathBuf> {
-    let dir = Path::new(model_dir);
-    if dir.is_absolute() {
-        return Ok(dir.to_path_buf());
-    }
-    let mut tried = Vec::new();
-    if let Some(root) = params_file.parent().and_then(Path::parent) {
-        tried.push(root.join(dir));
-    }
-    tried.push(dir.to_path_buf());
-    for candidate in &tried {
-        if candidate.join(MANIFEST_FILE).is_file() {
-            return Ok(candidate.clone());
-        }
-    }
-    bail!(
-        "model_dir `{model_dir}`: no {MANIFEST_FILE} in {}",
-        tried
-            .iter()
-            .map(|p| p.display().to_string())
-            .collect::<Vec<_>>()
-            .join(" nor ")
-    )
 }
 
 fn read_yaml(path: &Path) -> anyhow::Result<serde_yaml::Value> {
