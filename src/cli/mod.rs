@@ -1,6 +1,7 @@
 //! Subcommands of `denkf`. Each lives in its own module; this one only parses and dispatches.
 
 pub mod bag_cmd;
+pub mod counters_report;
 pub mod logging;
 pub mod replay;
 pub mod run_cmd;

@@ -374,20 +374,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     println!("rate_hz: {rate_hz}");
     println!("ticks: {}", c.ticks);
     println!("steps: {}", c.steps());
-    println!(
-        "  initialised {}, updated {}, predicted-only {} (sensor timeouts {}), observation refused {}, waiting {}, filter errors {}",
-        c.initialised, c.updated, c.predicted_only, c.timeouts, c.observation_refused, c.waiting, c.filter_errors
-    );
-    println!("predict_only_share: {:.4}", c.predict_only_share());
-    println!(
-        "sets: {}  superseded: {}  sync_dropped: {}",
-        c.sets, c.superseded_sets, c.sync_dropped
-    );
-    let reasons: Vec<String> = RejectReason::ALL
-        .iter()
-        .map(|r| format!("{}={}", r.name(), c.rejected_for(*r)))
-        .collect();
-    println!("rejections: {} ({})", c.rejected_total(), reasons.join(" "));
+    super::counters_report::print_step_counters(&c);
     for (name, ic) in imu_topics.iter().chain([&pressure_topic]).zip(c.inputs()) {
         println!(
             "  {name:<28} {:>6} msgs {:>7.2} Hz  rejected {}",

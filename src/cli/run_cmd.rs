@@ -15,7 +15,7 @@ use tensegrity_denkf::node::ros_args::{
 use tensegrity_denkf::node::{run_node, termination, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, OnnxModels};
 use tensegrity_denkf::params::DenkfParams;
-use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason};
+use tensegrity_denkf::pipeline::{onnx_options, Pipeline};
 
 /// Runs the estimator as a ROS 2 node on the live topics.
 ///
@@ -128,20 +128,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     );
     println!("rate_hz: {rate_hz}");
     println!("ticks: {}  published: {}", c.ticks, summary.published);
-    println!(
-        "  initialised {}, updated {}, predicted-only {} (sensor timeouts {}), observation refused {}, waiting {}, filter errors {}",
-        c.initialised, c.updated, c.predicted_only, c.timeouts, c.observation_refused, c.waiting, c.filter_errors
-    );
-    println!("predict_only_share: {:.4}", c.predict_only_share());
-    println!(
-        "sets: {}  superseded: {}  sync_dropped: {}",
-        c.sets, c.superseded_sets, c.sync_dropped
-    );
-    let reasons: Vec<String> = RejectReason::ALL
-        .iter()
-        .map(|r| format!("{}={}", r.name(), c.rejected_for(*r)))
-        .collect();
-    println!("rejections: {} ({})", c.rejected_total(), reasons.join(" "));
+    super::counters_report::print_step_counters(&c);
     for (i, (name, ic)) in inputs.iter().zip(c.inputs()).enumerate() {
         println!(
             "  {name:<28} {:>6} msgs {:>7.2} Hz  rejected {}  undecodable {}",

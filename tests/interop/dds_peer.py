@@ -20,89 +20,17 @@ import sys
 import time
 
 from cyclonedds.domain import DomainParticipant
-from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import array, float64, int32, sequence, uint32
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.sub import DataReader
 from cyclonedds.internal import InvalidSample
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
-
-
-# ROS 2 types as rmw_cyclonedds registers them: final structs, typename <pkg>::msg::dds_::<T>_.
-@dataclasses.dataclass
-class Time(IdlStruct, typename='builtin_interfaces::msg::dds_::Time_'):
-    sec: int32
-    nanosec: uint32
-
-
-@dataclasses.dataclass
-class Header(IdlStruct, typename='std_msgs::msg::dds_::Header_'):
-    stamp: Time
-    frame_id: str
-
-
-@dataclasses.dataclass
-class Vector3(IdlStruct, typename='geometry_msgs::msg::dds_::Vector3_'):
-    x: float64
-    y: float64
-    z: float64
-
-
-@dataclasses.dataclass
-class Point(IdlStruct, typename='geometry_msgs::msg::dds_::Point_'):
-    x: float64
-    y: float64
-    z: float64
-
-
-@dataclasses.dataclass
-class Quaternion(IdlStruct, typename='geometry_msgs::msg::dds_::Quaternion_'):
-    x: float64
-    y: float64
-    z: float64
-    w: float64
-
-
-@dataclasses.dataclass
-class Pose(IdlStruct, typename='geometry_msgs::msg::dds_::Pose_'):
-    position: Point
-    orientation: Quaternion
-
-
-@dataclasses.dataclass
-class PoseStamped(IdlStruct, typename='geometry_msgs::msg::dds_::PoseStamped_'):
-    header: Header
-    pose: Pose
-
-
-@dataclasses.dataclass
-class Wrench(IdlStruct, typename='geometry_msgs::msg::dds_::Wrench_'):
-    force: Vector3
-    torque: Vector3
-
-
-@dataclasses.dataclass
-class WrenchStamped(IdlStruct, typename='geometry_msgs::msg::dds_::WrenchStamped_'):
-    header: Header
-    wrench: Wrench
-
-
-@dataclasses.dataclass
-class Imu(IdlStruct, typename='sensor_msgs::msg::dds_::Imu_'):
-    header: Header
-    orientation: Quaternion
-    orientation_covariance: array[float64, 9]
-    angular_velocity: Vector3
-    angular_velocity_covariance: array[float64, 9]
-    linear_acceleration: Vector3
-    linear_acceleration_covariance: array[float64, 9]
-
-
-@dataclasses.dataclass
-class PressureCommand(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::PressureCommand_'):
-    header: Header
-    pressures: sequence[float64]
+from ros_types import (
+    Imu,
+    PoseStamped,
+    PressureCommand,
+    WrenchStamped,
+)
 
 
 SIM_EPOCH_NS = 1_767_225_600_000_000_000

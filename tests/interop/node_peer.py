@@ -22,7 +22,6 @@
       /arm/pressure/command (reliable) with 3 pressures instead of 40. Prints "sent N".
 """
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -30,128 +29,25 @@ import time
 
 import numpy as np
 from cyclonedds.domain import DomainParticipant
-from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import array, float64, int32, sequence, uint8, uint32
 from cyclonedds.internal import InvalidSample
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
-
-
-@dataclasses.dataclass
-class Time(IdlStruct, typename='builtin_interfaces::msg::dds_::Time_'):
-    sec: int32
-    nanosec: uint32
-
-
-@dataclasses.dataclass
-class Header(IdlStruct, typename='std_msgs::msg::dds_::Header_'):
-    stamp: Time
-    frame_id: str
-
-
-@dataclasses.dataclass
-class Point(IdlStruct, typename='geometry_msgs::msg::dds_::Point_'):
-    x: float64
-    y: float64
-    z: float64
-
-
-@dataclasses.dataclass
-class Vector3(IdlStruct, typename='geometry_msgs::msg::dds_::Vector3_'):
-    x: float64
-    y: float64
-    z: float64
-
-
-@dataclasses.dataclass
-class Quaternion(IdlStruct, typename='geometry_msgs::msg::dds_::Quaternion_'):
-    x: float64
-    y: float64
-    z: float64
-    w: float64
-
-
-@dataclasses.dataclass
-class Pose(IdlStruct, typename='geometry_msgs::msg::dds_::Pose_'):
-    position: Point
-    orientation: Quaternion
-
-
-@dataclasses.dataclass
-class PoseWithCovariance(IdlStruct, typename='geometry_msgs::msg::dds_::PoseWithCovariance_'):
-    pose: Pose
-    covariance: array[float64, 36]
-
-
-@dataclasses.dataclass
-class PoseWithCovarianceStamped(IdlStruct, typename='geometry_msgs::msg::dds_::PoseWithCovarianceStamped_'):
-    header: Header
-    pose: PoseWithCovariance
-
-
-@dataclasses.dataclass
-class EnsembleState(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::EnsembleState_'):
-    header: Header
-    ensemble_size: uint32
-    state_dim: uint32
-    rate_hz: float64
-    used_observation: bool
-    mean: sequence[float64]
-    covariance: sequence[float64]
-    members: sequence[float64]
-
-
-@dataclasses.dataclass
-class VirtualForce(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::VirtualForce_'):
-    header: Header
-    delta: float64
-    p: float64
-    position_scale: float64
-    residual: sequence[float64]
-    contact_threshold: float64
-    contact: bool
-
-
-@dataclasses.dataclass
-class Transform(IdlStruct, typename='geometry_msgs::msg::dds_::Transform_'):
-    translation: Vector3
-    rotation: Quaternion
-
-
-@dataclasses.dataclass
-class TransformStamped(IdlStruct, typename='geometry_msgs::msg::dds_::TransformStamped_'):
-    header: Header
-    child_frame_id: str
-    transform: Transform
-
-
-@dataclasses.dataclass
-class TFMessage(IdlStruct, typename='tf2_msgs::msg::dds_::TFMessage_'):
-    transforms: sequence[TransformStamped]
-
-
-@dataclasses.dataclass
-class KeyValue(IdlStruct, typename='diagnostic_msgs::msg::dds_::KeyValue_'):
-    key: str
-    value: str
-
-
-@dataclasses.dataclass
-class DiagnosticStatus(IdlStruct, typename='diagnostic_msgs::msg::dds_::DiagnosticStatus_'):
-    level: uint8
-    name: str
-    message: str
-    hardware_id: str
-    values: sequence[KeyValue]
-
-
-@dataclasses.dataclass
-class DiagnosticArray(IdlStruct, typename='diagnostic_msgs::msg::dds_::DiagnosticArray_'):
-    header: Header
-    status: sequence[DiagnosticStatus]
+from ros_types import (
+    DiagnosticArray,
+    EnsembleState,
+    Header,
+    Imu,
+    PoseWithCovarianceStamped,
+    PressureCommand,
+    Quaternion,
+    TFMessage,
+    Time,
+    Vector3,
+    VirtualForce,
+)
 
 
 def stamp_ns(header):
@@ -334,23 +230,6 @@ def listen(args):
     for e in checks.errors[:20]:
         print('error:', e, file=sys.stderr)
     return 1 if checks.errors else 0
-
-
-@dataclasses.dataclass
-class Imu(IdlStruct, typename='sensor_msgs::msg::dds_::Imu_'):
-    header: Header
-    orientation: Quaternion
-    orientation_covariance: array[float64, 9]
-    angular_velocity: Vector3
-    angular_velocity_covariance: array[float64, 9]
-    linear_acceleration: Vector3
-    linear_acceleration_covariance: array[float64, 9]
-
-
-@dataclasses.dataclass
-class PressureCommand(IdlStruct, typename='tensegrity_denkf_msgs::msg::dds_::PressureCommand_'):
-    header: Header
-    pressures: sequence[float64]
 
 
 def bad(args):

@@ -1,0 +1,21 @@
+//! The pipeline's counters as the lines `denkf replay` and `denkf run` print at the end.
+
+use tensegrity_denkf::pipeline::{PipelineCounters, RejectReason};
+
+/// Step outcomes, the predict-only share, synchronisation and rejections, one line each.
+pub fn print_step_counters(c: &PipelineCounters) {
+    println!(
+        "  initialised {}, updated {}, predicted-only {} (sensor timeouts {}), observation refused {}, waiting {}, filter errors {}",
+        c.initialised, c.updated, c.predicted_only, c.timeouts, c.observation_refused, c.waiting, c.filter_errors
+    );
+    println!("predict_only_share: {:.4}", c.predict_only_share());
+    println!(
+        "sets: {}  superseded: {}  sync_dropped: {}",
+        c.sets, c.superseded_sets, c.sync_dropped
+    );
+    let reasons: Vec<String> = RejectReason::ALL
+        .iter()
+        .map(|r| format!("{}={}", r.name(), c.rejected_for(*r)))
+        .collect();
+    println!("rejections: {} ({})", c.rejected_total(), reasons.join(" "));
+}
