@@ -99,6 +99,10 @@ pub struct DenkfParams {
     /// Whether to publish the base -> tip transform on /tf.
     #[serde(default = "default_true")]
     pub publish_tf: bool,
+    /// The estimator: `denkf` (the filter), or a baseline for comparisons: `sensor_only` (the
+    /// sensor model alone) or `open_loop` (the transition model alone after the first set).
+    #[serde(default)]
+    pub estimator: crate::filter::FilterMode,
 }
 
 /// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm).

@@ -10,8 +10,8 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use tensegrity_denkf::filter::{
     average_quaternions, enkf_update, minkowski_norm, pose_covariance, scaled_minkowski_norm,
-    DenkfFilter, FilterConfig, FilterError, FilterState, ModelError, ModelStage, Models,
-    Normalisation, Observation, SpreadStatus, StepKind, UpdateWorkspace, POSITION_ROWS,
+    DenkfFilter, FilterConfig, FilterError, FilterMode, FilterState, ModelError, ModelStage,
+    Models, Normalisation, Observation, SpreadStatus, StepKind, UpdateWorkspace, POSITION_ROWS,
 };
 
 #[path = "common/alloc_counter.rs"]
@@ -967,4 +967,54 @@ fn step_does_not_allocate_once_warm() {
             .unwrap();
     });
     assert_eq!(allocs, 0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// The single-model baselines an evaluation compares the filter with.
+
+fn filter_in(mode: FilterMode) -> DenkfFilter<Linear> {
+    let config = FilterConfig::default().with_seed(3).with_mode(mode);
+    DenkfFilter::new(config, Linear::new(4, 0.01, 0.02, 4e-4)).unwrap()
+}
+
+#[test]
+fn sensor_only_follows_each_observation_and_holds_without_one() {
+    let mut f = filter_in(FilterMode::SensorOnly);
+    let action = [0.05; 7];
+    f.step(&action, Some(obs(&IDENTITY_POSE))).unwrap();
+    let moved = [0.5, -0.2, 0.3, 0.0, 0.0, 0.0, 1.0];
+    let est = f.step(&action, Some(obs(&moved))).unwrap();
+    assert_eq!(est.kind, StepKind::Updated);
+    // The ensemble is the sensor's E samples: mean within a few sensor sigmas of the observation,
+    // no transition applied (the action would add 0.05).
+    assert!((est.mean[0] - 0.5).abs() < 0.02, "{}", est.mean[0]);
+    let held = est.mean.clone();
+    let est = f.step(&action, None).unwrap();
+    assert_eq!(est.kind, StepKind::Predicted);
+    assert_eq!(est.mean, held);
+}
+
+#[test]
+fn open_loop_ignores_observations_after_the_first() {
+    let mut f = filter_in(FilterMode::OpenLoop);
+    let action = [0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    f.step(&action, Some(obs(&IDENTITY_POSE))).unwrap();
+    let far = [5.0, -0.2, 0.3, 0.0, 0.0, 0.0, 1.0];
+    let mut x = 0.0;
+    for _ in 0..10 {
+        let est = f.step(&action, Some(obs(&far))).unwrap();
+        assert_eq!(est.kind, StepKind::Predicted);
+        x = est.mean[0];
+    }
+    // Ten predictions of +0.05 from 0.1, never pulled towards x = 5.
+    assert!((x - 0.6).abs() < 0.05, "{x}");
+}
+
+#[test]
+fn sensor_only_needs_the_observation_in_state_space() {
+    let config = FilterConfig::default()
+        .with_dims(7, 3)
+        .with_mode(FilterMode::SensorOnly);
+    let err = DenkfFilter::new(config, Linear::new(4, 0.01, 0.02, 4e-4)).unwrap_err();
+    assert!(err.to_string().contains("mode"), "{err}");
 }

@@ -227,3 +227,146 @@ fn bad_params_fail_with_the_key_named() {
         assert!(stderr.contains(key), "{key}: {stderr}");
     }
 }
+
+/// Runs `denkf replay BAG --summary-json FILE ARGS...` and returns the summary.
+fn summary(args: &[&str]) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("summary.json");
+    let mut all = args.to_vec();
+    all.splice(1..1, ["--summary-json", json.to_str().unwrap()]);
+    replay_ok(&all);
+    serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
+}
+
+#[test]
+fn ros_args_overrides_baselines_and_the_summary_json() {
+    let params = "launch_configs/replay_test_models.yaml";
+    let base = summary(&["bags/demo_30hz.mcap", "--params-file", params]);
+    assert_eq!(base["estimator"], "denkf");
+    assert_eq!(base["rate_hz"], 30.0);
+    assert_eq!(base["truth_topic"], "/sim/tip_pose_true");
+    let matched = base["matched"].as_u64().unwrap();
+    assert!(matched + 3 >= base["ticks"].as_u64().unwrap(), "{base}");
+    assert!(base["pos_mae_mm"].as_f64().unwrap() > 0.0);
+
+    // -p after --ros-args: another rate gives as many more ticks.
+    let ten = summary(&[
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        params,
+        "--",
+        "--ros-args",
+        "-p",
+        "rate_hz:=10.0",
+    ]);
+    let (t30, t10) = (
+        base["ticks"].as_u64().unwrap(),
+        ten["ticks"].as_u64().unwrap(),
+    );
+    assert!(
+        (t30 as f64 / t10 as f64 - 3.0).abs() < 0.01,
+        "{t30} vs {t10}"
+    );
+
+    // The baselines: the open loop never updates, the sensor alone never predicts.
+    let open = summary(&[
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        params,
+        "--",
+        "--ros-args",
+        "-p",
+        "estimator:=open_loop",
+    ]);
+    assert_eq!(open["estimator"], "open_loop");
+    assert_eq!(open["updated"], 0);
+    assert!(open["predicted_only"].as_u64().unwrap() > 1000);
+    let sensor = summary(&[
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        params,
+        "--",
+        "--ros-args",
+        "-p",
+        "estimator:=sensor_only",
+    ]);
+    assert!(sensor["updated"].as_u64().unwrap() > 1000);
+    assert_ne!(sensor["pos_mae_mm"], base["pos_mae_mm"]);
+
+    // A bad override is refused with the key named.
+    let out = replay(&[
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        params,
+        "--",
+        "--ros-args",
+        "-p",
+        "estimator:=kalman",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("estimator"), "{err}");
+}
+
+#[test]
+fn from_bag_takes_the_placement_and_rate_of_the_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("d3.mcap");
+    let sim = Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .current_dir(root())
+        .args([
+            "sim",
+            "--duration",
+            "8",
+            "--rate",
+            "10",
+            "--placement",
+            "3",
+            "--out",
+        ])
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let s = summary(&[
+        bag.to_str().unwrap(),
+        "--from-bag",
+        "--params-file",
+        "launch_configs/replay_test_models.yaml",
+    ]);
+    assert_eq!(s["rate_hz"], 10.0);
+    assert_eq!(s["imu_labels"], serde_json::json!([2, 6, 10, 15, 19]));
+    assert!(s["updated"].as_u64().unwrap() > 70, "{s}");
+}
+
+#[test]
+fn a_truncated_bag_is_replayed_up_to_the_damage_then_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let whole = std::fs::read(root().join("bags/demo_30hz.mcap")).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &whole[..whole.len() / 2]).unwrap();
+    let json = dir.path().join("s.json");
+    let out = replay(&[
+        cut.to_str().unwrap(),
+        "--params-file",
+        "launch_configs/replay_test_models.yaml",
+        "--summary-json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("cut.mcap") && err.contains("before the damage"),
+        "{err}"
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    let ticks = s["ticks"].as_u64().unwrap();
+    // About half of the 1800 ticks, all accounted for, and the damage named.
+    assert!((600..1200).contains(&ticks), "{s}");
+    assert!(s["damaged"].as_str().unwrap().contains("cut.mcap"), "{s}");
+}

@@ -1,13 +1,18 @@
 //! Subcommands of `denkf`. Each lives in its own module; this one only parses and dispatches.
 
 pub mod bag_cmd;
+pub mod bag_feed;
 pub mod counters_report;
+pub mod extract;
 pub mod logging;
+pub mod npy;
+pub mod params_load;
 pub mod replay;
 pub mod run_cmd;
 pub mod runtime_cmd;
 pub mod sim_cmd;
 pub mod sync_report;
+pub mod truth;
 
 use clap::{Parser, Subcommand};
 
@@ -37,6 +42,9 @@ pub enum Command {
     Run(run_cmd::RunArgs),
     /// Run the estimator over a bag on bag time; write the estimates, print a summary and accuracy.
     Replay(replay::ReplayArgs),
+    /// Write a bag's per-tick inputs and ground truth as NumPy arrays for training (the node's
+    /// own checks, synchroniser and tick rule).
+    Extract(extract::ExtractArgs),
     /// Check that ONNX Runtime can be found and loaded; print where it came from.
     Runtime(runtime_cmd::RuntimeArgs),
 }
@@ -46,6 +54,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Bag(cmd) => bag_cmd::run(cmd),
         Command::Replay(args) => replay::run(args),
+        Command::Extract(args) => extract::run(args),
         Command::Run(args) => run_cmd::run(args),
         Command::Runtime(args) => runtime_cmd::run(args),
         Command::SyncReport(args) => sync_report::run(args),

@@ -2,24 +2,30 @@
 //!
 //! The bag's messages are fed in log-time order to the very [`Pipeline`] the live node runs,
 //! ticking on bag time (log time) at `rate_hz` from the first message. The outputs go to a
-//! rosbag2 MCAP bag; with ground truth in the bag the accuracy is printed.
+//! rosbag2 MCAP bag; with ground truth in the bag the accuracy is printed (each estimate
+//! against the truth interpolated at its stamp). The bag is streamed (memory stays flat over
+//! long bags); a damaged bag is replayed up to the damage, then the command fails.
 
-use std::collections::BTreeMap;
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
-use tensegrity_denkf::arm;
-use tensegrity_denkf::bag::{
-    BagMessage, BagReader, BagWriter, BagWriterOptions, QosProfile, TopicId,
-};
+use tensegrity_denkf::bag::{BagWriter, BagWriterOptions, QosProfile, TopicId};
+use tensegrity_denkf::filter::FilterMode;
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::tf2_msgs::TFMessage;
 use tensegrity_denkf::msg::{EnsembleState, PressureCommand, VirtualForce};
+use tensegrity_denkf::node::{RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
-use tensegrity_denkf::params::DenkfParams;
+
+use super::bag_feed::{
+    configure_from_bag, survey, truth_topic, warn_missing_inputs, OrderedFeed, Role,
+};
+use super::params_load::{load_params, LoadedParams};
+use super::truth::{Scorer, StampedPose};
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason, StepOutput, TickOutcome};
 
 /// Output topics.
@@ -49,6 +55,25 @@ pub struct ReplayArgs {
     /// Override the params' `seed`.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The ground-truth topic (geometry_msgs/PoseStamped) [default: /sim/tip_pose_true if the
+    /// bag has it, else /mocap/tip_pose].
+    #[arg(long)]
+    pub truth_topic: Option<String>,
+    /// Take the IMU topics, labels and rate from the bag (its `/arm/imu/mount_NN` topics), as
+    /// for the simulator's data sets, instead of the params'.
+    #[arg(long)]
+    pub from_bag: bool,
+    /// Write the figures (counters, speed, accuracy) as JSON to this file.
+    #[arg(long)]
+    pub summary_json: Option<PathBuf>,
+    /// ROS 2 arguments as for `denkf run`: `--ros-args -p name:=value --params-file FILE`
+    /// (e.g. `-p rate_hz:=10 -p estimator:=sensor_only`).
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "--ros-args ..."
+    )]
+    pub ros_args: Vec<String>,
 }
 
 /// A relative `model_dir`: the params file's directory's parent first, then the cwd.
@@ -89,14 +114,6 @@ fn untrained(m: &Manifest) -> bool {
     m.training.epochs == Some(0)
         || note.contains("untrained")
         || m.training.data.trim_start().starts_with("none")
-}
-
-/// A ground-truth or estimated pose: stamp, position (m), quaternion (x, y, z, w).
-#[derive(Debug, Clone, Copy)]
-struct StampedPose {
-    stamp_ns: i64,
-    p: [f64; 3],
-    q: [f64; 4],
 }
 
 struct Writer {
@@ -143,72 +160,80 @@ impl Writer {
     }
 }
 
-/// Errors (m and rad) of the estimates against the nearest ground truth within `tolerance_ns`.
-struct Accuracy {
-    matched: usize,
-    pos_mae_mm: f64,
-    pos_rmse_mm: f64,
-    rot_mae: f64,
-    rot_rmse: f64,
-}
-
-fn accuracy(est: &[StampedPose], truth: &[StampedPose], tolerance_ns: i64) -> Option<Accuracy> {
-    let (mut n, mut pa, mut p2, mut ra, mut r2) = (0usize, 0.0, 0.0, 0.0, 0.0);
-    for e in est {
-        let i = truth.partition_point(|t| t.stamp_ns < e.stamp_ns);
-        let nearest = [i.checked_sub(1), Some(i)]
-            .into_iter()
-            .flatten()
-            .filter_map(|k| truth.get(k))
-            .min_by_key(|t| (t.stamp_ns - e.stamp_ns).abs());
-        let Some(t) = nearest.filter(|t| (t.stamp_ns - e.stamp_ns).abs() <= tolerance_ns) else {
-            continue;
-        };
-        let d = (0..3)
-            .map(|k| (e.p[k] - t.p[k]).powi(2))
-            .sum::<f64>()
-            .sqrt()
-            * 1e3;
-        let dot = (0..4).map(|k| e.q[k] * t.q[k]).sum::<f64>().abs().min(1.0);
-        let angle = 2.0 * dot.acos();
-        n += 1;
-        pa += d;
-        p2 += d * d;
-        ra += angle;
-        r2 += angle * angle;
+/// Scores and writes one tick's output.
+fn handle(out: StepOutput, writer: &mut Option<Writer>, scorer: &mut Scorer) -> anyhow::Result<()> {
+    if let Some(m) = &out.messages {
+        let p = &m.pose.pose.pose;
+        scorer.estimate(StampedPose {
+            stamp_ns: out.stamp_ns,
+            p: [p.position.x, p.position.y, p.position.z],
+            q: [
+                p.orientation.x,
+                p.orientation.y,
+                p.orientation.z,
+                p.orientation.w,
+            ],
+        });
     }
-    (n > 0).then(|| {
-        let k = n as f64;
-        Accuracy {
-            matched: n,
-            pos_mae_mm: pa / k,
-            pos_rmse_mm: (p2 / k).sqrt(),
-            rot_mae: ra / k,
-            rot_rmse: (r2 / k).sqrt(),
-        }
-    })
+    if let Some(w) = writer {
+        w.write(&out)?;
+    }
+    Ok(())
 }
 
-/// What one bag message is to the pipeline.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Role {
-    Imu(usize),
-    Pressure,
-    /// Index into the ground-truth topics, in order of preference.
-    Truth(usize),
+/// The figures of a replay, as `--summary-json` writes them.
+#[derive(Debug, serde::Serialize)]
+struct Summary<'a> {
+    bag: String,
+    model: &'a str,
+    model_dir: String,
+    estimator: &'static str,
+    rate_hz: f64,
+    imu_labels: &'a [u8],
+    seed: u64,
+    ticks: u64,
+    steps: u64,
+    initialised: u64,
+    updated: u64,
+    predicted_only: u64,
+    sensor_timeouts: u64,
+    observation_refused: u64,
+    waiting: u64,
+    filter_errors: u64,
+    sets: u64,
+    sync_dropped: u64,
+    rejected: u64,
+    undecodable: u64,
+    out_of_order: u64,
+    wall_s: f64,
+    steps_per_s: f64,
+    truth_topic: Option<&'a str>,
+    matched: u64,
+    unmatched: u64,
+    pos_mae_mm: Option<f64>,
+    pos_rmse_mm: Option<f64>,
+    rot_mae_rad: Option<f64>,
+    rot_rmse_rad: Option<f64>,
+    damaged: Option<String>,
+}
+
+fn finite(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
 }
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
+    let ros = RosArgs::parse(&args.ros_args)?;
     let params_file = args
         .params_file
         .clone()
         .unwrap_or_else(|| PathBuf::from("launch_configs/arm_default.yaml"));
-    let text = std::fs::read_to_string(&params_file)
-        .with_context(|| format!("reading {}", params_file.display()))?;
-    let mut params = DenkfParams::from_params_file(&text, "denkf")
-        .with_context(|| params_file.display().to_string())?;
+    let LoadedParams { mut params, .. } = load_params(&params_file, &ros, DEFAULT_NODE_NAME)?;
     if let Some(seed) = args.seed {
         params.seed = seed;
+    }
+    let topics = survey(&args.bag)?;
+    if args.from_bag {
+        configure_from_bag(&topics, &mut params)?;
     }
     let model_dir = resolve_model_dir(&params.model_dir, &params_file)?;
     let (_, env) = shared_environment().context("loading ONNX Runtime")?;
@@ -216,89 +241,42 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         .with_context(|| format!("loading the models of {}", model_dir.display()))?;
     let untrained = untrained(models.manifest());
     let model_name = models.manifest().name.clone();
-    let rate_hz = params.rate_hz;
-    let publish_tf = params.publish_tf;
-    let imu_topics = params.imu_topics.clone();
-    let pressure_topic = params.pressure_topic.clone();
-    let mut pipeline = Pipeline::new(params, models).context("building the pipeline")?;
-
-    // The messages the pipeline and the metrics need, in log-time order.
-    let reader = BagReader::open(&args.bag)?;
-    let truth_topics = [arm::SIM_TIP_TRUE_TOPIC, arm::MOCAP_TOPIC];
-    let role = |name: &str| -> Option<Role> {
-        if let Some(i) = imu_topics.iter().position(|t| t == name) {
-            Some(Role::Imu(i))
-        } else if name == pressure_topic {
-            Some(Role::Pressure)
-        } else {
-            truth_topics
-                .iter()
-                .position(|t| *t == name)
-                .map(Role::Truth)
-        }
-    };
-    let mut messages: Vec<(Role, BagMessage)> = Vec::new();
-    for item in reader {
-        let m = item.with_context(|| format!("reading {}", args.bag.display()))?;
-        if let Some(r) = role(&m.topic.name) {
-            messages.push((r, m));
-        }
-    }
-    // Ground truth: the simulator's exact pose, else the MoCap pose.
-    let truth_index =
-        (0..truth_topics.len()).find(|k| messages.iter().any(|(r, _)| *r == Role::Truth(*k)));
-    let truth_topic = truth_index.map(|k| truth_topics[k]);
-    messages.retain(|(r, _)| !matches!(r, Role::Truth(k) if Some(*k) != truth_index));
-    messages.sort_by_key(|(_, m)| m.log_time_ns);
-    for (i, t) in imu_topics.iter().chain([&pressure_topic]).enumerate() {
-        let wanted = if i < imu_topics.len() {
-            Role::Imu(i)
-        } else {
-            Role::Pressure
-        };
-        if !messages.iter().any(|(r, _)| *r == wanted) {
-            tracing::warn!(topic = %t, "no message on this topic in the bag");
-        }
-    }
-
+    let (rate_hz, seed, estimator) = (params.rate_hz, params.seed, params.estimator);
+    let imu_labels = params.imu_labels.clone();
+    let sync_topics = params.sync_topics();
+    let n_imu = params.imu_topics.len();
+    warn_missing_inputs(&topics, &params);
+    let truth_topic = truth_topic(&topics, args.truth_topic.as_deref());
+    let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?;
     let mut writer = match &args.out {
-        Some(path) => Some(Writer::create(path, publish_tf)?),
+        Some(path) => Some(Writer::create(path, params.publish_tf)?),
         None => None,
     };
-    let bar = ProgressBar::new(messages.len() as u64);
+    let mut pipeline = Pipeline::new(params, models).context("building the pipeline")?;
+
+    // Truth is interpolated across gaps up to three periods.
+    let mut scorer = Scorer::new((3e9 / rate_hz) as i64);
+    let bar = ProgressBar::new_spinner();
     bar.set_style(
-        ProgressStyle::with_template("replay [{bar:40}] {pos}/{len} msgs ({per_sec}, eta {eta})")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
+        ProgressStyle::with_template("replay {spinner} {pos} msgs ({per_sec}) {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
-    let mut truth = Vec::new();
-    let mut estimates = Vec::new();
     let mut decode_errors = 0u64;
-    let mut logged: BTreeMap<(usize, RejectReason), ()> = BTreeMap::new();
+    let mut logged: BTreeSet<(usize, RejectReason)> = BTreeSet::new();
     let mut step_time = Duration::ZERO;
+    let mut damaged = None;
+    let mut used = 0u64;
     let started = Instant::now();
 
-    let mut handle = |out: StepOutput, writer: &mut Option<Writer>| -> anyhow::Result<()> {
-        if let Some(m) = &out.messages {
-            let p = &m.pose.pose.pose;
-            estimates.push(StampedPose {
-                stamp_ns: out.stamp_ns,
-                p: [p.position.x, p.position.y, p.position.z],
-                q: [
-                    p.orientation.x,
-                    p.orientation.y,
-                    p.orientation.z,
-                    p.orientation.w,
-                ],
-            });
-        }
-        if let Some(w) = writer {
-            w.write(&out)?;
-        }
-        Ok(())
-    };
-
-    for (k, (role, m)) in messages.iter().enumerate() {
+    for item in feed.by_ref() {
+        let (role, m) = match item {
+            Ok(x) => x,
+            Err(e) => {
+                damaged = Some(format!("{e:#}"));
+                break;
+            }
+        };
+        used += 1;
         let now = m.log_time_ns as i64;
         loop {
             let t = Instant::now();
@@ -309,18 +287,16 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                     tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
                 }
             }
-            handle(out, &mut writer)?;
+            handle(out, &mut writer, &mut scorer)?;
         }
         let result = match role {
-            Role::Imu(i) => m
-                .decode::<Imu>()
-                .map(|imu| pipeline.push_imu(*i, now, &imu)),
+            Role::Imu(i) => m.decode::<Imu>().map(|imu| pipeline.push_imu(i, now, &imu)),
             Role::Pressure => m
                 .decode::<PressureCommand>()
                 .map(|c| pipeline.push_pressure(now, &c)),
-            Role::Truth(_) => m.decode::<PoseStamped>().map(|p| {
+            Role::Truth => m.decode::<PoseStamped>().map(|p| {
                 let (o, q) = (&p.pose.position, &p.pose.orientation);
-                truth.push(StampedPose {
+                scorer.truth(StampedPose {
                     stamp_ns: p.header.stamp.as_nanos(),
                     p: [o.x, o.y, o.z],
                     q: [q.x, q.y, q.z, q.w],
@@ -331,15 +307,15 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         match result {
             Err(e) => {
                 decode_errors += 1;
-                tracing::warn!(error = %e, "undecodable message skipped");
+                tracing::warn!(topic = %m.topic.name, error = %e, "undecodable message skipped");
             }
             Ok(Err(why)) => {
                 let input = match role {
-                    Role::Imu(i) => *i,
-                    _ => imu_topics.len(),
+                    Role::Imu(i) => i,
+                    _ => n_imu,
                 };
                 // The first rejection per input and reason is a warning, the rest debug.
-                if logged.insert((input, why.reason()), ()).is_none() {
+                if logged.insert((input, why.reason())) {
                     tracing::warn!(topic = %m.topic.name, log_time_ns = m.log_time_ns, %why, "message rejected (further ones of this kind: RUST_LOG=debug)");
                 } else {
                     tracing::debug!(topic = %m.topic.name, log_time_ns = m.log_time_ns, %why, "message rejected");
@@ -347,23 +323,20 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             }
             Ok(Ok(())) => {}
         }
-        if k % 512 == 0 {
-            bar.set_position(k as u64);
+        if used % 512 == 0 {
+            bar.set_position(used);
         }
     }
     bar.finish_and_clear();
     let wall = started.elapsed();
-    let summary = match writer {
+    let written = match writer {
         Some(w) => Some(w.bag.finish()?),
         None => None,
     };
+    let accuracy = scorer.finish();
 
     let c = *pipeline.counters();
-    println!(
-        "replay: {} ({} messages)",
-        args.bag.display(),
-        messages.len()
-    );
+    println!("replay: {} ({used} messages used)", args.bag.display());
     println!("models: {model_name} ({})", model_dir.display());
     if untrained {
         println!(
@@ -371,11 +344,17 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
              estimates and the accuracy below mean nothing"
         );
     }
+    if estimator != FilterMode::Denkf {
+        println!(
+            "estimator: {} (a baseline, not the filter)",
+            estimator.name()
+        );
+    }
     println!("rate_hz: {rate_hz}");
     println!("ticks: {}", c.ticks);
     println!("steps: {}", c.steps());
     super::counters_report::print_step_counters(&c);
-    for (name, ic) in imu_topics.iter().chain([&pressure_topic]).zip(c.inputs()) {
+    for (name, ic) in sync_topics.iter().zip(c.inputs()) {
         println!(
             "  {name:<28} {:>6} msgs {:>7.2} Hz  rejected {}",
             ic.received,
@@ -385,6 +364,12 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     }
     if decode_errors > 0 {
         println!("undecodable messages: {decode_errors}");
+    }
+    if feed.out_of_order > 0 {
+        println!(
+            "messages out of log-time order beyond the reorder window: {}",
+            feed.out_of_order
+        );
     }
     let secs = wall.as_secs_f64().max(1e-9);
     println!(
@@ -397,21 +382,61 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             0.0
         }
     );
-    match (truth_topic, accuracy(&estimates, &truth, (0.5e9 / rate_hz) as i64)) {
-        (Some(topic), Some(a)) => println!(
-            "accuracy vs {topic} ({} matched): position MAE {:.2} mm RMSE {:.2} mm, orientation MAE {:.4} rad RMSE {:.4} rad",
-            a.matched, a.pos_mae_mm, a.pos_rmse_mm, a.rot_mae, a.rot_rmse
+    match (&truth_topic, accuracy.matched) {
+        (Some(topic), 1..) => println!(
+            "accuracy vs {topic} ({} matched, {} without truth around them): position MAE {:.2} mm RMSE {:.2} mm, orientation MAE {:.4} rad RMSE {:.4} rad",
+            accuracy.matched, scorer.unmatched, accuracy.pos_mae_mm(), accuracy.pos_rmse_mm(), accuracy.rot_mae(), accuracy.rot_rmse()
         ),
-        (Some(topic), None) => println!("accuracy: no estimate within half a period of {topic}"),
+        (Some(topic), 0) => println!("accuracy: no estimate within the span of {topic}"),
         (None, _) => println!("accuracy: no ground truth in the bag"),
     }
-    match summary {
+    match &written {
         Some(s) => println!(
             "estimates: {} ({} messages)",
             s.path.display(),
             s.message_count
         ),
         None => println!("estimates: not written (no --out)"),
+    }
+    if let Some(path) = &args.summary_json {
+        let summary = Summary {
+            bag: args.bag.display().to_string(),
+            model: &model_name,
+            model_dir: model_dir.display().to_string(),
+            estimator: estimator.name(),
+            rate_hz,
+            imu_labels: &imu_labels,
+            seed,
+            ticks: c.ticks,
+            steps: c.steps(),
+            initialised: c.initialised,
+            updated: c.updated,
+            predicted_only: c.predicted_only,
+            sensor_timeouts: c.timeouts,
+            observation_refused: c.observation_refused,
+            waiting: c.waiting,
+            filter_errors: c.filter_errors,
+            sets: c.sets,
+            sync_dropped: c.sync_dropped,
+            rejected: c.rejected_total(),
+            undecodable: decode_errors,
+            out_of_order: feed.out_of_order,
+            wall_s: secs,
+            steps_per_s: c.steps() as f64 / secs,
+            truth_topic: truth_topic.as_deref(),
+            matched: accuracy.matched,
+            unmatched: scorer.unmatched,
+            pos_mae_mm: finite(accuracy.pos_mae_mm()),
+            pos_rmse_mm: finite(accuracy.pos_rmse_mm()),
+            rot_mae_rad: finite(accuracy.rot_mae()),
+            rot_rmse_rad: finite(accuracy.rot_rmse()),
+            damaged: damaged.clone(),
+        };
+        let text = serde_json::to_string_pretty(&summary)?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(why) = damaged {
+        bail!("{why} (the {used} messages before the damage were replayed)");
     }
     Ok(())
 }

@@ -5,16 +5,13 @@
 //! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` (or `ROS_LOCALHOST_ONLY=1`) keeps discovery on
 //! loopback. Stops on SIGINT/SIGTERM with exit status 0 and prints a summary.
 
+use super::params_load::{load_params, LoadedParams};
 use super::replay::resolve_model_dir;
-use anyhow::{bail, Context};
-use std::path::{Path, PathBuf};
+use anyhow::Context;
+use std::path::PathBuf;
 use std::time::Duration;
-use tensegrity_denkf::node::ros_args::{
-    apply_overrides, flatten_params, merge_yaml, params_section_key,
-};
 use tensegrity_denkf::node::{run_node, termination, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, OnnxModels};
-use tensegrity_denkf::params::DenkfParams;
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline};
 
 /// Runs the estimator as a ROS 2 node on the live topics.
@@ -46,47 +43,23 @@ pub struct RunArgs {
     pub ros_args: Vec<String>,
 }
 
-fn read_yaml(path: &Path) -> anyhow::Result<serde_yaml::Value> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_yaml::from_str(&text).with_context(|| format!("{}: not YAML", path.display()))
-}
-
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let ros = RosArgs::parse(&args.ros_args)?;
     if let Some(level) = &ros.log_level {
         tracing::info!("--log-level {level} ignored: set RUST_LOG instead");
     }
-    let names = ros.names(DEFAULT_NODE_NAME);
     let params_file = args
         .params_file
         .clone()
         .unwrap_or_else(|| PathBuf::from("launch_configs/arm_default.yaml"));
-    let mut doc = read_yaml(&params_file)?;
-    for extra in &ros.params_files {
-        merge_yaml(&mut doc, read_yaml(Path::new(extra))?);
-    }
-    let serde_yaml::Value::Mapping(mut doc) = doc else {
-        bail!("{}: not a ROS 2 params file", params_file.display());
-    };
-    let key = params_section_key(&doc, &names).unwrap_or_else(|| names.name.clone());
-    apply_overrides(&mut doc, &key, &ros.params)?;
-    let text = serde_yaml::to_string(&doc)?;
-    let mut params = DenkfParams::from_params_file(&text, &key).with_context(|| {
-        format!(
-            "{} (node {})",
-            params_file.display(),
-            names.fully_qualified()
-        )
-    })?;
+    let LoadedParams {
+        mut params,
+        declared,
+        ..
+    } = load_params(&params_file, &ros, DEFAULT_NODE_NAME)?;
     if let Some(seed) = args.seed {
         params.seed = seed;
     }
-    let declared = doc
-        .get(key.as_str())
-        .and_then(|s| s.get("ros__parameters"))
-        .map(flatten_params)
-        .unwrap_or_default();
 
     let model_dir = resolve_model_dir(&params.model_dir, &params_file)?;
     let (_, env) = shared_environment().context("loading ONNX Runtime")?;

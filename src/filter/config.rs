@@ -69,6 +69,40 @@ impl Normalisation {
     }
 }
 
+/// What `step` estimates with: the DEnKF, or one of its learned parts alone (the baselines an
+/// evaluation compares the filter with).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterMode {
+    /// Predict with the transition model, correct with the EnKF update (the paper's filter).
+    #[default]
+    Denkf,
+    /// The sensor model alone: each observation's E stochastic sensor outputs are the
+    /// ensemble (no transition, no update); without an observation the last one stands.
+    SensorOnly,
+    /// The transition model alone (open loop): initialised from the first observation, then
+    /// predicted only; later observations are ignored.
+    OpenLoop,
+}
+
+impl FilterMode {
+    /// The mode's name in params files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Denkf => "denkf",
+            Self::SensorOnly => "sensor_only",
+            Self::OpenLoop => "open_loop",
+        }
+    }
+
+    /// The mode named `name` (see [`Self::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Denkf, Self::SensorOnly, Self::OpenLoop]
+            .into_iter()
+            .find(|m| m.name() == name)
+    }
+}
+
 /// Everything a user tunes in the filter core. Build with `FilterConfig::default()` and the
 /// `with_*` methods; [`DenkfFilter::new`](crate::filter::DenkfFilter::new) validates it.
 #[derive(Debug, Clone, PartialEq)]
@@ -102,6 +136,8 @@ pub struct FilterConfig {
     /// output (needs O == S). If false, only `initialise_at_pose`/`initialise_at_state` do.
     /// Default true.
     pub init_from_observation: bool,
+    /// The estimator: the DEnKF or one of the single-model baselines. Default DEnKF.
+    pub mode: FilterMode,
 }
 
 impl Default for FilterConfig {
@@ -118,6 +154,7 @@ impl Default for FilterConfig {
             position_scale: 1000.0,
             contact_threshold: 50.0,
             init_from_observation: true,
+            mode: FilterMode::Denkf,
         }
     }
 }
@@ -191,6 +228,12 @@ impl FilterConfig {
         self
     }
 
+    /// Set the estimator mode.
+    pub fn with_mode(mut self, mode: FilterMode) -> Self {
+        self.mode = mode;
+        self
+    }
+
     /// Check every field; the error names the field.
     pub fn validate(&self) -> Result<(), FilterError> {
         if self.ensemble_size < 2 {
@@ -206,6 +249,15 @@ impl FilterConfig {
         }
         if self.obs_dim == 0 {
             return Err(FilterError::EmptyDimension { what: "obs_dim" });
+        }
+        if self.mode == FilterMode::SensorOnly && self.obs_dim != self.state_dim {
+            return Err(invalid(
+                "mode",
+                format!(
+                    "sensor_only needs the observation in state space (obs_dim {} != state_dim {})",
+                    self.obs_dim, self.state_dim
+                ),
+            ));
         }
         self.normalisation.validate(self.state_dim)?;
         if self.initial_spread.len() != self.state_dim {

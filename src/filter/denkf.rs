@@ -4,7 +4,7 @@ use nalgebra::{DMatrix, DVector};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::filter::config::{FilterConfig, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
+use crate::filter::config::{FilterConfig, FilterMode, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
 use crate::filter::ensemble::draw_members;
 use crate::filter::error::{FilterError, ModelError, ModelStage};
 use crate::filter::estimate::{Estimate, StepKind};
@@ -226,6 +226,10 @@ impl<M: Models> DenkfFilter<M> {
                 _ => Err(FilterError::NotInitialised),
             };
         }
+        if self.config.mode == FilterMode::SensorOnly {
+            return self.sensor_only_step(obs);
+        }
+        let obs = obs.filter(|_| self.config.mode == FilterMode::Denkf);
         check_finite("action", action)?;
 
         // Predict: X <- f(X, a, f_s), member by member inside the model.
@@ -276,6 +280,34 @@ impl<M: Models> DenkfFilter<M> {
             self.est.virtual_force = 0.0;
             self.est.contact = false;
         }
+        Ok(&self.est)
+    }
+
+    /// [`FilterMode::SensorOnly`]: X = s(y), the E stochastic sensor outputs; no observation
+    /// leaves the last ensemble standing.
+    fn sensor_only_step(&mut self, obs: Option<Observation<'_>>) -> Result<&Estimate, FilterError> {
+        let Some(o) = obs else {
+            self.est.kind = StepKind::Predicted;
+            self.est.update = None;
+            return Ok(&self.est);
+        };
+        let outcome = check_finite("observation", o.values).and_then(|_| self.run_sensor(&o));
+        if let Err(e) = outcome {
+            self.est.kind = StepKind::Rejected;
+            self.last_rejection = Some(e);
+            return Ok(&self.est);
+        }
+        self.est.step += 1;
+        self.x.copy_from(&self.y);
+        self.fill_physical()
+            .inspect_err(|_| self.state = FilterState::Uninitialised)?;
+        self.est.prior_mean.copy_from(&self.est.mean);
+        self.est.kind = StepKind::Updated;
+        self.est.update = None;
+        self.est.residual.fill(0.0);
+        self.est.virtual_force = 0.0;
+        self.est.contact = false;
+        self.last_rejection = None;
         Ok(&self.est)
     }
 

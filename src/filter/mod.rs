@@ -89,7 +89,9 @@ mod stats;
 mod update;
 mod virtual_force;
 
-pub use config::{FilterConfig, Normalisation, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
+pub use config::{
+    FilterConfig, FilterMode, Normalisation, POSE_DIM, POSITION_ROWS, QUATERNION_ROW,
+};
 pub use denkf::{DenkfFilter, FilterState};
 pub use ensemble::{check_spread, draw_members, SpreadStatus};
 pub use error::{FilterError, ModelError, ModelStage};

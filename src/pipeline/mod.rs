@@ -58,11 +58,13 @@
 
 mod counters;
 mod error;
+mod inputs;
 #[cfg(test)]
 mod tests;
 
 pub use counters::{InputCounters, PipelineCounters};
 pub use error::{PipelineError, RejectReason, Rejection};
+pub use inputs::{DueTick, InputStage};
 
 use crate::filter::{
     DenkfFilter, Estimate, FilterConfig, FilterError, Models, Observation, StepKind,
@@ -75,11 +77,8 @@ use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Header;
 use crate::msg::{EnsembleState, PressureCommand, Time, VirtualForce};
 use crate::onnx::{OnnxModels, OnnxOptions};
-use crate::params::{DenkfParams, SyncPolicyName};
-use crate::sync::{
-    ApproximateTime, ApproximateTimeOptions, ExactTime, ExactTimeOptions, MatchedSet, Nanos,
-    SyncPolicy,
-};
+use crate::params::DenkfParams;
+use crate::sync::Nanos;
 
 /// Values per IMU in the observation: accel xyz (m/s^2), then gyro xyz (rad/s).
 pub const VALUES_PER_IMU: usize = 6;
@@ -172,52 +171,21 @@ pub struct StepOutput {
     pub counters: PipelineCounters,
 }
 
-/// Inputs as the synchroniser holds them: `Copy`, no allocation.
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Slot {
-    Imu([f64; VALUES_PER_IMU]),
-    Pressure,
-}
-
-/// The estimator pipeline (see the [module docs](self) for the rules).
+/// The estimator pipeline (see the [module docs](self) for the rules): the [`InputStage`]
+/// (checks, synchroniser, tick schedule) feeding the filter.
 pub struct Pipeline<M: PipelineModels> {
-    params: DenkfParams,
+    inputs: InputStage,
     filter: DenkfFilter<M>,
-    sync: Box<dyn SyncPolicy<Slot> + Send>,
-    /// Scratch the synchroniser appends to.
-    emitted: Vec<MatchedSet<Slot>>,
-    /// The newest set not yet used by a tick.
-    latest: Option<MatchedSet<Slot>>,
-    /// Clock value of the last set's arrival.
-    last_set_arrival_ns: Option<Nanos>,
-    /// Last accepted header stamp per input.
-    last_stamp: Vec<Option<Nanos>>,
-    /// Pa -> model unit, per action value.
-    action_factor: Vec<f64>,
-    /// The newest command in the models' unit.
-    action: Vec<f64>,
-    have_action: bool,
-    obs: Vec<f64>,
-    present: Vec<bool>,
-    labels: Vec<u8>,
-    t0_ns: Option<Nanos>,
-    period_ns: f64,
-    timeout_ns: Nanos,
-    counters: PipelineCounters,
     last_filter_error: Option<FilterError>,
 }
 
 impl<M: PipelineModels> std::fmt::Debug for Pipeline<M> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Pipeline")
-            .field("params", &self.params)
-            .field("counters", &self.counters)
+            .field("params", self.inputs.params())
+            .field("counters", self.inputs.counters())
             .finish_non_exhaustive()
     }
-}
-
-fn seconds_to_ns(s: f64) -> Nanos {
-    (s * 1e9).round() as Nanos
 }
 
 impl<M: PipelineModels> Pipeline<M> {
@@ -226,7 +194,6 @@ impl<M: PipelineModels> Pipeline<M> {
     /// `ensemble_size` members.
     pub fn new(params: DenkfParams, models: M) -> Result<Self, PipelineError> {
         let n_imu = params.imu_topics.len();
-        let n_inputs = n_imu + 1;
         if models.obs_raw_dim() != VALUES_PER_IMU * n_imu {
             return Err(PipelineError::Mismatch {
                 key: "imu_topics",
@@ -238,20 +205,6 @@ impl<M: PipelineModels> Pipeline<M> {
             });
         }
         let units = models.action_units();
-        if units.len() != params.pressure_count {
-            return Err(PipelineError::Mismatch {
-                key: "pressure_count",
-                reason: format!(
-                    "{} pressures, the transition model takes {} actions",
-                    params.pressure_count,
-                    units.len()
-                ),
-            });
-        }
-        let action_factor = units
-            .iter()
-            .map(|u| pascal_factor(u).ok_or_else(|| PipelineError::ActionUnit { unit: u.clone() }))
-            .collect::<Result<Vec<_>, _>>()?;
         let base = models.base_config();
         if base.ensemble_size != params.ensemble_size {
             return Err(PipelineError::Mismatch {
@@ -265,61 +218,23 @@ impl<M: PipelineModels> Pipeline<M> {
         let vf = &params.virtual_force;
         let config = base
             .with_seed(params.seed)
+            .with_mode(params.estimator)
             .with_rate_hz(params.rate_hz)
             .with_virtual_force_p(vf.p)
             .with_position_scale(vf.position_scale)
             .with_contact_threshold(vf.contact_threshold);
+        let inputs = InputStage::new(params, &units)?;
         let filter = DenkfFilter::new(config, models)?;
-        let s = &params.sync;
-        let sync: Box<dyn SyncPolicy<Slot> + Send> = match s.policy {
-            SyncPolicyName::Approximate => {
-                let mut options = ApproximateTimeOptions::new(s.queue_size)
-                    .with_max_interval(seconds_to_ns(s.max_interval))
-                    .with_age_penalty(s.age_penalty);
-                if !s.inter_message_lower_bound.is_empty() {
-                    let bounds: Vec<Nanos> = s
-                        .inter_message_lower_bound
-                        .iter()
-                        .map(|b| seconds_to_ns(*b))
-                        .collect();
-                    options = options.with_inter_message_lower_bounds(&bounds);
-                }
-                Box::new(ApproximateTime::new(n_inputs, options)?)
-            }
-            SyncPolicyName::Exact => Box::new(ExactTime::new(
-                n_inputs,
-                ExactTimeOptions::new(s.queue_size),
-            )?),
-        };
-        let counters = PipelineCounters {
-            n_inputs,
-            ..PipelineCounters::default()
-        };
         Ok(Self {
-            period_ns: 1e9 / params.rate_hz,
-            timeout_ns: seconds_to_ns(params.sensor_timeout_s()),
-            labels: params.imu_labels.clone(),
-            obs: vec![0.0; VALUES_PER_IMU * n_imu],
-            present: vec![false; n_imu],
-            action: vec![0.0; params.pressure_count],
-            action_factor,
-            have_action: false,
-            last_stamp: vec![None; n_inputs],
-            emitted: Vec::with_capacity(4),
-            latest: None,
-            last_set_arrival_ns: None,
-            t0_ns: None,
-            counters,
-            last_filter_error: None,
-            sync,
+            inputs,
             filter,
-            params,
+            last_filter_error: None,
         })
     }
 
     /// The params in use.
     pub fn params(&self) -> &DenkfParams {
-        &self.params
+        self.inputs.params()
     }
 
     /// The filter (its state, last rejection, models).
@@ -327,9 +242,14 @@ impl<M: PipelineModels> Pipeline<M> {
         &self.filter
     }
 
+    /// The input stage (checks, synchroniser, schedule).
+    pub fn inputs(&self) -> &InputStage {
+        &self.inputs
+    }
+
     /// The counters now.
     pub fn counters(&self) -> &PipelineCounters {
-        &self.counters
+        self.inputs.counters()
     }
 
     /// Why the last [`TickOutcome::FilterError`] tick failed (for the caller to log).
@@ -339,58 +259,12 @@ impl<M: PipelineModels> Pipeline<M> {
 
     /// Input index of the pressure command (after the IMUs).
     pub fn pressure_input(&self) -> usize {
-        self.params.imu_topics.len()
+        self.inputs.pressure_input()
     }
 
     /// Clock time of the next due tick, once the first tick has fixed the schedule.
     pub fn next_tick_ns(&self) -> Option<Nanos> {
-        self.t0_ns.map(|_| self.tick_time(self.counters.ticks))
-    }
-
-    fn tick_time(&self, k: u64) -> Nanos {
-        self.t0_ns.unwrap_or(0) + (k as f64 * self.period_ns).round() as Nanos
-    }
-
-    /// Counts the arrival and checks the stamp; the value checks are the caller's.
-    fn admit(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos) -> Result<(), Rejection> {
-        let c = &mut self.counters.input[input];
-        c.received += 1;
-        c.first_arrival_ns.get_or_insert(arrival_ns);
-        c.last_arrival_ns = Some(arrival_ns);
-        if stamp == 0 {
-            return Err(Rejection::ZeroStamp);
-        }
-        if let Some(previous) = self.last_stamp[input] {
-            if stamp <= previous {
-                return Err(Rejection::StampBackwards { previous, stamp });
-            }
-        }
-        Ok(())
-    }
-
-    fn reject(&mut self, input: usize, why: Rejection) -> Rejection {
-        self.counters.input[input].rejected[why.reason().index()] += 1;
-        why
-    }
-
-    fn feed(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos, slot: Slot) {
-        self.last_stamp[input] = Some(stamp);
-        self.counters.input[input].accepted += 1;
-        // The index is in range by construction: push cannot fail.
-        if self
-            .sync
-            .push(input, stamp, slot, &mut self.emitted)
-            .is_ok()
-        {
-            for set in self.emitted.drain(..) {
-                self.counters.sets += 1;
-                if self.latest.replace(set).is_some() {
-                    self.counters.superseded_sets += 1;
-                }
-                self.last_set_arrival_ns = Some(arrival_ns);
-            }
-        }
-        self.counters.sync_dropped = self.sync.stats().total_dropped();
+        self.inputs.next_tick_ns()
     }
 
     /// One IMU message of the IMU topic `topic_index` (params order), arrived at `arrival_ns`
@@ -401,20 +275,7 @@ impl<M: PipelineModels> Pipeline<M> {
         arrival_ns: Nanos,
         imu: &Imu,
     ) -> Result<(), Rejection> {
-        if topic_index >= self.params.imu_topics.len() {
-            return Err(Rejection::UnknownInput { index: topic_index });
-        }
-        let stamp = imu.header.stamp.as_nanos();
-        if let Err(why) = self.admit(topic_index, arrival_ns, stamp) {
-            return Err(self.reject(topic_index, why));
-        }
-        let (a, w) = (&imu.linear_acceleration, &imu.angular_velocity);
-        let values = [a.x, a.y, a.z, w.x, w.y, w.z];
-        if !values.iter().all(|v| v.is_finite()) {
-            return Err(self.reject(topic_index, Rejection::NonFinite));
-        }
-        self.feed(topic_index, arrival_ns, stamp, Slot::Imu(values));
-        Ok(())
+        self.inputs.push_imu(topic_index, arrival_ns, imu)
     }
 
     /// One pressure command (Pa), arrived at `arrival_ns`. The newest accepted one is the action.
@@ -423,66 +284,18 @@ impl<M: PipelineModels> Pipeline<M> {
         arrival_ns: Nanos,
         command: &PressureCommand,
     ) -> Result<(), Rejection> {
-        let input = self.pressure_input();
-        let stamp = command.header.stamp.as_nanos();
-        if let Err(why) = self.admit(input, arrival_ns, stamp) {
-            return Err(self.reject(input, why));
-        }
-        if command.pressures.len() != self.action.len() {
-            let why = Rejection::WrongPressureCount {
-                expected: self.action.len(),
-                got: command.pressures.len(),
-            };
-            return Err(self.reject(input, why));
-        }
-        if !command.pressures.iter().all(|v| v.is_finite()) {
-            return Err(self.reject(input, Rejection::NonFinite));
-        }
-        for ((a, p), f) in self
-            .action
-            .iter_mut()
-            .zip(&command.pressures)
-            .zip(&self.action_factor)
-        {
-            *a = p * f;
-        }
-        self.have_action = true;
-        self.feed(input, arrival_ns, stamp, Slot::Pressure);
-        Ok(())
+        self.inputs.push_pressure(arrival_ns, command)
     }
 
     /// Performs the earliest tick due at `now_ns` (see the tick rule in the module docs), or
     /// returns `None` when none is due. Call in a loop until `None`.
     pub fn tick(&mut self, now_ns: Nanos) -> Option<StepOutput> {
-        if self.t0_ns.is_none() {
-            self.t0_ns = Some(now_ns);
-        }
-        let stamp_ns = self.tick_time(self.counters.ticks);
-        if now_ns < stamp_ns {
-            return None;
-        }
-        self.counters.ticks += 1;
-        let set = self.latest.take();
-        let have_obs = set.is_some();
-        if let Some(set) = &set {
-            for (i, p) in self.present.iter_mut().enumerate() {
-                *p = false;
-                if let Some(Slot::Imu(v)) = set.message(i) {
-                    self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
-                    *p = true;
-                }
-            }
-        }
-        let sensor_timeout = !have_obs
-            && self
-                .last_set_arrival_ns
-                .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns);
-        let obs = have_obs.then(|| Observation::new(&self.obs, &self.labels, &self.present));
-        let result = if self.have_action {
-            Some(self.filter.step(&self.action, obs))
-        } else {
-            None
-        };
+        let due = self.inputs.take_due_tick(now_ns)?;
+        let inputs = &self.inputs;
+        let obs = due
+            .has_observation
+            .then(|| Observation::new(inputs.obs(), inputs.labels(), inputs.present()));
+        let result = inputs.action().map(|action| self.filter.step(action, obs));
         let (outcome, messages) = match result {
             None | Some(Err(FilterError::NotInitialised)) => (TickOutcome::Waiting, None),
             Some(Err(e)) => {
@@ -496,10 +309,13 @@ impl<M: PipelineModels> Pipeline<M> {
                     StepKind::Predicted => TickOutcome::PredictedOnly,
                     StepKind::Rejected => TickOutcome::ObservationRefused,
                 };
-                (outcome, Some(build_messages(&self.params, stamp_ns, est)))
+                (
+                    outcome,
+                    Some(build_messages(self.inputs.params(), due.stamp_ns, est)),
+                )
             }
         };
-        let c = &mut self.counters;
+        let c = self.inputs.counters_mut();
         match outcome {
             TickOutcome::Waiting => c.waiting += 1,
             TickOutcome::Initialised => c.initialised += 1,
@@ -508,12 +324,12 @@ impl<M: PipelineModels> Pipeline<M> {
             TickOutcome::ObservationRefused => c.observation_refused += 1,
             TickOutcome::FilterError => c.filter_errors += 1,
         }
-        let sensor_timeout = sensor_timeout && outcome == TickOutcome::PredictedOnly;
+        let sensor_timeout = due.stale && outcome == TickOutcome::PredictedOnly;
         if sensor_timeout {
             c.timeouts += 1;
         }
         Some(StepOutput {
-            stamp_ns,
+            stamp_ns: due.stamp_ns,
             outcome,
             sensor_timeout,
             messages,

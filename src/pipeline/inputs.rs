@@ -1,0 +1,312 @@
+//! The pipeline's input stage, sans-io: the message checks, the synchroniser, the newest
+//! unused set, the newest action and the tick schedule (the rules are in the
+//! [pipeline docs](super)). It knows no models: [`super::Pipeline`] steps the filter on what a
+//! due tick hands out, and `denkf extract` writes the same per-tick inputs as training data.
+
+use crate::msg::sensor_msgs::Imu;
+use crate::msg::PressureCommand;
+use crate::params::{DenkfParams, SyncPolicyName};
+use crate::pipeline::counters::PipelineCounters;
+use crate::pipeline::error::{PipelineError, Rejection};
+use crate::pipeline::{pascal_factor, VALUES_PER_IMU};
+use crate::sync::{
+    ApproximateTime, ApproximateTimeOptions, ExactTime, ExactTimeOptions, MatchedSet, Nanos,
+    SyncPolicy,
+};
+
+/// Inputs as the synchroniser holds them: `Copy`, no allocation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Slot {
+    Imu([f64; VALUES_PER_IMU]),
+    Pressure,
+}
+
+/// A tick that has come due; the observation and action it uses are read from the stage
+/// ([`InputStage::obs`], [`InputStage::present`], [`InputStage::action`]) until the next one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DueTick {
+    /// The scheduled tick time (ns on the caller's clock).
+    pub stamp_ns: Nanos,
+    /// A new set arrived since the previous tick: [`InputStage::obs`] holds it.
+    pub has_observation: bool,
+    /// No new set, and none for more than `sensor_timeout` (or never).
+    pub stale: bool,
+}
+
+/// Checks, synchronises and schedules the inputs (see the [module docs](self)).
+pub struct InputStage {
+    params: DenkfParams,
+    sync: Box<dyn SyncPolicy<Slot> + Send>,
+    /// Scratch the synchroniser appends to.
+    emitted: Vec<MatchedSet<Slot>>,
+    /// The newest set not yet used by a tick.
+    latest: Option<MatchedSet<Slot>>,
+    /// Clock value of the last set's arrival.
+    last_set_arrival_ns: Option<Nanos>,
+    /// Last accepted header stamp per input.
+    last_stamp: Vec<Option<Nanos>>,
+    /// Pa -> model unit, per action value.
+    action_factor: Vec<f64>,
+    /// The newest command in the models' unit.
+    action: Vec<f64>,
+    have_action: bool,
+    obs: Vec<f64>,
+    present: Vec<bool>,
+    labels: Vec<u8>,
+    t0_ns: Option<Nanos>,
+    period_ns: f64,
+    timeout_ns: Nanos,
+    counters: PipelineCounters,
+}
+
+fn seconds_to_ns(s: f64) -> Nanos {
+    (s * 1e9).round() as Nanos
+}
+
+impl InputStage {
+    /// Builds the synchroniser from validated params; `action_units` (one per pressure, e.g.
+    /// `kPa`) is the unit the action is handed out in.
+    pub fn new(params: DenkfParams, action_units: &[String]) -> Result<Self, PipelineError> {
+        let n_imu = params.imu_topics.len();
+        let n_inputs = n_imu + 1;
+        if action_units.len() != params.pressure_count {
+            return Err(PipelineError::Mismatch {
+                key: "pressure_count",
+                reason: format!(
+                    "{} pressures, the transition model takes {} actions",
+                    params.pressure_count,
+                    action_units.len()
+                ),
+            });
+        }
+        let action_factor = action_units
+            .iter()
+            .map(|u| pascal_factor(u).ok_or_else(|| PipelineError::ActionUnit { unit: u.clone() }))
+            .collect::<Result<Vec<_>, _>>()?;
+        let s = &params.sync;
+        let sync: Box<dyn SyncPolicy<Slot> + Send> = match s.policy {
+            SyncPolicyName::Approximate => {
+                let mut options = ApproximateTimeOptions::new(s.queue_size)
+                    .with_max_interval(seconds_to_ns(s.max_interval))
+                    .with_age_penalty(s.age_penalty);
+                if !s.inter_message_lower_bound.is_empty() {
+                    let bounds: Vec<Nanos> = s
+                        .inter_message_lower_bound
+                        .iter()
+                        .map(|b| seconds_to_ns(*b))
+                        .collect();
+                    options = options.with_inter_message_lower_bounds(&bounds);
+                }
+                Box::new(ApproximateTime::new(n_inputs, options)?)
+            }
+            SyncPolicyName::Exact => Box::new(ExactTime::new(
+                n_inputs,
+                ExactTimeOptions::new(s.queue_size),
+            )?),
+        };
+        let counters = PipelineCounters {
+            n_inputs,
+            ..PipelineCounters::default()
+        };
+        Ok(Self {
+            period_ns: 1e9 / params.rate_hz,
+            timeout_ns: seconds_to_ns(params.sensor_timeout_s()),
+            labels: params.imu_labels.clone(),
+            obs: vec![0.0; VALUES_PER_IMU * n_imu],
+            present: vec![false; n_imu],
+            action: vec![0.0; params.pressure_count],
+            action_factor,
+            have_action: false,
+            last_stamp: vec![None; n_inputs],
+            emitted: Vec::with_capacity(4),
+            latest: None,
+            last_set_arrival_ns: None,
+            t0_ns: None,
+            counters,
+            sync,
+            params,
+        })
+    }
+
+    /// The params in use.
+    pub fn params(&self) -> &DenkfParams {
+        &self.params
+    }
+
+    /// The counters now.
+    pub fn counters(&self) -> &PipelineCounters {
+        &self.counters
+    }
+
+    pub(crate) fn counters_mut(&mut self) -> &mut PipelineCounters {
+        &mut self.counters
+    }
+
+    /// Input index of the pressure command (after the IMUs).
+    pub fn pressure_input(&self) -> usize {
+        self.params.imu_topics.len()
+    }
+
+    /// Clock time of the next due tick, once the first tick has fixed the schedule.
+    pub fn next_tick_ns(&self) -> Option<Nanos> {
+        self.t0_ns.map(|_| self.tick_time(self.counters.ticks))
+    }
+
+    /// The raw observation of the last due tick's set: 6 values per IMU slot (accel m/s^2,
+    /// gyro rad/s), params order; slots absent from the set keep their previous values.
+    pub fn obs(&self) -> &[f64] {
+        &self.obs
+    }
+
+    /// Which IMU slots the last due tick's set holds.
+    pub fn present(&self) -> &[bool] {
+        &self.present
+    }
+
+    /// The IMU mount labels, params order.
+    pub fn labels(&self) -> &[u8] {
+        &self.labels
+    }
+
+    /// The newest accepted command in the action unit, once one has arrived.
+    pub fn action(&self) -> Option<&[f64]> {
+        self.have_action.then_some(&self.action[..])
+    }
+
+    fn tick_time(&self, k: u64) -> Nanos {
+        self.t0_ns.unwrap_or(0) + (k as f64 * self.period_ns).round() as Nanos
+    }
+
+    /// Counts the arrival and checks the stamp; the value checks are the caller's.
+    fn admit(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos) -> Result<(), Rejection> {
+        let c = &mut self.counters.input[input];
+        c.received += 1;
+        c.first_arrival_ns.get_or_insert(arrival_ns);
+        c.last_arrival_ns = Some(arrival_ns);
+        if stamp == 0 {
+            return Err(Rejection::ZeroStamp);
+        }
+        if let Some(previous) = self.last_stamp[input] {
+            if stamp <= previous {
+                return Err(Rejection::StampBackwards { previous, stamp });
+            }
+        }
+        Ok(())
+    }
+
+    fn reject(&mut self, input: usize, why: Rejection) -> Rejection {
+        self.counters.input[input].rejected[why.reason().index()] += 1;
+        why
+    }
+
+    fn feed(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos, slot: Slot) {
+        self.last_stamp[input] = Some(stamp);
+        self.counters.input[input].accepted += 1;
+        // The index is in range by construction: push cannot fail.
+        if self
+            .sync
+            .push(input, stamp, slot, &mut self.emitted)
+            .is_ok()
+        {
+            for set in self.emitted.drain(..) {
+                self.counters.sets += 1;
+                if self.latest.replace(set).is_some() {
+                    self.counters.superseded_sets += 1;
+                }
+                self.last_set_arrival_ns = Some(arrival_ns);
+            }
+        }
+        self.counters.sync_dropped = self.sync.stats().total_dropped();
+    }
+
+    /// One IMU message of the IMU topic `topic_index` (params order), arrived at `arrival_ns`
+    /// on the caller's clock. A refused message is counted and returned for the caller to log.
+    pub fn push_imu(
+        &mut self,
+        topic_index: usize,
+        arrival_ns: Nanos,
+        imu: &Imu,
+    ) -> Result<(), Rejection> {
+        if topic_index >= self.params.imu_topics.len() {
+            return Err(Rejection::UnknownInput { index: topic_index });
+        }
+        let stamp = imu.header.stamp.as_nanos();
+        if let Err(why) = self.admit(topic_index, arrival_ns, stamp) {
+            return Err(self.reject(topic_index, why));
+        }
+        let (a, w) = (&imu.linear_acceleration, &imu.angular_velocity);
+        let values = [a.x, a.y, a.z, w.x, w.y, w.z];
+        if !values.iter().all(|v| v.is_finite()) {
+            return Err(self.reject(topic_index, Rejection::NonFinite));
+        }
+        self.feed(topic_index, arrival_ns, stamp, Slot::Imu(values));
+        Ok(())
+    }
+
+    /// One pressure command (Pa), arrived at `arrival_ns`. The newest accepted one is the action.
+    pub fn push_pressure(
+        &mut self,
+        arrival_ns: Nanos,
+        command: &PressureCommand,
+    ) -> Result<(), Rejection> {
+        let input = self.pressure_input();
+        let stamp = command.header.stamp.as_nanos();
+        if let Err(why) = self.admit(input, arrival_ns, stamp) {
+            return Err(self.reject(input, why));
+        }
+        if command.pressures.len() != self.action.len() {
+            let why = Rejection::WrongPressureCount {
+                expected: self.action.len(),
+                got: command.pressures.len(),
+            };
+            return Err(self.reject(input, why));
+        }
+        if !command.pressures.iter().all(|v| v.is_finite()) {
+            return Err(self.reject(input, Rejection::NonFinite));
+        }
+        for ((a, p), f) in self
+            .action
+            .iter_mut()
+            .zip(&command.pressures)
+            .zip(&self.action_factor)
+        {
+            *a = p * f;
+        }
+        self.have_action = true;
+        self.feed(input, arrival_ns, stamp, Slot::Pressure);
+        Ok(())
+    }
+
+    /// Takes the earliest tick due at `now_ns`, if any: counts it, moves the newest unused set
+    /// into [`Self::obs`] / [`Self::present`]. Call in a loop until `None`.
+    pub fn take_due_tick(&mut self, now_ns: Nanos) -> Option<DueTick> {
+        if self.t0_ns.is_none() {
+            self.t0_ns = Some(now_ns);
+        }
+        let stamp_ns = self.tick_time(self.counters.ticks);
+        if now_ns < stamp_ns {
+            return None;
+        }
+        self.counters.ticks += 1;
+        let set = self.latest.take();
+        let has_observation = set.is_some();
+        if let Some(set) = &set {
+            for (i, p) in self.present.iter_mut().enumerate() {
+                *p = false;
+                if let Some(Slot::Imu(v)) = set.message(i) {
+                    self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
+                    *p = true;
+                }
+            }
+        }
+        let stale = !has_observation
+            && self
+                .last_set_arrival_ns
+                .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns);
+        Some(DueTick {
+            stamp_ns,
+            has_observation,
+            stale,
+        })
+    }
+}

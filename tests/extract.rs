@@ -1,0 +1,95 @@
+//! `denkf extract`: a bag's per-tick inputs through the node's own input stage, as NumPy arrays
+//! that numpy reads; the ticks agree with `denkf replay`'s, the truth is interpolated.
+
+mod common;
+
+use std::process::Command;
+
+fn denkf(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .current_dir(common::root())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn the_demo_bag_becomes_arrays_numpy_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("arrays");
+    let run = denkf(&[
+        "extract",
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        "launch_configs/replay_test_models.yaml",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let run_dir = out.join("demo_30hz");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["imu_labels"], serde_json::json!([1, 5, 9, 14, 18]));
+    assert_eq!(meta["truth_topic"], "/mocap/tip_pose");
+    // The same schedule as replay's: 1800 ticks of the 60 s bag at 30 Hz.
+    assert_eq!(meta["ticks"], 1800);
+    // numpy reads every array with the documented shapes; values are plausible.
+    let check = r#"
+import numpy as np, sys
+d = sys.argv[1]
+t = np.load(d + '/stamp_ns.npy'); n = len(t)
+assert t.dtype == np.int64 and n == 1800 and np.all(np.diff(t) > 0)
+obs = np.load(d + '/obs.npy'); assert obs.shape == (n, 30) and obs.dtype == np.float32
+has = np.load(d + '/has_obs.npy').astype(bool); assert has.sum() > 1790
+acc = obs[has].reshape(-1, 5, 6)[:, :, :3]
+g = np.linalg.norm(acc, axis=2).mean(); assert 8.5 < g < 11.0, g
+pres = np.load(d + '/present.npy'); assert pres.shape == (n, 5) and pres[has].all()
+act = np.load(d + '/action.npy'); assert act.shape == (n, 40)
+assert 0 < act.max() < 1000, act.max()  # kPa
+s = np.load(d + '/state.npy'); assert s.shape == (n, 7)
+ok = np.isfinite(s).all(axis=1); assert ok.sum() > 1790
+q = s[ok, 3:]; assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
+assert (np.sum(q[1:] * q[:-1], axis=1) > 0).all()  # one hemisphere along the run
+print('ok', n)
+"#;
+    let py = Command::new(common::python())
+        .args(["-c", check, run_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+}
+
+#[test]
+fn bad_arguments_are_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let r = denkf(&[
+        "extract",
+        "bags/demo_30hz.mcap",
+        "--out",
+        out,
+        "--action-unit",
+        "psi",
+    ]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("psi"));
+    let r = denkf(&[
+        "extract",
+        "bags/demo_30hz.mcap",
+        "--out",
+        out,
+        "--truth-topic",
+        "/nope",
+    ]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("/nope"));
+}
