@@ -24,7 +24,8 @@ denkf:
       inter_message_lower_bound: []   # s per input (IMUs, then pressure); empty: none
     # Models: a directory with manifest.json and the four ONNX files. Relative paths are taken
     # from the params file's directory's parent (the repository root here), then the cwd.
-    model_dir: models/test-paper-sized
+    # models/denkf-pe-te: trained on the simulated arm's ten placements at 5, 10, 30 and 50 Hz.
+    model_dir: models/denkf-pe-te
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
@@ -37,3 +38,6 @@ denkf:
       base: base
       tip: tip
     publish_tf: true             # base -> tip on /tf
+    # The estimator: denkf (the filter), or a baseline for comparisons: sensor_only (the sensor
+    # model alone) or open_loop (the transition model alone after the first set).
+    estimator: denkf

@@ -1,5 +1,5 @@
-# The node with the random-weight test models (models/test-paper-sized), to run beside the
-# simulator; the weights are untrained, so the estimates mean nothing. In a loopback-only
+# The node with the shipped model (models/denkf-pe-te), to run beside the simulator (the robot
+# the model was trained for, the placement Z = [1, 5, 9, 14, 18]). In a loopback-only
 # namespace (../shared/tools/loopback-netns bash -c '...'):
 #   denkf run --params-file launch_configs/sim_demo.yaml &
 #   denkf sim --publish --duration 60 --imu-locations 1,5,9,14,18
@@ -23,7 +23,7 @@ denkf:
       age_penalty: 0.1
       inter_message_lower_bound: []
     # Relative to this file's directory's parent (the repository root).
-    model_dir: models/test-paper-sized
+    model_dir: models/denkf-pe-te
     ensemble_size: 32
     seed: 0
     sensor_timeout: 0.0

@@ -5,7 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 
-scripts/setup.sh
+scripts/setup.sh --train
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check

@@ -1,0 +1,157 @@
+"""Export of a trained checkpoint to the node's ONNX contract (models/README.md): one file per
+module (float32, batch axis E dynamic, masks as inputs, opset 17) and manifest.json with the
+dims, tensors, masks, normalisation, units, embeddings, trained rates and placements, and the
+provenance (data, seed, steps, validation metrics). Then the parity check: each exported file
+in ONNX Runtime against torch on the same inputs and masks.
+"""
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import torch
+
+from .data import Normalisation
+from .nets import DenkfNets, PE_D_MODEL, PE_POSITIONS, TE_D_MODEL, TE_RATES_HZ, draw_masks
+
+OPSET = 17
+PARITY_TOLERANCE = 1e-5
+
+
+def load_checkpoint(path: Path):
+    ck = torch.load(path, weights_only=False)
+    c = ck['config']
+    nets = DenkfNets(use_pe=c['use_pe'], use_te=c['use_te'],
+                     sensor_hidden=c.get('sensor_hidden', (256, 512, 256)),
+                     features=c.get('features', 64))
+    nets.load_state_dict(ck['nets'])
+    nets.eval()
+    return ck, nets
+
+
+def module_specs(nets: DenkfNets, p: float):
+    """(module name, torch module, [(input, width)], [(output, width)], [(mask, size)])."""
+    t, s = nets.transition, nets.sensor
+    f = s.l4.out_features
+    return [
+        ('transition', t, [('state', 7), ('action', 40), ('rate_hz', 1)], [('state_next', 7)],
+         [(f'mask_{i}', n, q) for i, (n, q) in enumerate(zip(t.mask_sizes, t.mask_ps(p)))]),
+        ('sensor', s, [('obs', 30), ('imu_location', 5), ('imu_present', 5)],
+         [('obs_latent', 7), ('features', f)],
+         [(f'mask_{i}', n, q) for i, (n, q) in enumerate(zip(s.mask_sizes, s.mask_ps(p)))]),
+        ('observation', nets.observation, [('state', 7)], [('obs_pred', 7)], []),
+        ('noise', nets.noise, [('features', f)], [('r_diag', 7)], []),
+    ]
+
+
+def example_inputs(name, inputs, masks, e, p, rng):
+    """Plausible inputs for tracing and the parity check."""
+    xs = []
+    for n, w in inputs:
+        if n == 'imu_location':
+            xs.append(torch.tensor(rng.integers(1, 21, (e, w)), dtype=torch.float32))
+        elif n == 'imu_present':
+            xs.append(torch.tensor(rng.random((e, w)) > 0.2, dtype=torch.float32))
+        elif n == 'rate_hz':
+            xs.append(torch.tensor(rng.choice([5.0, 10.0, 20.0, 30.0, 40.0, 50.0], (e, 1)),
+                                   dtype=torch.float32))
+        elif n == 'features':
+            xs.append(torch.tensor(np.abs(rng.standard_normal((e, w))), dtype=torch.float32))
+        else:
+            xs.append(torch.tensor(rng.standard_normal((e, w)), dtype=torch.float32))
+    gen = torch.Generator().manual_seed(int(rng.integers(1 << 30)))
+    xs += draw_masks([m for _, m, _ in masks], e, [q for _, _, q in masks], generator=gen)
+    return xs
+
+
+def export(checkpoint: Path, out_dir: Path, data_note: str = None):
+    ck, nets = load_checkpoint(checkpoint)
+    c = ck['config']
+    p = float(c['mask_p'])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(7)
+    modules = {}
+    for name, module, inputs, outputs, masks in module_specs(nets, p):
+        names_in = [n for n, _ in inputs] + [n for n, _, _ in masks]
+        names_out = [n for n, _ in outputs]
+        args = tuple(example_inputs(name, inputs, masks, 4, p, rng))
+        path = out_dir / f'{name}.onnx'
+        torch.onnx.export(module, args, str(path), input_names=names_in, output_names=names_out,
+                          dynamic_axes={n: {0: 'E'} for n in names_in + names_out},
+                          opset_version=OPSET, dynamo=False, do_constant_folding=True)
+        modules[name] = {
+            'file': path.name,
+            'inputs': [{'name': n, 'shape': ['E', w]} for n, w in inputs]
+            + [{'name': n, 'shape': ['E', w]} for n, w, _ in masks],
+            'outputs': [{'name': n, 'shape': ['E', w]} for n, w in outputs],
+            'masks': [{'name': n, 'size': m, 'p': q} for n, m, q in masks],
+        }
+    norm = Normalisation.from_json(ck['norm'])
+    runs = ck['runs']
+    metrics = dict(ck['metrics'])
+    metrics['steps'] = c['steps']
+    metrics['training_compute_s'] = round(ck['seconds'], 1)
+    metrics['positional_embedding'] = bool(c['use_pe'])
+    metrics['temporal_embedding'] = bool(c['use_te'])
+    metrics['runs'] = runs
+    e2e_samples = c['steps']['end_to_end'] * c['batch']['end_to_end']
+    windows = max(1, int(metrics.get('training_windows', 1)))
+    manifest = {
+        'format_version': 1,
+        'name': c['name'],
+        'description': c['description'],
+        'dims': {'state': 7, 'obs_raw': 30, 'imu_slots': 5, 'obs_latent': 7, 'action': 40,
+                 'features': nets.sensor.l4.out_features},
+        'modules': modules,
+        'normalisation': {
+            'state': {'mean': norm.state_mean.tolist(), 'std': norm.state_std.tolist()},
+            'obs': {'mean': norm.obs_mean.tolist(), 'std': norm.obs_std.tolist()},
+            'action': {'mean': norm.action_mean.tolist(), 'std': norm.action_std.tolist()},
+        },
+        'units': {'state': ['m', 'm', 'm', '1', '1', '1', '1'],
+                  'obs': ['m/s^2'] * 3 + ['rad/s'] * 3 + ['m/s^2'] * 3 + ['rad/s'] * 3
+                  + ['m/s^2'] * 3 + ['rad/s'] * 3 + ['m/s^2'] * 3 + ['rad/s'] * 3
+                  + ['m/s^2'] * 3 + ['rad/s'] * 3,
+                  'action': [c.get('action_unit', 'kPa')] * 40},
+        'embeddings': {
+            'positional': {'d_model': PE_D_MODEL, 'positions': PE_POSITIONS},
+            'temporal': {'d_model': TE_D_MODEL, 'rates_hz': list(TE_RATES_HZ), 'lookup': 'nearest'},
+        },
+        'trained': {'rates_hz': ck['trained']['rates_hz'],
+                    'imu_labels': [list(z) for z in ck['trained']['imu_labels']]},
+        'training': {
+            'data': data_note or c['data'],
+            'seed': int(c['seed']),
+            'epochs': max(1, math.ceil(e2e_samples / windows)),
+            'metrics': metrics,
+        },
+    }
+    (out_dir / 'manifest.json').write_text(json.dumps(manifest, indent=2) + '\n')
+    worst = parity(nets, out_dir, p)
+    print(f'exported {c["name"]} to {out_dir}; torch vs ONNX Runtime max |diff| {worst:.2e}')
+    return worst
+
+
+def parity(nets: DenkfNets, out_dir: Path, p: float, e: int = 32, seed: int = 11):
+    """Largest |torch - onnxruntime| over every module's outputs, same inputs and masks."""
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    for name, module, inputs, outputs, masks in module_specs(nets, p):
+        args = example_inputs(name, inputs, masks, e, p, rng)
+        with torch.no_grad():
+            ref = module(*args)
+        ref = ref if isinstance(ref, tuple) else (ref,)
+        session = ort.InferenceSession(str(out_dir / f'{name}.onnx'), options,
+                                       providers=['CPUExecutionProvider'])
+        names = [n for n, _ in inputs] + [n for n, _, _ in masks]
+        feed = {n: a.numpy() for n, a in zip(names, args)}
+        got = session.run([n for n, _ in outputs], feed)
+        for r, g in zip(ref, got):
+            worst = max(worst, float(np.max(np.abs(r.numpy() - g))))
+    if worst > PARITY_TOLERANCE:
+        raise SystemExit(f'parity check failed: torch vs ONNX Runtime differ by {worst:.2e} '
+                         f'(> {PARITY_TOLERANCE})')
+    return worst

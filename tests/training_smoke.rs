@@ -1,0 +1,186 @@
+//! The training pipeline end to end, in miniature (CI runs this, not a full training): a tiny
+//! simulated bag -> `denkf extract` -> a few steps of every stage -> ONNX export with the torch
+//! vs ONNX Runtime parity check -> the node replays the bag with the result. Also: the same seed
+//! gives the same exported models, and `--resume` continues from the checkpoint.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn ok(what: &str, out: Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{what} failed:\n--- stdout\n{stdout}\n--- stderr\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
+
+fn denkf(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .current_dir(common::root())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn training(args: &[&str]) -> Output {
+    Command::new(common::python())
+        .current_dir(common::root())
+        .args(["-m", "models.training"])
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// A copy of the shipped PE+TE config with a handful of steps on the extracted runs.
+fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
+    let text =
+        std::fs::read_to_string(common::root().join("models/training/configs/denkf-pe-te.json"))
+            .unwrap();
+    let mut c: serde_json::Value = serde_json::from_str(&text).unwrap();
+    c["name"] = name.into();
+    c["train_runs"] = serde_json::json!(["*"]);
+    c["window"] = 4.into();
+    c["end_to_end_window"] = 6.into();
+    c["steps"] = serde_json::json!({"sensor": 6, "transition": 4, "noise": 3, "end_to_end": 2});
+    c["batch"] = serde_json::json!({"sensor": 32, "transition": 16, "noise": 32, "end_to_end": 2});
+    let path = dir.join(format!("{name}.json"));
+    std::fs::write(&path, c.to_string()).unwrap();
+    path
+}
+
+#[test]
+fn train_export_and_replay_a_tiny_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    ok(
+        "denkf sim",
+        denkf(&[
+            "sim",
+            "--duration",
+            "12",
+            "--rate",
+            "10",
+            "--placement",
+            "2",
+            "--out",
+            &d("bag.mcap"),
+        ]),
+    );
+    ok(
+        "denkf extract",
+        denkf(&[
+            "extract",
+            &d("bag.mcap"),
+            "--from-bag",
+            "--out",
+            &d("arrays"),
+        ]),
+    );
+    let config = tiny_config(dir.path(), "tiny");
+    let train = |out: &str| {
+        ok(
+            "training",
+            training(&[
+                "train",
+                "--config",
+                config.to_str().unwrap(),
+                "--data",
+                &d("arrays"),
+                "--out",
+                out,
+            ]),
+        )
+    };
+    let log = train(&d("train_a"));
+    assert!(log.contains("trained in"), "{log}");
+    // Every stage ran and validated.
+    let ck = dir.path().join("train_a/tiny/checkpoint.pt");
+    assert!(ck.is_file());
+    let export = |ck: &Path, out: &str| {
+        ok(
+            "export",
+            training(&["export", "--checkpoint", ck.to_str().unwrap(), "--out", out]),
+        )
+    };
+    let exported = export(&ck, &d("model_a"));
+    // The parity figure is printed and within 1e-5 (export fails above it).
+    let diff: f64 = exported
+        .rsplit("max |diff| ")
+        .next()
+        .and_then(|s| s.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no parity figure in {exported}"));
+    assert!(diff <= 1e-5, "{exported}");
+
+    // The manifest tells what the model was trained on.
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("model_a/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        manifest["trained"]["imu_labels"],
+        serde_json::json!([[1, 5, 9, 15, 19]])
+    );
+    assert_eq!(manifest["trained"]["rates_hz"], serde_json::json!([10.0]));
+    assert!(
+        manifest["training"]["metrics"]["after_end_to_end"]["filter_position_mae_mm"].is_number()
+    );
+
+    // The node loads and runs it.
+    let json = d("summary.json");
+    ok(
+        "denkf replay",
+        denkf(&[
+            "replay",
+            &d("bag.mcap"),
+            "--from-bag",
+            "--summary-json",
+            &json,
+            "--",
+            "--ros-args",
+            "-p",
+            &format!("model_dir:={}", d("model_a")),
+        ]),
+    );
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(s["updated"].as_u64().unwrap() > 100, "{s}");
+    assert_eq!(s["filter_errors"], 0, "{s}");
+    assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
+
+    // Same seed, same data: the same exported bytes.
+    train(&d("train_b"));
+    export(
+        &dir.path().join("train_b/tiny/checkpoint.pt"),
+        &d("model_b"),
+    );
+    for file in [
+        "transition.onnx",
+        "sensor.onnx",
+        "observation.onnx",
+        "noise.onnx",
+    ] {
+        let a = std::fs::read(dir.path().join("model_a").join(file)).unwrap();
+        let b = std::fs::read(dir.path().join("model_b").join(file)).unwrap();
+        assert!(a == b, "{file} differs between two runs with one seed");
+    }
+
+    // Resume: a finished run resumes at its end and trains nothing more.
+    let again = ok(
+        "resume",
+        training(&[
+            "train",
+            "--config",
+            config.to_str().unwrap(),
+            "--data",
+            &d("arrays"),
+            "--out",
+            &d("train_a"),
+            "--resume",
+        ]),
+    );
+    assert!(again.contains("resumed"), "{again}");
+}
