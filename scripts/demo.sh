@@ -2,8 +2,8 @@
 # The main job on the embedded default: the shipped demo bag (the simulated arm, 60 s at 30 Hz,
 # with human pushes) through the estimator's input pipeline: what is in it, how its six inputs
 # synchronise under the shipped configuration, the whole estimator pipeline over it (sync ->
-# DEnKF on ONNX Runtime -> estimates bag), and plots of the run. The only models shipped so far
-# are the random-weight test models, so the accuracy figures printed are not meaningful yet.
+# DEnKF on ONNX Runtime -> estimates bag) with the shipped model (models/denkf-pe-te, trained
+# on simulated data sets of this arm), the accuracy against the ground truth, and plots of the run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh >/dev/null
@@ -18,8 +18,9 @@ echo
 echo "== synchronisation with launch_configs/arm_default.yaml"
 $denkf sync-report "$bag" --params-file launch_configs/arm_default.yaml --summary-only
 echo
-echo "== replay through the DEnKF (test models: the pipeline runs, the accuracy means nothing yet)"
-$denkf replay "$bag" --params-file launch_configs/replay_test_models.yaml --out "$out/estimates.mcap"
+echo "== replay through the DEnKF (models/denkf-pe-te), then the sensor model alone for comparison"
+$denkf replay "$bag" --params-file launch_configs/arm_default.yaml --out "$out/estimates.mcap"
+$denkf replay "$bag" --params-file launch_configs/arm_default.yaml -- --ros-args -p estimator:=sensor_only | grep accuracy
 echo
 echo "== plots"
 .venv/bin/python scripts/plot_run.py "$bag" --out "$out"

@@ -17,7 +17,7 @@ import torch
 from tqdm import tqdm
 
 from .data import Normalisation, Windows, load_runs, split_run
-from .enkf import filter_window, run_members
+from .enkf import filter_window
 from .nets import DenkfNets, draw_masks
 
 STAGES = ('sensor', 'transition', 'noise', 'end_to_end')
