@@ -171,7 +171,7 @@ fn node_estimates_live_beside_the_simulator() {
         values["model"]
             .as_str()
             .unwrap()
-            .contains("test-paper-sized"),
+            .contains("denkf-pe-te"),
         "{last:#}"
     );
     eprintln!(
