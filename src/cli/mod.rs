@@ -4,6 +4,7 @@ pub mod bag_cmd;
 pub mod bag_feed;
 pub mod counters_report;
 pub mod extract;
+pub mod latency;
 pub mod logging;
 pub mod npy;
 pub mod params_load;

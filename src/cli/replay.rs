@@ -24,6 +24,7 @@ use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_
 use super::bag_feed::{
     configure_from_bag, survey, truth_topic, warn_missing_inputs, OrderedFeed, Role,
 };
+use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
 use super::truth::{Scorer, StampedPose};
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason, StepOutput, TickOutcome};
@@ -207,6 +208,11 @@ struct Summary<'a> {
     out_of_order: u64,
     wall_s: f64,
     steps_per_s: f64,
+    step_latency_mean_ms: f64,
+    step_latency_p50_ms: f64,
+    step_latency_p99_ms: f64,
+    step_latency_max_ms: f64,
+    steps_over_10_ms: u64,
     truth_topic: Option<&'a str>,
     matched: u64,
     unmatched: u64,
@@ -263,7 +269,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     );
     let mut decode_errors = 0u64;
     let mut logged: BTreeSet<(usize, RejectReason)> = BTreeSet::new();
-    let mut step_time = Duration::ZERO;
+    let mut latency = LatencyHistogram::default();
     let mut damaged = None;
     let mut used = 0u64;
     let started = Instant::now();
@@ -281,7 +287,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         loop {
             let t = Instant::now();
             let Some(out) = pipeline.tick(now) else { break };
-            step_time += t.elapsed();
+            latency.record(t.elapsed());
             if out.outcome == TickOutcome::FilterError {
                 if let Some(e) = pipeline.last_filter_error() {
                     tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
@@ -372,15 +378,20 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         );
     }
     let secs = wall.as_secs_f64().max(1e-9);
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let mean_ms = if latency.count() > 0 {
+        ms(latency.sum()) / latency.count() as f64
+    } else {
+        0.0
+    };
     println!(
-        "wall: {:.3} s  steps/s: {:.1}  mean step latency: {:.3} ms",
+        "wall: {:.3} s  steps/s: {:.1}  step latency: mean {:.3} ms, p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
         secs,
         c.steps() as f64 / secs,
-        if c.ticks > 0 {
-            step_time.as_secs_f64() * 1e3 / c.ticks as f64
-        } else {
-            0.0
-        }
+        mean_ms,
+        ms(latency.quantile(0.5)),
+        ms(latency.quantile(0.99)),
+        ms(latency.max())
     );
     match (&truth_topic, accuracy.matched) {
         (Some(topic), 1..) => println!(
@@ -423,6 +434,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             out_of_order: feed.out_of_order,
             wall_s: secs,
             steps_per_s: c.steps() as f64 / secs,
+            step_latency_mean_ms: mean_ms,
+            step_latency_p50_ms: ms(latency.quantile(0.5)),
+            step_latency_p99_ms: ms(latency.quantile(0.99)),
+            step_latency_max_ms: ms(latency.max()),
+            steps_over_10_ms: latency.over(Duration::from_millis(10)),
             truth_topic: truth_topic.as_deref(),
             matched: accuracy.matched,
             unmatched: scorer.unmatched,
