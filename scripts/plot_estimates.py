@@ -110,6 +110,7 @@ def main():
             for a, b in windows(t_p - t0, active):
                 ax.axvspan(a, b, color='tab:red', alpha=0.15, lw=0)
         ax.set_yscale('symlog')
+        ax.set_ylim(bottom=0)
         ax.set_ylabel('δ (mm, p-norm)')
         ax.set_xlabel('time (s); pushes shaded')
         ax.legend(loc='upper right', fontsize=8)
