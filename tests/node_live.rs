@@ -168,10 +168,7 @@ fn node_estimates_live_beside_the_simulator() {
         );
     }
     assert!(
-        values["model"]
-            .as_str()
-            .unwrap()
-            .contains("denkf-pe-te"),
+        values["model"].as_str().unwrap().contains("denkf-pe-te"),
         "{last:#}"
     );
     eprintln!(
