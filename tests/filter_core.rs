@@ -968,3 +968,50 @@ fn step_does_not_allocate_once_warm() {
     });
     assert_eq!(allocs, 0);
 }
+
+#[test]
+fn pose_initialisation_with_a_given_spread() {
+    // E = 4000: the sample pose covariance's diagonal is the variance asked for, within a few %.
+    let config = FilterConfig::default()
+        .with_ensemble_size(4000)
+        .with_dims(8, 7)
+        .with_initial_spread(vec![0.1; 8]);
+    let mut f = DenkfFilter::new(config, Linear::new(0, 0.0, 0.0, 1.0)).unwrap();
+    let pos_std = [0.01, 0.02, 0.0];
+    let rot_std = [0.05, 0.0, 0.1];
+    let h = 0.3f64;
+    let q = [0.0, (0.5 * h).sin(), 0.0, (0.5 * h).cos()];
+    let e = f
+        .initialise_at_pose_with_spread([0.1, -0.2, 0.5], q, pos_std, rot_std)
+        .unwrap();
+    assert_eq!(e.kind, StepKind::Initialised);
+    let want = [
+        pos_std[0], pos_std[1], pos_std[2], rot_std[0], rot_std[1], rot_std[2],
+    ];
+    for (i, s) in want.iter().enumerate() {
+        let var = e.pose_covariance[(i, i)];
+        assert!(
+            (var - s * s).abs() <= 0.08 * s * s + 1e-8,
+            "axis {i}: variance {var}, expected {}",
+            s * s
+        );
+    }
+    let p = e.position();
+    assert!((p[0] - 0.1).abs() < 1e-3 && (p[1] + 0.2).abs() < 2e-3);
+    assert_eq!(p[2], 0.5);
+    let o = e.orientation();
+    let dot: f64 = (0..4).map(|k| o[k] * q[k]).sum();
+    assert!(dot.abs() > 1.0 - 1e-5, "{o:?} vs {q:?}");
+    // The extra row keeps its configured spread about the normalisation mean (0).
+    assert!(e.mean[7].abs() < 0.01 && (e.covariance[(7, 7)] - 0.01).abs() < 1e-3);
+    // Defaults: position initial_spread * std (identity: 0.1 m); rotation twice the vector part's.
+    assert_eq!(f.default_pose_spread(), ([0.1; 3], [0.2; 3]));
+    assert!(matches!(
+        f.initialise_at_pose_with_spread([0.0; 3], q, [-1.0, 0.0, 0.0], [0.0; 3]),
+        Err(FilterError::InvalidConfig { .. })
+    ));
+    assert!(matches!(
+        f.initialise_at_pose_with_spread([0.0; 3], q, [0.0; 3], [f64::NAN, 0.0, 0.0]),
+        Err(FilterError::NonFinite { .. })
+    ));
+}

@@ -1,8 +1,9 @@
 //! The DEnKF driver: owns the ensemble, calls the models, runs the update, fills the estimate.
 
 use nalgebra::{DMatrix, DVector};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 
 use crate::filter::config::{FilterConfig, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
 use crate::filter::ensemble::draw_members;
@@ -11,7 +12,7 @@ use crate::filter::estimate::{Estimate, StepKind};
 use crate::filter::models::{Models, Observation};
 use crate::filter::stats::{
     average_quaternions, column_quaternion, covariance_into, normalise_quaternion, pose_covariance,
-    row_means, row_std,
+    quat_mul, rotation_exp, row_means, row_std,
 };
 use crate::filter::update::{all_finite, check_finite, UpdateInfo, UpdateWorkspace};
 use crate::filter::virtual_force::scaled_minkowski_norm;
@@ -170,6 +171,84 @@ impl<M: Models> DenkfFilter<M> {
             self.scratch_s[QUATERNION_ROW + k] = *v;
         }
         self.initialise_from_scratch_physical()
+    }
+
+    /// The spread [`initialise_at_pose`](Self::initialise_at_pose) draws with, as physical
+    /// standard deviations: position (metres per axis) and rotation (radians per axis of the
+    /// rotation vector). Position: `initial_spread * normalisation.std`; rotation: twice the
+    /// quaternion vector part's (`q ~ (r/2, 1)` for small rotations r).
+    pub fn default_pose_spread(&self) -> ([f64; 3], [f64; 3]) {
+        let n = &self.config.normalisation;
+        let spread = &self.config.initial_spread;
+        let mut position = [0.0; 3];
+        for (k, i) in POSITION_ROWS.enumerate() {
+            position[k] = spread[i] * n.std[i];
+        }
+        let mut rotation = [0.0; 3];
+        for (k, r) in rotation.iter_mut().enumerate() {
+            let i = QUATERNION_ROW + k;
+            *r = 2.0 * spread[i] * n.std[i];
+        }
+        (position, rotation)
+    }
+
+    /// Draw the ensemble around a physical pose with the given spread: member j is at
+    /// `position + position_std * z` and `orientation * exp(rotation_std * z')` (z, z' ~ N(0, I),
+    /// the rotation vector about the pose as in [`Estimate::pose_covariance`], so a pose
+    /// covariance's diagonal feeds straight back in). Standard deviations are metres and
+    /// radians, finite and >= 0 (0: no spread on that axis). Extra state rows (S > 7) start at
+    /// the normalisation mean with the configured initial spread. The filter is running after.
+    pub fn initialise_at_pose_with_spread(
+        &mut self,
+        position: [f64; 3],
+        orientation: [f64; 4],
+        position_std: [f64; 3],
+        rotation_std: [f64; 3],
+    ) -> Result<&Estimate, FilterError> {
+        check_finite("position", &position)?;
+        check_finite("orientation", &orientation)?;
+        for (what, v) in [
+            ("position spread", &position_std),
+            ("rotation spread", &rotation_std),
+        ] {
+            check_finite(what, v)?;
+            if v.iter().any(|s| *s < 0.0) {
+                return Err(FilterError::InvalidConfig {
+                    field: what,
+                    reason: format!("{v:?} has a negative standard deviation"),
+                });
+            }
+        }
+        let q = normalise_quaternion(orientation).ok_or(FilterError::DegenerateQuaternion {
+            what: "initial orientation",
+            norm: orientation.iter().map(|v| v * v).sum::<f64>().sqrt(),
+        })?;
+        self.state = FilterState::Uninitialised;
+        let (s, e) = (self.config.state_dim, self.config.ensemble_size);
+        let n = &self.config.normalisation;
+        for j in 0..e {
+            for (k, i) in POSITION_ROWS.enumerate() {
+                let z: f64 = self.rng.sample(StandardNormal);
+                self.x[(i, j)] = position[k] + position_std[k] * z;
+            }
+            let mut r = [0.0; 3];
+            for (k, v) in r.iter_mut().enumerate() {
+                let z: f64 = self.rng.sample(StandardNormal);
+                *v = rotation_std[k] * z;
+            }
+            let qj = quat_mul(q, rotation_exp(r));
+            for (k, v) in qj.iter().enumerate() {
+                self.x[(QUATERNION_ROW + k, j)] = *v;
+            }
+            for i in POSE_DIM..s {
+                let z: f64 = self.rng.sample(StandardNormal);
+                self.x[(i, j)] = n.mean[i] + n.std[i] * self.config.initial_spread[i] * z;
+            }
+            for i in 0..s {
+                self.x[(i, j)] = n.to_model(i, self.x[(i, j)]);
+            }
+        }
+        self.finish_initialisation()
     }
 
     /// Draw the ensemble around a full physical state (length S; the quaternion is normalised).
@@ -343,6 +422,11 @@ impl<M: Models> DenkfFilter<M> {
             &self.config.initial_spread,
             &mut self.x,
         );
+        self.finish_initialisation()
+    }
+
+    /// `self.x` holds freshly drawn members (model units): check them, fill the estimate.
+    fn finish_initialisation(&mut self) -> Result<&Estimate, FilterError> {
         if !all_finite(self.x.as_slice()) {
             return Err(FilterError::NonFiniteEnsemble {
                 after: "initialisation",

@@ -97,7 +97,7 @@ pub use estimate::{Estimate, StepKind};
 pub use models::{Models, Observation};
 pub use stats::{
     average_quaternions, covariance_into, normalise_quaternion, pose_covariance, quat_conj,
-    quat_mul, rotation_vector, row_means, row_std, QUATERNION_NORM_EPS,
+    quat_mul, rotation_exp, rotation_vector, row_means, row_std, QUATERNION_NORM_EPS,
 };
 pub use update::{enkf_update, UpdateInfo, UpdateWorkspace, JITTER_LADDER};
 pub use virtual_force::{minkowski_norm, scaled_minkowski_norm};

@@ -83,6 +83,20 @@ pub fn quat_conj(q: [f64; 4]) -> [f64; 4] {
     [-q[0], -q[1], -q[2], q[3]]
 }
 
+/// Unit quaternion of a rotation vector (axis * angle): the exp map, inverse of
+/// [`rotation_vector`] for angles below pi.
+pub fn rotation_exp(r: [f64; 3]) -> [f64; 4] {
+    let angle = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
+    let half = 0.5 * angle;
+    // sin(angle/2)/angle tends to 1/2 as angle -> 0
+    let k = if angle < 1e-12 {
+        0.5
+    } else {
+        half.sin() / angle
+    };
+    [k * r[0], k * r[1], k * r[2], half.cos()]
+}
+
 /// Rotation vector (axis * angle, angle in [0, pi]) of a unit quaternion: the log map, taken on the
 /// w >= 0 hemisphere so that q and -q give the same vector.
 pub fn rotation_vector(q: [f64; 4]) -> [f64; 3] {
@@ -219,6 +233,24 @@ mod tests {
         assert!((r2[2] - r[2]).abs() < 1e-12);
         // identity
         assert_eq!(rotation_vector([0.0, 0.0, 0.0, 1.0]), [0.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn rotation_exp_inverts_rotation_vector() {
+        for r in [
+            [0.3, -0.2, 0.1],
+            [0.0, 0.0, 0.0],
+            [1e-14, 0.0, -2e-14],
+            [0.0, 2.5, 0.0],
+        ] {
+            let q = rotation_exp(r);
+            let n: f64 = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            assert!((n - 1.0).abs() < 1e-15, "{q:?}");
+            let back = rotation_vector(q);
+            for k in 0..3 {
+                assert!((back[k] - r[k]).abs() < 1e-12, "{r:?} -> {back:?}");
+            }
+        }
     }
 
     #[test]
