@@ -4,12 +4,14 @@ project(tensegrity_denkf_msgs)
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PressureCommand.msg"
   "msg/EnsembleState.msg"
   "msg/VirtualForce.msg"
-  DEPENDENCIES std_msgs
+  "srv/SetPose.srv"
+  DEPENDENCIES std_msgs geometry_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -3,7 +3,7 @@
 <package format="3">
   <name>tensegrity_denkf_msgs</name>
   <version>0.1.0</version>
-  <description>Messages of the tensegrity DEnKF state estimator: pressure commands, the filter ensemble and the virtual-force signal.</description>
+  <description>Messages and services of the tensegrity DEnKF state estimator: pressure commands, the filter ensemble, the virtual-force signal, and the set-pose service.</description>
   <maintainer email="maintainers@tensegrity-denkf.invalid">tensegrity-denkf maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
 
   <depend>std_msgs</depend>
+  <depend>geometry_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -19,10 +19,12 @@ pub mod denkf;
 mod fixed_array;
 pub mod std_types;
 
-pub use denkf::{EnsembleState, PressureCommand, VirtualForce};
+pub use denkf::{
+    EnsembleState, PressureCommand, SetPose, SetPoseRequest, SetPoseResponse, VirtualForce,
+};
 pub use std_types::{
     builtin_interfaces, builtin_interfaces::Time, diagnostic_msgs, geometry_msgs, rosgraph_msgs,
-    sensor_msgs, std_msgs, tf2_msgs,
+    sensor_msgs, std_msgs, std_srvs, tf2_msgs,
 };
 
 use serde::{de::DeserializeOwned, Serialize};
@@ -54,9 +56,20 @@ impl MessageDef {
         format!("{}/{}", self.package(), self.short_name())
     }
 
-    /// The DDS type name ROS 2 registers (`sensor_msgs::msg::dds_::Imu_`).
+    /// The interface kind: `msg`, or `srv` for the request and response parts of a service.
+    pub fn kind(&self) -> &'static str {
+        self.type_name.split('/').nth(1).unwrap_or("msg")
+    }
+
+    /// The DDS type name ROS 2 registers (`sensor_msgs::msg::dds_::Imu_`,
+    /// `std_srvs::srv::dds_::Trigger_Request_`).
     pub fn dds_type_name(&self) -> String {
-        format!("{}::msg::dds_::{}_", self.package(), self.short_name())
+        format!(
+            "{}::{}::dds_::{}_",
+            self.package(),
+            self.kind(),
+            self.short_name()
+        )
     }
 
     /// The schema text rosbag2 writes for this type: its own definition, then every dependency
@@ -109,6 +122,25 @@ pub trait RosMessage: Serialize + DeserializeOwned + Clone + PartialEq + std::fm
     }
 }
 
+/// A ROS 2 service: its type name and the mirrors of its request and response.
+pub trait RosService {
+    /// Full ROS 2 type name, e.g. `std_srvs/srv/Trigger`.
+    const TYPE_NAME: &'static str;
+    /// The request (`<Srv>_Request`).
+    type Request: RosMessage;
+    /// The response (`<Srv>_Response`).
+    type Response: RosMessage;
+
+    /// The package and the service's own name (`("std_srvs", "Trigger")`).
+    fn package_and_name() -> (&'static str, &'static str) {
+        let t = Self::TYPE_NAME;
+        (
+            t.split('/').next().unwrap_or(t),
+            t.rsplit('/').next().unwrap_or(t),
+        )
+    }
+}
+
 /// Implements [`RosMessage`] for a struct, naming its definition and dependencies.
 macro_rules! ros_message {
     ($ty:ty, $def:ident, $name:literal, $text:expr, [$($dep:path),* $(,)?]) => {
@@ -125,12 +157,14 @@ macro_rules! ros_message {
 }
 pub(crate) use ros_message;
 
-/// Calls `$m!(Type)` for every message type of the crate; used by the layout tests and tools.
+/// Calls `$m!(Type)` for every message type of the crate, the request and response parts of
+/// its services included; used by the layout tests and tools.
 #[macro_export]
 macro_rules! for_each_message_type {
     ($m:ident) => {
         $m!($crate::msg::builtin_interfaces::Time);
         $m!($crate::msg::std_msgs::Header);
+        $m!($crate::msg::std_msgs::Empty);
         $m!($crate::msg::geometry_msgs::Point);
         $m!($crate::msg::geometry_msgs::Quaternion);
         $m!($crate::msg::geometry_msgs::Vector3);
@@ -151,5 +185,9 @@ macro_rules! for_each_message_type {
         $m!($crate::msg::PressureCommand);
         $m!($crate::msg::EnsembleState);
         $m!($crate::msg::VirtualForce);
+        $m!($crate::msg::std_srvs::TriggerRequest);
+        $m!($crate::msg::std_srvs::TriggerResponse);
+        $m!($crate::msg::SetPoseRequest);
+        $m!($crate::msg::SetPoseResponse);
     };
 }

@@ -58,6 +58,61 @@ pub mod std_msgs {
         "builtin_interfaces/Time stamp\nstring frame_id\n",
         [TIME]
     );
+
+    /// `std_msgs/msg/Empty`: no fields; on the wire the one byte rosidl gives every empty
+    /// structure.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct Empty {
+        #[serde(default)]
+        pub structure_needs_at_least_one_member: u8,
+    }
+    ros_message!(Empty, EMPTY, "std_msgs/msg/Empty", "", []);
+}
+
+pub mod std_srvs {
+    //! `std_srvs/srv/Trigger`, as its request and response parts (rosidl's
+    //! `Trigger_Request` / `Trigger_Response`).
+    use super::*;
+
+    /// `std_srvs/srv/Trigger` request: no fields (one byte on the wire).
+    #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct TriggerRequest {
+        #[serde(default)]
+        pub structure_needs_at_least_one_member: u8,
+    }
+    ros_message!(
+        TriggerRequest,
+        TRIGGER_REQUEST,
+        "std_srvs/srv/Trigger_Request",
+        "",
+        []
+    );
+
+    /// `std_srvs/srv/Trigger` response.
+    #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+    pub struct TriggerResponse {
+        /// Whether the service did what it was asked.
+        pub success: bool,
+        /// Informational: what was done, or why not.
+        pub message: String,
+    }
+    /// `std_srvs/srv/Trigger`.
+    #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+    pub struct Trigger;
+
+    impl crate::msg::RosService for Trigger {
+        const TYPE_NAME: &'static str = "std_srvs/srv/Trigger";
+        type Request = TriggerRequest;
+        type Response = TriggerResponse;
+    }
+
+    ros_message!(
+        TriggerResponse,
+        TRIGGER_RESPONSE,
+        "std_srvs/srv/Trigger_Response",
+        "bool success\nstring message\n",
+        []
+    );
 }
 
 pub mod geometry_msgs {

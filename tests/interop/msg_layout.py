@@ -1,7 +1,11 @@
 #!/usr/bin/env python3
 """Independent check of the crate's message layouts with rosbags.typesys.
 
-Types come from the standard ROS 2 Jazzy definitions shipped with rosbags and from our .msg files.
+Types come from the standard ROS 2 Jazzy definitions shipped with rosbags, from our .msg files,
+and from the .srv files (ours, and the standard ones below, which rosbags does not ship), split
+at their `---` line into the `<Service>_Request` and `<Service>_Response` messages rosidl makes.
+rosbags has no service kind: it files `pkg/srv/Name` under `pkg/srv/msg/Name`, which is only a
+key here.
 
   msg_layout.py generate DIR MSGDIR TYPE...   random values -> DIR/<T>.json and DIR/<T>.py.cdr
   msg_layout.py check DIR MSGDIR TYPE...      DIR/<T>.rs.cdr must decode to DIR/<T>.json, byte-equal
@@ -16,6 +20,19 @@ from pathlib import Path
 import numpy as np
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 from rosbags.typesys.base import Nodetype
+from rosbags.typesys.msg import normalize_msgtype
+
+# Standard services the crate mirrors, as their upstream .srv files define them (comments out).
+STANDARD_SRVS = {
+    'std_srvs/srv/Trigger': '---\nbool success\nstring message\n',
+}
+
+
+def srv_parts(text: str):
+    """The request and response halves of a .srv text."""
+    lines = text.splitlines(keepends=True)
+    cut = next(i for i, line in enumerate(lines) if line.strip() == '---')
+    return ''.join(lines[:cut]), ''.join(lines[cut + 1:])
 
 
 def reference_store(msgdir: Path):
@@ -24,8 +41,20 @@ def reference_store(msgdir: Path):
     for path in sorted(msgdir.glob('*/msg/*.msg')):
         name = f'{path.parent.parent.name}/msg/{path.stem}'
         types.update(get_types_from_msg(path.read_text(), name))
+    srvs = dict(STANDARD_SRVS)
+    for path in sorted(msgdir.glob('*/srv/*.srv')):
+        srvs[f'{path.parent.parent.name}/srv/{path.stem}'] = path.read_text()
+    for name, text in srvs.items():
+        request, response = srv_parts(text)
+        types.update(get_types_from_msg(request, f'{name}_Request'))
+        types.update(get_types_from_msg(response, f'{name}_Response'))
     store.register(types)
     return store
+
+
+def key(typename: str) -> str:
+    """The store's key for a ROS 2 type name (`pkg/srv/X` is filed as `pkg/srv/msg/X`)."""
+    return normalize_msgtype(typename)
 
 
 def safe(typename: str) -> str:
@@ -96,15 +125,18 @@ def to_plain(store, value):
 
 def field_signature(store, typename):
     _, fields = store.fielddefs[typename]
+    if not fields:
+        # rosidl gives an empty structure one member; rosbags' IDL-sourced types show it.
+        fields = [('structure_needs_at_least_one_member', (Nodetype.BASE, ('uint8', 0)))]
     return [(name, repr(desc)) for name, desc in fields]
 
 
 def generate(out: Path, store, typenames):
     for typename in typenames:
         rng = random.Random(typename)
-        msg = random_message(store, rng, typename)
+        msg = random_message(store, rng, key(typename))
         (out / f'{safe(typename)}.json').write_text(json.dumps(to_plain(store, msg)))
-        (out / f'{safe(typename)}.py.cdr').write_bytes(bytes(store.serialize_cdr(msg, typename)))
+        (out / f'{safe(typename)}.py.cdr').write_bytes(bytes(store.serialize_cdr(msg, key(typename))))
     print(f'generated {len(typenames)} message types')
 
 
@@ -115,7 +147,7 @@ def check(out: Path, store, typenames):
         ours = (out / f'{safe(typename)}.rs.cdr').read_bytes()
         theirs = (out / f'{safe(typename)}.py.cdr').read_bytes()
         try:
-            decoded = to_plain(store, store.deserialize_cdr(ours, typename))
+            decoded = to_plain(store, store.deserialize_cdr(ours, key(typename)))
         except Exception as exc:  # noqa: BLE001 - reported as a failure
             failures.append(f'{typename}: our bytes do not decode: {exc}')
             continue
@@ -125,7 +157,7 @@ def check(out: Path, store, typenames):
             failures.append(f'{typename}: our bytes differ from rosbags\' ({len(ours)} vs {len(theirs)})')
         # Our schema text, parsed independently, must describe the reference layout of every type in it.
         schema = (out / f'{safe(typename)}.schema').read_text()
-        parsed = get_types_from_msg(schema, typename)
+        parsed = get_types_from_msg(schema, key(typename))
         scratch = get_typestore(Stores.EMPTY)
         scratch.register(parsed)
         for name in parsed:
