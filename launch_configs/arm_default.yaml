@@ -28,6 +28,14 @@ denkf:
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
+    # What steps the filter: `timer` (every 1 / rate_hz, with the newest set since the last
+    # step) or `set` (as soon as a synchronised set completes; with no set for sensor_timeout,
+    # predict-only steps every 1 / rate_hz until one comes). With `set`, the sensors should
+    # publish at rate_hz: the models are told that rate.
+    step_on: timer               # timer | set
+    # DDS mapping of the ~/reset and ~/set_pose services: cyclone (rmw_cyclonedds) or
+    # enhanced (rmw_fastrtps).
+    service_mapping: cyclone
     intra_op_threads: 1          # ONNX Runtime threads per session
     virtual_force:
       p: 10.0                    # Minkowski exponent (paper: 10)

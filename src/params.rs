@@ -54,6 +54,40 @@ pub enum SyncPolicyName {
     Exact,
 }
 
+/// What makes the pipeline step (see the tick rule in [`crate::pipeline`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StepOn {
+    /// A rate timer: a tick every 1 / rate_hz, using the newest set that arrived since the last.
+    #[default]
+    Timer,
+    /// Each synchronised set, as soon as it completes (predict-only ticks only when no set
+    /// arrives within `sensor_timeout`).
+    Set,
+}
+
+impl StepOn {
+    /// The params-file spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            StepOn::Timer => "timer",
+            StepOn::Set => "set",
+        }
+    }
+}
+
+/// How the node's services (`~/reset`, `~/set_pose`) map onto DDS topics: the request-id
+/// header differs between ROS 2 middlewares.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ServiceMappingName {
+    /// rmw_cyclonedds: a 16-byte request header (client id, sequence number) before the payload.
+    #[default]
+    Cyclone,
+    /// rmw_fastrtps (DDS-RPC "enhanced"): no header, the request id in the sample's inline QoS.
+    Enhanced,
+}
+
 /// The estimator's parameters.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -85,8 +119,17 @@ pub struct DenkfParams {
     pub seed: u64,
     /// Seconds (on the pipeline's clock) without a new synchronised set after which a
     /// predict-only tick is flagged as a sensor timeout. 0 (the default) means 2 / rate_hz.
+    /// With `step_on: set`, also how long after a tick a predict-only tick comes.
     #[serde(default)]
     pub sensor_timeout: f64,
+    /// `timer` (default): step at `rate_hz`; `set`: step as soon as a synchronised set
+    /// completes (the set's sensors should then come at `rate_hz`, the rate the models know).
+    #[serde(default)]
+    pub step_on: StepOn,
+    /// The services' DDS mapping: `cyclone` (default, rmw_cyclonedds) or `enhanced`
+    /// (rmw_fastrtps).
+    #[serde(default)]
+    pub service_mapping: ServiceMappingName,
     /// ONNX Runtime intra-op threads per session (1..=64).
     #[serde(default = "default_threads")]
     pub intra_op_threads: usize,
@@ -356,6 +399,24 @@ mod tests {
         assert_eq!(p.virtual_force.p, 10.0);
         assert!((p.sensor_timeout_s() - 2.0 / 30.0).abs() < 1e-12);
         assert!(p.publish_tf);
+        assert_eq!(p.step_on, StepOn::Timer);
+        assert_eq!(p.service_mapping, ServiceMappingName::Cyclone);
+    }
+
+    #[test]
+    fn step_on_and_service_mapping() {
+        let p = with("step_on: timer", "step_on: set").unwrap();
+        assert_eq!(p.step_on, StepOn::Set);
+        let e = with("step_on: timer", "step_on: sets")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("step_on"), "{e}");
+        let p = with("service_mapping: cyclone", "service_mapping: enhanced").unwrap();
+        assert_eq!(p.service_mapping, ServiceMappingName::Enhanced);
+        let e = with("service_mapping: cyclone", "service_mapping: basic")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("service_mapping"), "{e}");
     }
 
     #[test]
@@ -367,6 +428,7 @@ mod tests {
         assert_eq!(p.virtual_force, VirtualForceParams::default());
         assert_eq!(p.frames, FrameParams::default());
         assert!(p.publish_tf);
+        assert_eq!(p.step_on, StepOn::Timer);
     }
 
     fn with(replace: &str, by: &str) -> Result<DenkfParams, ParamsError> {

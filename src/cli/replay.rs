@@ -1,8 +1,9 @@
 //! `denkf replay`: the estimator pipeline over a recorded bag, as fast as it goes.
 //!
 //! The bag's messages are fed in log-time order to the very [`Pipeline`] the live node runs,
-//! ticking on bag time (log time) at `rate_hz` from the first message. The outputs go to a
-//! rosbag2 MCAP bag; with ground truth in the bag the accuracy is printed.
+//! ticking on bag time (log time) by the params' `step_on` rule (at `rate_hz` from the first
+//! message, or at each set), before and after each message as the node does. The outputs go
+//! to a rosbag2 MCAP bag; with ground truth in the bag the accuracy is printed.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -217,6 +218,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let untrained = untrained(models.manifest());
     let model_name = models.manifest().name.clone();
     let rate_hz = params.rate_hz;
+    let step_on = params.step_on;
     let publish_tf = params.publish_tf;
     let imu_topics = params.imu_topics.clone();
     let pressure_topic = params.pressure_topic.clone();
@@ -298,8 +300,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         Ok(())
     };
 
-    for (k, (role, m)) in messages.iter().enumerate() {
-        let now = m.log_time_ns as i64;
+    // The ticks due at `now`, as the node performs them.
+    let mut tick_all = |pipeline: &mut Pipeline<OnnxModels>,
+                        now: i64,
+                        writer: &mut Option<Writer>|
+     -> anyhow::Result<()> {
         loop {
             let t = Instant::now();
             let Some(out) = pipeline.tick(now) else { break };
@@ -309,8 +314,14 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                     tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
                 }
             }
-            handle(out, &mut writer)?;
+            handle(out, writer)?;
         }
+        Ok(())
+    };
+
+    for (k, (role, m)) in messages.iter().enumerate() {
+        let now = m.log_time_ns as i64;
+        tick_all(&mut pipeline, now, &mut writer)?;
         let result = match role {
             Role::Imu(i) => m
                 .decode::<Imu>()
@@ -347,6 +358,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             }
             Ok(Ok(())) => {}
         }
+        tick_all(&mut pipeline, now, &mut writer)?;
         if k % 512 == 0 {
             bar.set_position(k as u64);
         }
@@ -371,7 +383,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
              estimates and the accuracy below mean nothing"
         );
     }
-    println!("rate_hz: {rate_hz}");
+    println!("rate_hz: {rate_hz}  step_on: {}", step_on.name());
     println!("ticks: {}", c.ticks);
     println!("steps: {}", c.steps());
     super::counters_report::print_step_counters(&c);

@@ -31,6 +31,8 @@ pub struct DiagnosticsInput<'a> {
     pub model: &'a str,
     /// Configured rate.
     pub rate_hz: f64,
+    /// What steps the filter (`timer` or `set`).
+    pub step_on: &'a str,
     /// Counters now and at the start of the window.
     pub now: &'a PipelineCounters,
     /// The counters one window ago.
@@ -69,6 +71,7 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
     let mut values = vec![
         kv("model", d.model),
         kv("rate_hz", d.rate_hz),
+        kv("step_on", d.step_on),
         kv("output_rate_hz", format!("{:.2}", steps as f64 / w)),
         kv("tick_rate_hz", format!("{:.2}", ticks as f64 / w)),
         kv("ticks", now.ticks),
@@ -86,6 +89,9 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
         kv("sync_dropped", now.sync_dropped),
         kv("superseded_sets", now.superseded_sets),
         kv("rejected", now.rejected_total()),
+        kv("resets", now.resets),
+        kv("set_pose_calls", now.set_pose_calls),
+        kv("set_pose_refused", now.set_pose_refused),
     ];
     for r in RejectReason::ALL.iter() {
         values.push(kv(&format!("rejected.{}", r.name()), now.rejected_for(*r)));
@@ -174,6 +180,7 @@ mod tests {
                     inputs: &inputs,
                     model: "m",
                     rate_hz: 30.0,
+                    step_on: "timer",
                     now,
                     before: &before,
                     window_s: 1.0,

@@ -34,13 +34,16 @@
 //! - Each input's **arrival** time is read on that clock when it is taken from DDS (raised, if
 //!   need be, so that arrivals never decrease and never precede a tick already performed); the
 //!   pipeline's rate counters and sensor timeout use it.
-//! - Ticks are due at `t0 + round(k * 1e9 / rate_hz)` ns on it, `t0` being the **first input's
-//!   arrival** (as replay's schedule starts at the first message); a timer wakes the node at
-//!   each due time. Each tick comes after the inputs that arrived before its due time; an input
-//!   arriving exactly at it comes after, as in `denkf replay`.
-//! - The outputs' **header stamps are the scheduled tick times** on the node's clock, not the
-//!   inputs' stamps: an estimate stamped T is the filter's state at T, made from the inputs
-//!   that had arrived before T.
+//! - With `step_on: timer`, ticks are due at `t0 + round(k * 1e9 / rate_hz)` ns on it, `t0`
+//!   being the **first input's arrival** (as replay's schedule starts at the first message); a
+//!   timer wakes the node at each due time. Each tick comes after the inputs that arrived
+//!   before its due time; an input arriving exactly at it comes after, as in `denkf replay`.
+//!   With `step_on: set`, the node steps right after the input that completes a set, and the
+//!   timer only wakes it for the predict-only ticks of a sensor timeout
+//!   ([the pipeline's tick rule](crate::pipeline)).
+//! - The outputs' **header stamps are the tick times** on the node's clock, not the inputs'
+//!   stamps: an estimate stamped T is the filter's state at T, made from the inputs that had
+//!   arrived by T (with `step_on: set`, T is the arrival of the set's last input).
 //! - The **inputs' header stamps** only key the synchroniser (and must increase per topic);
 //!   they need not be on the node's clock (the simulator stamps from 2026-01-01).
 //!
@@ -480,6 +483,7 @@ where
         domain_id = context.domain_id(),
         loopback_only = context.loopback_only(),
         rate_hz = pipeline.params().rate_hz,
+        step_on = pipeline.params().step_on.name(),
         model = %setup.model,
         "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}",
         inputs.len(),
@@ -542,6 +546,7 @@ where
                     inputs: &state.inputs,
                     model: &setup.model,
                     rate_hz: state.pipeline.params().rate_hz,
+                    step_on: state.pipeline.params().step_on.name(),
                     now: &now,
                     before: &diag_before,
                     window_s: now_i.duration_since(diag_at).as_secs_f64(),
@@ -666,10 +671,12 @@ impl<M: PipelineModels> LoopState<M> {
         }
     }
 
-    /// Takes what the channel holds, then hands the inputs and performs the ticks due now in
-    /// the order replay does with log times: each tick after the inputs that arrived before
-    /// its scheduled time (an input arriving exactly at it comes after). The schedule starts
-    /// at the first input's arrival (tick 0, which only waits).
+    /// Takes what the channel holds, then hands the inputs over and performs the ticks due in
+    /// the order replay does with log times: before each input, the ticks due by its arrival
+    /// (a tick due exactly at it comes first); after it, the ticks it made due (`step_on: set`:
+    /// the set it completed, or a `set_pose`); at the end, the ticks due now. With
+    /// `step_on: timer` the schedule starts at the first input's arrival (tick 0, which only
+    /// waits).
     fn advance(&mut self, clock: &NodeClock, rx: &mut mpsc::Receiver<Input>) {
         while let Ok(input) = rx.try_recv() {
             let input = self.admit(input);
@@ -677,35 +684,26 @@ impl<M: PipelineModels> LoopState<M> {
         }
         // Read after the channel: every queued arrival is at or before `now`.
         let now = clock.now_ns();
-        loop {
-            let due = match self.pipeline.next_tick_ns() {
-                Some(due) => due,
-                None => match self.queue.front() {
-                    Some(first) => first.arrival_ns(),
-                    None => return,
-                },
-            };
-            while self.queue.front().is_some_and(|i| i.arrival_ns() < due) {
-                if let Some(input) = self.queue.pop_front() {
-                    self.push(input);
-                }
-            }
-            if due > now {
-                break;
-            }
-            self.tick(due);
-        }
         while let Some(input) = self.queue.pop_front() {
+            let at = input.arrival_ns();
+            self.ticks_until(at);
             self.push(input);
+            self.ticks_until(at);
         }
+        self.ticks_until(now);
     }
 
-    /// The pipeline's tick due at `due` (the first call fixes the schedule there); publishes
-    /// and records its output.
-    fn tick(&mut self, due: Nanos) {
+    /// Every tick due at `now`; publishes and records their outputs.
+    fn ticks_until(&mut self, now: Nanos) {
+        while self.tick(now) {}
+    }
+
+    /// The pipeline's earliest tick due at `now` (with `step_on: timer`, the first call fixes
+    /// the schedule there), published and recorded; false when none was due.
+    fn tick(&mut self, now: Nanos) -> bool {
         let t = std::time::Instant::now();
-        let Some(out) = self.pipeline.tick(due) else {
-            return;
+        let Some(out) = self.pipeline.tick(now) else {
+            return false;
         };
         let dt = t.elapsed().as_secs_f64();
         self.time_floor = self.time_floor.max(out.stamp_ns);
@@ -732,6 +730,7 @@ impl<M: PipelineModels> LoopState<M> {
                 tracing::info!("first estimate published");
             }
         }
+        true
     }
 }
 

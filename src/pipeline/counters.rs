@@ -51,7 +51,8 @@ pub struct PipelineCounters {
     pub sets: u64,
     /// Messages the synchroniser dropped (never part of a set).
     pub sync_dropped: u64,
-    /// Sets replaced by a newer one before any tick used them.
+    /// Sets no tick used: replaced by a newer one before a tick, or dropped by a `reset` or
+    /// `set_pose` call.
     pub superseded_sets: u64,
     /// Ticks performed.
     pub ticks: u64,
@@ -70,6 +71,14 @@ pub struct PipelineCounters {
     pub observation_refused: u64,
     /// Ticks where the filter failed (the ensemble is dropped and re-initialised later).
     pub filter_errors: u64,
+    /// Ticks that drew the ensemble around a pose given by `set_pose`.
+    pub pose_set: u64,
+    /// `reset` calls.
+    pub resets: u64,
+    /// Accepted `set_pose` calls.
+    pub set_pose_calls: u64,
+    /// Refused `set_pose` calls (wrong frame, non-finite values).
+    pub set_pose_refused: u64,
 }
 
 impl PipelineCounters {
@@ -80,7 +89,11 @@ impl PipelineCounters {
 
     /// Ticks that produced an estimate.
     pub fn steps(&self) -> u64 {
-        self.initialised + self.updated + self.predicted_only + self.observation_refused
+        self.initialised
+            + self.updated
+            + self.predicted_only
+            + self.observation_refused
+            + self.pose_set
     }
 
     /// Share of the estimating ticks that used no observation (predicted only or refused).

@@ -115,3 +115,31 @@ impl Rejection {
         }
     }
 }
+
+/// Why a [`Pipeline::set_pose`](super::Pipeline::set_pose) request was refused (counted; the
+/// state is left as it was).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SetPoseError {
+    /// The pose is in another frame than `frames.base` (no transforms are looked up).
+    #[error(
+        "the pose is in frame `{frame}`; poses are taken in `{expected}` (or an empty frame_id)"
+    )]
+    WrongFrame {
+        /// The request's `header.frame_id`.
+        frame: String,
+        /// `frames.base`.
+        expected: String,
+    },
+    /// A position, orientation or covariance-diagonal value is NaN or infinite.
+    #[error("non-finite {what}")]
+    NonFinite {
+        /// Which part.
+        what: &'static str,
+    },
+    /// The orientation quaternion has (nearly) zero length.
+    #[error("the orientation quaternion has length {norm}")]
+    DegenerateQuaternion {
+        /// Its length.
+        norm: f64,
+    },
+}

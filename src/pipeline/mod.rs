@@ -14,16 +14,23 @@
 //! let models = OnnxModels::open(&params.model_dir, onnx_options(&params))?;
 //! let mut pipeline = Pipeline::new(params, models)?;
 //! # let (now_ns, imu, command) = (1_i64, Imu::default(), PressureCommand::default());
-//! // For each message, as it arrives (`now_ns` on the pipeline's clock):
-//! while let Some(out) = pipeline.tick(now_ns) {
-//!     if let Some(m) = &out.messages {
-//!         println!("{:?}", m.pose.pose.pose.position); // publish m.pose, m.ensemble, ...
+//! let mut publish = |pipeline: &mut Pipeline<_>, now_ns| {
+//!     while let Some(out) = pipeline.tick(now_ns) {
+//!         if let Some(m) = &out.messages {
+//!             println!("{:?}", m.pose.pose.pose.position); // publish m.pose, m.ensemble, ...
+//!         }
 //!     }
-//! }
+//! };
+//! // For each message, as it arrives (`now_ns` on the pipeline's clock): the ticks due
+//! // before it, the message, the ticks it made due (`step_on: set`).
+//! publish(&mut pipeline, now_ns);
 //! if let Err(why) = pipeline.push_imu(0, now_ns, &imu) {
 //!     eprintln!("IMU 0 refused: {why}");
 //! }
+//! publish(&mut pipeline, now_ns);
 //! pipeline.push_pressure(now_ns, &command).ok();
+//! publish(&mut pipeline, now_ns);
+//! // And when the clock reaches pipeline.next_tick_ns() with no input: publish(&mut pipeline, t).
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
@@ -37,21 +44,55 @@
 //! the rate counters and the timeout.
 //!
 //! # The tick rule
-//! Ticks are scheduled at `t0 + round(k * 1e9 / rate_hz)` ns, `t0` being the clock value of the
-//! first [`Pipeline::tick`] call. A call performs the earliest due tick, if any, and returns its
-//! output; call it in a loop until `None` (a caller that fell behind catches up tick by tick; a
-//! clock that goes backwards just makes no tick due). The output is stamped with the scheduled
-//! tick time. At each tick:
+//! Call [`Pipeline::tick`] with the clock value in a loop until it returns `None`, **before and
+//! after** handing each input (or a [`Pipeline::reset`] / [`Pipeline::set_pose`] call) over: a
+//! call performs the earliest due tick, if any, and returns its output (a caller that fell
+//! behind catches up tick by tick; a clock that goes backwards just makes no tick due).
+//! [`Pipeline::next_tick_ns`] says when the next tick is due. Outputs are stamped with the
+//! tick time. What makes a tick due is `step_on`:
+//!
+//! **`step_on: timer`** (the default). Ticks are scheduled at `t0 + round(k * 1e9 / rate_hz)` ns,
+//! `t0` being the clock value of the first `tick` call. At each tick:
 //! - **the newest complete set that arrived since the previous tick** is the observation; sets
 //!   it replaced before any tick could use them are counted as `superseded_sets` (a set is never
 //!   used twice, and an older set is never used after a newer one);
 //! - no new set: the filter **predicts only**; the tick is flagged as a **sensor timeout** when
 //!   no set has arrived for more than `sensor_timeout` (default 2 / rate_hz) on the pipeline's
-//!   clock, or none ever did;
+//!   clock, or none ever did.
+//!
+//! **`step_on: set`**. No schedule: a tick is due
+//! - at the arrival of each complete set (the arrival time of the input that completed it), and
+//!   uses that set: the filter steps as soon as the set is there, the output stamped with the
+//!   set's newest input arrival;
+//! - at the time of an accepted `set_pose` call (see below);
+//! - when neither came for `sensor_timeout` (default 2 / rate_hz) after the previous tick: a
+//!   predict-only tick at the previous tick + `sensor_timeout`, then every 1 / rate_hz until a
+//!   set comes, each flagged as a sensor timeout. A gap shorter than `sensor_timeout` gives no
+//!   extra tick: the next set's tick is one filter step, as one sensor period is.
+//!
+//! The earliest due tick goes first; stamps strictly increase (a tick due at or before the
+//! previous stamp is stamped 1 ns after it). Nothing ticks before the first set or `set_pose`.
+//! The models are told `rate_hz`, so with `set` the sets should come at that rate.
+//!
+//! In both modes:
 //! - the action is the **newest accepted pressure command**, converted from pascals to the
 //!   unit the models' manifest names (`kPa` for the test models: Pa / 1000);
 //! - before a first set has initialised the ensemble (the authors' start: the sensor model's
 //!   output is the state) the tick only counts as `waiting` and publishes nothing.
+//!
+//! # Reset and set pose
+//! [`Pipeline::reset`] drops the ensemble at once (the filter's RNG and the models' mask stream
+//! restart from the seed, as after [`Pipeline::new`]) and any set not yet used; the next set
+//! re-initialises it, as at start-up. [`Pipeline::set_pose`] checks the pose (frame
+//! `frames.base` or empty, finite values, a non-zero quaternion), drops any set not yet used
+//! and makes the next tick (with `timer`: the next scheduled one; with `set`: one due at the
+//! call) draw the ensemble around the pose instead of stepping ([`TickOutcome::PoseSet`]): the
+//! output of that tick is the pose set. The covariance's diagonal gives the spread: position
+//! variances (m²) and rotation variances (rad², about the pose's own axes, the convention of
+//! the published covariance); a diagonal entry that is zero or negative is "not given" and
+//! the configured initial spread is used for that axis. Off-diagonal terms are ignored. The
+//! request's header stamp is not used: the pose is the state at that tick. A set arriving
+//! between the call and that tick waits for the following tick. Both calls are counted.
 //!
 //! Per tick the pipeline copies 30 values and builds the output messages; nothing else
 //! allocates (the filter and the synchroniser are preallocated).
@@ -62,10 +103,11 @@ mod error;
 mod tests;
 
 pub use counters::{InputCounters, PipelineCounters};
-pub use error::{PipelineError, RejectReason, Rejection};
+pub use error::{PipelineError, RejectReason, Rejection, SetPoseError};
 
 use crate::filter::{
-    DenkfFilter, Estimate, FilterConfig, FilterError, Models, Observation, StepKind,
+    normalise_quaternion, DenkfFilter, Estimate, FilterConfig, FilterError, Models, Observation,
+    StepKind,
 };
 use crate::msg::geometry_msgs::{
     Point, Pose, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Transform,
@@ -75,7 +117,7 @@ use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Header;
 use crate::msg::{EnsembleState, PressureCommand, Time, VirtualForce};
 use crate::onnx::{OnnxModels, OnnxOptions};
-use crate::params::{DenkfParams, SyncPolicyName};
+use crate::params::{DenkfParams, StepOn, SyncPolicyName};
 use crate::sync::{
     ApproximateTime, ApproximateTimeOptions, ExactTime, ExactTimeOptions, MatchedSet, Nanos,
     SyncPolicy,
@@ -142,6 +184,8 @@ pub enum TickOutcome {
     ObservationRefused,
     /// The filter failed; the ensemble is dropped and the next set re-initialises it.
     FilterError,
+    /// The ensemble was drawn around the pose of a [`Pipeline::set_pose`] call.
+    PoseSet,
 }
 
 /// The messages one tick publishes.
@@ -160,7 +204,8 @@ pub struct OutputMessages {
 /// The result of one tick.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepOutput {
-    /// The scheduled tick time on the pipeline's clock (ns); the messages' header stamp.
+    /// The tick time on the pipeline's clock (ns): scheduled (`step_on: timer`), or the set's
+    /// arrival, the `set_pose` call or the timeout (`step_on: set`). The messages' header stamp.
     pub stamp_ns: Nanos,
     /// What the tick did.
     pub outcome: TickOutcome,
@@ -177,6 +222,30 @@ pub struct StepOutput {
 enum Slot {
     Imu([f64; VALUES_PER_IMU]),
     Pressure,
+}
+
+/// A checked `set_pose` request, applied at the next tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PendingPose {
+    /// When the call came (the tick is due then with `step_on: set`).
+    at_ns: Nanos,
+    position: [f64; 3],
+    orientation: [f64; 4],
+    position_std: [f64; 3],
+    rotation_std: [f64; 3],
+}
+
+/// What made a tick due.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Due {
+    /// The rate timer (`step_on: timer`): the newest set since the last tick, if any.
+    Schedule,
+    /// A complete set (`step_on: set`).
+    Set,
+    /// No set within the timeout (`step_on: set`): predict only.
+    Timeout,
+    /// A `set_pose` call.
+    Pose,
 }
 
 /// The estimator pipeline (see the [module docs](self) for the rules).
@@ -203,6 +272,11 @@ pub struct Pipeline<M: PipelineModels> {
     t0_ns: Option<Nanos>,
     period_ns: f64,
     timeout_ns: Nanos,
+    /// Stamp of the last tick.
+    last_tick_ns: Option<Nanos>,
+    /// Whether the last tick was a timeout tick (`step_on: set`).
+    last_tick_timeout: bool,
+    pending_pose: Option<PendingPose>,
     counters: PipelineCounters,
     last_filter_error: Option<FilterError>,
 }
@@ -309,6 +383,9 @@ impl<M: PipelineModels> Pipeline<M> {
             latest: None,
             last_set_arrival_ns: None,
             t0_ns: None,
+            last_tick_ns: None,
+            last_tick_timeout: false,
+            pending_pose: None,
             counters,
             last_filter_error: None,
             sync,
@@ -342,9 +419,140 @@ impl<M: PipelineModels> Pipeline<M> {
         self.params.imu_topics.len()
     }
 
-    /// Clock time of the next due tick, once the first tick has fixed the schedule.
+    /// Clock time at which the next tick is due: with `step_on: timer`, the next scheduled one
+    /// once the first `tick` call has fixed the schedule; with `step_on: set`, the earliest of
+    /// a waiting set's arrival, a `set_pose` call and the timeout, `None` before the first set
+    /// or pose.
     pub fn next_tick_ns(&self) -> Option<Nanos> {
-        self.t0_ns.map(|_| self.tick_time(self.counters.ticks))
+        match self.params.step_on {
+            StepOn::Timer => self.t0_ns.map(|_| self.tick_time(self.counters.ticks)),
+            StepOn::Set => self.set_mode_due().map(|(t, _)| t),
+        }
+    }
+
+    /// `t`, or 1 ns after the previous tick's stamp if not later: stamps strictly increase.
+    fn after_last_tick(&self, t: Nanos) -> Nanos {
+        match self.last_tick_ns {
+            Some(last) => t.max(last.saturating_add(1)),
+            None => t,
+        }
+    }
+
+    /// The earliest tick due with `step_on: set`: when it is due, and why.
+    fn set_mode_due(&self) -> Option<(Nanos, Due)> {
+        let mut due: Option<(Nanos, Due)> = None;
+        let mut consider = |t: Nanos, why: Due| {
+            if due.is_none_or(|(best, _)| t < best) {
+                due = Some((t, why));
+            }
+        };
+        if let Some(p) = &self.pending_pose {
+            consider(p.at_ns, Due::Pose);
+        }
+        if let (Some(_), Some(arrival)) = (&self.latest, self.last_set_arrival_ns) {
+            consider(arrival, Due::Set);
+        }
+        if let Some(last) = self.last_tick_ns {
+            let wait = if self.last_tick_timeout {
+                (self.period_ns.round() as Nanos).max(1)
+            } else {
+                self.timeout_ns.max(1)
+            };
+            consider(last.saturating_add(wait), Due::Timeout);
+        }
+        due
+    }
+
+    /// Drops the ensemble now (the filter's RNG and the models' masks restart from the seed)
+    /// and any set not yet used, and forgets a pending `set_pose`: the next set
+    /// re-initialises the filter. Counted as `resets`.
+    pub fn reset(&mut self) {
+        self.filter.reset();
+        self.drop_waiting_set();
+        self.pending_pose = None;
+        self.counters.resets += 1;
+    }
+
+    /// Makes the next tick draw the ensemble around `pose` (see the module docs), the call
+    /// arriving at `now_ns` on the pipeline's clock. Drops any set not yet used. A refused
+    /// request changes nothing and is counted as `set_pose_refused`.
+    pub fn set_pose(
+        &mut self,
+        now_ns: Nanos,
+        pose: &PoseWithCovarianceStamped,
+    ) -> Result<(), SetPoseError> {
+        match self.check_pose(now_ns, pose) {
+            Ok(p) => {
+                self.drop_waiting_set();
+                self.pending_pose = Some(p);
+                self.counters.set_pose_calls += 1;
+                Ok(())
+            }
+            Err(e) => {
+                self.counters.set_pose_refused += 1;
+                Err(e)
+            }
+        }
+    }
+
+    fn check_pose(
+        &self,
+        now_ns: Nanos,
+        pose: &PoseWithCovarianceStamped,
+    ) -> Result<PendingPose, SetPoseError> {
+        let frame = &pose.header.frame_id;
+        if !frame.is_empty() && *frame != self.params.frames.base {
+            return Err(SetPoseError::WrongFrame {
+                frame: frame.clone(),
+                expected: self.params.frames.base.clone(),
+            });
+        }
+        let (p, o) = (&pose.pose.pose.position, &pose.pose.pose.orientation);
+        let position = [p.x, p.y, p.z];
+        let orientation = [o.x, o.y, o.z, o.w];
+        if !position.iter().all(|v| v.is_finite()) {
+            return Err(SetPoseError::NonFinite { what: "position" });
+        }
+        if !orientation.iter().all(|v| v.is_finite()) {
+            return Err(SetPoseError::NonFinite {
+                what: "orientation",
+            });
+        }
+        if normalise_quaternion(orientation).is_none() {
+            return Err(SetPoseError::DegenerateQuaternion {
+                norm: orientation.iter().map(|v| v * v).sum::<f64>().sqrt(),
+            });
+        }
+        let variances: [f64; 6] = std::array::from_fn(|i| pose.pose.covariance[i * 7]);
+        if !variances.iter().all(|v| v.is_finite()) {
+            return Err(SetPoseError::NonFinite {
+                what: "covariance diagonal",
+            });
+        }
+        let (mut position_std, mut rotation_std) = self.filter.default_pose_spread();
+        for (k, v) in variances.iter().enumerate() {
+            if *v > 0.0 {
+                let std = v.sqrt();
+                if k < 3 {
+                    position_std[k] = std;
+                } else {
+                    rotation_std[k - 3] = std;
+                }
+            }
+        }
+        Ok(PendingPose {
+            at_ns: now_ns,
+            position,
+            orientation,
+            position_std,
+            rotation_std,
+        })
+    }
+
+    fn drop_waiting_set(&mut self) {
+        if self.latest.take().is_some() {
+            self.counters.superseded_sets += 1;
+        }
     }
 
     fn tick_time(&self, k: u64) -> Nanos {
@@ -454,15 +662,90 @@ impl<M: PipelineModels> Pipeline<M> {
     /// Performs the earliest tick due at `now_ns` (see the tick rule in the module docs), or
     /// returns `None` when none is due. Call in a loop until `None`.
     pub fn tick(&mut self, now_ns: Nanos) -> Option<StepOutput> {
-        if self.t0_ns.is_none() {
-            self.t0_ns = Some(now_ns);
-        }
-        let stamp_ns = self.tick_time(self.counters.ticks);
-        if now_ns < stamp_ns {
+        let (due_ns, due) = match self.params.step_on {
+            StepOn::Timer => {
+                if self.t0_ns.is_none() {
+                    self.t0_ns = Some(now_ns);
+                }
+                let stamp = self.tick_time(self.counters.ticks);
+                let due = if self.pending_pose.is_some() {
+                    Due::Pose
+                } else {
+                    Due::Schedule
+                };
+                (stamp, due)
+            }
+            StepOn::Set => self.set_mode_due()?,
+        };
+        if now_ns < due_ns {
             return None;
         }
+        let stamp_ns = self.after_last_tick(due_ns);
         self.counters.ticks += 1;
-        let set = self.latest.take();
+        self.last_tick_ns = Some(stamp_ns);
+        self.last_tick_timeout = due == Due::Timeout;
+        let (outcome, messages, sensor_timeout) = if due == Due::Pose {
+            let (outcome, messages) = self.pose_tick(stamp_ns);
+            (outcome, messages, false)
+        } else {
+            self.filter_tick(stamp_ns, due)
+        };
+        let c = &mut self.counters;
+        match outcome {
+            TickOutcome::Waiting => c.waiting += 1,
+            TickOutcome::Initialised => c.initialised += 1,
+            TickOutcome::Updated => c.updated += 1,
+            TickOutcome::PredictedOnly => c.predicted_only += 1,
+            TickOutcome::ObservationRefused => c.observation_refused += 1,
+            TickOutcome::FilterError => c.filter_errors += 1,
+            TickOutcome::PoseSet => c.pose_set += 1,
+        }
+        let sensor_timeout = sensor_timeout && outcome == TickOutcome::PredictedOnly;
+        if sensor_timeout {
+            c.timeouts += 1;
+        }
+        Some(StepOutput {
+            stamp_ns,
+            outcome,
+            sensor_timeout,
+            messages,
+            counters: *c,
+        })
+    }
+
+    /// Draws the ensemble around the pending pose.
+    fn pose_tick(&mut self, stamp_ns: Nanos) -> (TickOutcome, Option<OutputMessages>) {
+        let Some(p) = self.pending_pose.take() else {
+            return (TickOutcome::Waiting, None);
+        };
+        match self.filter.initialise_at_pose_with_spread(
+            p.position,
+            p.orientation,
+            p.position_std,
+            p.rotation_std,
+        ) {
+            Ok(est) => (
+                TickOutcome::PoseSet,
+                Some(build_messages(&self.params, stamp_ns, est)),
+            ),
+            Err(e) => {
+                self.last_filter_error = Some(e);
+                (TickOutcome::FilterError, None)
+            }
+        }
+    }
+
+    /// One filter step: with the waiting set unless the tick is a timeout.
+    fn filter_tick(
+        &mut self,
+        stamp_ns: Nanos,
+        due: Due,
+    ) -> (TickOutcome, Option<OutputMessages>, bool) {
+        let set = if due == Due::Timeout {
+            None
+        } else {
+            self.latest.take()
+        };
         let have_obs = set.is_some();
         if let Some(set) = &set {
             for (i, p) in self.present.iter_mut().enumerate() {
@@ -473,10 +756,15 @@ impl<M: PipelineModels> Pipeline<M> {
                 }
             }
         }
-        let sensor_timeout = !have_obs
-            && self
-                .last_set_arrival_ns
-                .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns);
+        let sensor_timeout = match due {
+            Due::Timeout => true,
+            _ => {
+                !have_obs
+                    && self
+                        .last_set_arrival_ns
+                        .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns)
+            }
+        };
         let obs = have_obs.then(|| Observation::new(&self.obs, &self.labels, &self.present));
         let result = if self.have_action {
             Some(self.filter.step(&self.action, obs))
@@ -499,26 +787,7 @@ impl<M: PipelineModels> Pipeline<M> {
                 (outcome, Some(build_messages(&self.params, stamp_ns, est)))
             }
         };
-        let c = &mut self.counters;
-        match outcome {
-            TickOutcome::Waiting => c.waiting += 1,
-            TickOutcome::Initialised => c.initialised += 1,
-            TickOutcome::Updated => c.updated += 1,
-            TickOutcome::PredictedOnly => c.predicted_only += 1,
-            TickOutcome::ObservationRefused => c.observation_refused += 1,
-            TickOutcome::FilterError => c.filter_errors += 1,
-        }
-        let sensor_timeout = sensor_timeout && outcome == TickOutcome::PredictedOnly;
-        if sensor_timeout {
-            c.timeouts += 1;
-        }
-        Some(StepOutput {
-            stamp_ns,
-            outcome,
-            sensor_timeout,
-            messages,
-            counters: *c,
-        })
+        (outcome, messages, sensor_timeout)
     }
 }
 

@@ -78,10 +78,14 @@ impl PipelineModels for Toy {
 const MS: Nanos = 1_000_000;
 
 fn params(policy: &str) -> DenkfParams {
+    params_with(policy, "timer")
+}
+
+fn params_with(policy: &str, step_on: &str) -> DenkfParams {
     let text = format!(
         "denkf:\n  ros__parameters:\n    imu_topics: [/i1, /i2, /i3, /i4, /i5]\n    \
          imu_labels: [1, 5, 9, 14, 18]\n    pressure_topic: /p\n    rate_hz: 10.0\n    \
-         ensemble_size: 8\n    sync:\n      policy: {policy}\n"
+         ensemble_size: 8\n    step_on: {step_on}\n    sync:\n      policy: {policy}\n"
     );
     DenkfParams::from_params_file(&text, "denkf").unwrap()
 }
@@ -270,4 +274,225 @@ fn approximate_policy_and_mismatches() {
     assert!(e.to_string().contains("ensemble_size"), "{e}");
     assert_eq!(pascal_factor("kPa"), Some(1e-3));
     assert_eq!(pascal_factor("psi"), None);
+}
+
+/// The ticks due at `now`, as the node and replay run them.
+fn ticks(p: &mut Pipeline<Toy>, now: Nanos) -> Vec<StepOutput> {
+    std::iter::from_fn(|| p.tick(now)).collect()
+}
+
+/// A set pushed the way the node and replay do: the ticks due before each input, then it.
+fn drive_set(p: &mut Pipeline<Toy>, stamp: Nanos, arrival: Nanos, ax: f64) -> Vec<StepOutput> {
+    let mut out = Vec::new();
+    for i in 0..5 {
+        out.extend(ticks(p, arrival));
+        p.push_imu(i, arrival, &imu(stamp, ax)).unwrap();
+    }
+    out.extend(ticks(p, arrival));
+    p.push_pressure(arrival, &pressure(stamp, 40)).unwrap();
+    out.extend(ticks(p, arrival));
+    out
+}
+
+fn pose_request(frame: &str, xyz: [f64; 3], variance: f64) -> PoseWithCovarianceStamped {
+    let mut m = PoseWithCovarianceStamped::default();
+    m.header.frame_id = frame.to_string();
+    m.pose.pose.position = Point {
+        x: xyz[0],
+        y: xyz[1],
+        z: xyz[2],
+    };
+    m.pose.pose.orientation.w = 1.0;
+    for i in 0..6 {
+        m.pose.covariance[i * 7] = variance;
+    }
+    m
+}
+
+#[test]
+fn reset_drops_the_ensemble_and_the_waiting_set() {
+    let mut p = pipeline();
+    p.tick(0);
+    push_set(&mut p, 50 * MS, 0.0);
+    assert_eq!(p.tick(100 * MS).unwrap().outcome, TickOutcome::Initialised);
+    push_set(&mut p, 150 * MS, 0.0);
+    assert_eq!(p.tick(200 * MS).unwrap().outcome, TickOutcome::Updated);
+    // A set arrives, then the reset: the set is dropped, nothing is estimated until a new one.
+    push_set(&mut p, 250 * MS, 0.0);
+    p.reset();
+    assert_eq!(
+        p.filter().state(),
+        crate::filter::FilterState::Uninitialised
+    );
+    let out = p.tick(300 * MS).unwrap();
+    assert_eq!(out.outcome, TickOutcome::Waiting);
+    assert!(out.messages.is_none());
+    push_set(&mut p, 350 * MS, 0.02);
+    let out = p.tick(400 * MS).unwrap();
+    assert_eq!(out.outcome, TickOutcome::Initialised);
+    assert!(out.messages.is_some());
+    let c = out.counters;
+    assert_eq!((c.resets, c.superseded_sets, c.initialised), (1, 1, 2));
+    // The re-initialisation is the one a fresh pipeline makes from the same set.
+    let mut fresh = pipeline();
+    fresh.tick(0);
+    push_set(&mut fresh, 350 * MS, 0.02);
+    let first = fresh.tick(400 * MS).unwrap();
+    assert_eq!(
+        first.messages.unwrap().ensemble.members,
+        out.messages.unwrap().ensemble.members
+    );
+}
+
+#[test]
+fn set_pose_is_the_next_tick_output() {
+    let mut p = pipeline();
+    p.tick(0);
+    push_set(&mut p, 50 * MS, 0.0);
+    p.tick(100 * MS).unwrap();
+    // Refused requests change nothing.
+    assert_eq!(
+        p.set_pose(110 * MS, &pose_request("map", [1.0, 2.0, 3.0], 0.0)),
+        Err(SetPoseError::WrongFrame {
+            frame: "map".into(),
+            expected: "base".into()
+        })
+    );
+    let mut nan = pose_request("base", [1.0, 2.0, 3.0], 0.0);
+    nan.pose.covariance[14] = f64::NAN;
+    assert!(matches!(
+        p.set_pose(111 * MS, &nan),
+        Err(SetPoseError::NonFinite { .. })
+    ));
+    let mut zero_q = pose_request("", [1.0, 2.0, 3.0], 0.0);
+    zero_q.pose.pose.orientation.w = 0.0;
+    assert!(matches!(
+        p.set_pose(112 * MS, &zero_q),
+        Err(SetPoseError::DegenerateQuaternion { .. })
+    ));
+    // A set waiting, then the pose: the set is dropped and the next tick is the pose.
+    push_set(&mut p, 150 * MS, 0.0);
+    p.set_pose(160 * MS, &pose_request("base", [1.0, 2.0, 3.0], 1e-10))
+        .unwrap();
+    // A set arriving between the call and the tick waits for the following tick.
+    push_set(&mut p, 170 * MS, 0.0);
+    let out = p.tick(200 * MS).unwrap();
+    assert_eq!(out.outcome, TickOutcome::PoseSet);
+    assert_eq!(out.stamp_ns, 200 * MS);
+    let m = out.messages.unwrap();
+    let pos = m.pose.pose.pose.position;
+    assert!((pos.x - 1.0).abs() < 1e-4 && (pos.y - 2.0).abs() < 1e-4 && (pos.z - 3.0).abs() < 1e-4);
+    // The spread asked for (1e-5 m std) is what comes out, not the configured 0.1.
+    assert!(
+        m.pose.pose.covariance[0] < 1e-8,
+        "{}",
+        m.pose.pose.covariance[0]
+    );
+    assert!(m.ensemble.used_observation);
+    let next = p.tick(300 * MS).unwrap();
+    assert_eq!(next.outcome, TickOutcome::Updated);
+    let c = next.counters;
+    assert_eq!(
+        (c.set_pose_calls, c.set_pose_refused, c.pose_set),
+        (1, 3, 1)
+    );
+    assert_eq!(c.superseded_sets, 1);
+    assert_eq!(c.steps(), 3);
+    // Zero variances: the configured spread (0.1 model units, identity normalisation).
+    p.set_pose(310 * MS, &pose_request("base", [0.0; 3], 0.0))
+        .unwrap();
+    let out = p.tick(400 * MS).unwrap();
+    let var_x = out.messages.unwrap().pose.pose.covariance[0];
+    assert!(var_x > 1e-4, "{var_x}");
+    // A reset forgets a pending pose.
+    p.set_pose(410 * MS, &pose_request("base", [0.0; 3], 0.0))
+        .unwrap();
+    p.reset();
+    assert_eq!(p.tick(500 * MS).unwrap().outcome, TickOutcome::Waiting);
+}
+
+#[test]
+fn step_on_set_steps_at_each_set() {
+    let mut p = Pipeline::new(params_with("exact", "set"), Toy::default()).unwrap();
+    // Nothing ticks before the first set; a partial set makes no tick.
+    assert!(p.tick(10 * MS).is_none());
+    assert_eq!(p.next_tick_ns(), None);
+    let out = drive_set(&mut p, 20 * MS, 23 * MS, 0.0);
+    assert_eq!(out.len(), 1);
+    assert_eq!(out[0].outcome, TickOutcome::Initialised);
+    assert_eq!(out[0].stamp_ns, 23 * MS);
+    // Each set: one step at its arrival, with that very set.
+    let out = drive_set(&mut p, 120 * MS, 121 * MS, 0.04);
+    assert_eq!(out.len(), 1);
+    assert_eq!(
+        (out[0].outcome, out[0].stamp_ns),
+        (TickOutcome::Updated, 121 * MS)
+    );
+    assert_eq!(p.filter().models().last_obs0, 0.04);
+    // A gap shorter than the timeout (200 ms) adds no tick.
+    assert_eq!(p.next_tick_ns(), Some(321 * MS));
+    assert!(ticks(&mut p, 320 * MS).is_empty());
+    let out = drive_set(&mut p, 300 * MS, 310 * MS, 0.0);
+    assert_eq!((out.len(), out[0].stamp_ns), (1, 310 * MS));
+    // No set: predict only at last + timeout, then every period, each a sensor timeout.
+    let out = ticks(&mut p, 720 * MS);
+    let stamps: Vec<Nanos> = out.iter().map(|o| o.stamp_ns).collect();
+    assert_eq!(stamps, vec![510 * MS, 610 * MS, 710 * MS]);
+    assert!(out
+        .iter()
+        .all(|o| o.outcome == TickOutcome::PredictedOnly && o.sensor_timeout));
+    // A set arriving exactly at the next timeout: the timeout tick first, the set 1 ns later.
+    let out = drive_set(&mut p, 800 * MS, 810 * MS, 0.0);
+    assert_eq!(out.len(), 2);
+    assert_eq!(
+        (out[0].stamp_ns, out[0].outcome),
+        (810 * MS, TickOutcome::PredictedOnly)
+    );
+    assert_eq!(
+        (out[1].stamp_ns, out[1].outcome),
+        (810 * MS + 1, TickOutcome::Updated)
+    );
+    // set_pose ticks at the call.
+    p.set_pose(850 * MS, &pose_request("base", [0.5, 0.0, 0.0], 1e-6))
+        .unwrap();
+    let out = ticks(&mut p, 850 * MS);
+    assert_eq!(out.len(), 1);
+    assert_eq!(
+        (out[0].stamp_ns, out[0].outcome),
+        (850 * MS, TickOutcome::PoseSet)
+    );
+    let c = p.counters();
+    assert_eq!(c.superseded_sets, 0);
+    assert_eq!((c.timeouts, c.updated, c.pose_set), (4, 3, 1));
+    // Late caller: a set waiting past a due timeout; the timeout goes first without the set.
+    let mut q = Pipeline::new(params_with("exact", "set"), Toy::default()).unwrap();
+    drive_set(&mut q, 20 * MS, 20 * MS, 0.0);
+    push_set(&mut q, 400 * MS, 0.0);
+    let out = ticks(&mut q, 400 * MS);
+    let what: Vec<(Nanos, TickOutcome)> = out.iter().map(|o| (o.stamp_ns, o.outcome)).collect();
+    assert_eq!(
+        what,
+        vec![
+            (220 * MS, TickOutcome::PredictedOnly),
+            (320 * MS, TickOutcome::PredictedOnly),
+            (400 * MS, TickOutcome::Updated),
+        ]
+    );
+}
+
+#[test]
+fn step_on_timer_is_unchanged_by_ticking_after_each_input() {
+    // The node and replay tick before and after each input; with the timer that adds nothing.
+    let mut a = pipeline();
+    let mut b = pipeline();
+    let mut outs_a = Vec::new();
+    let mut outs_b = Vec::new();
+    for k in 0..20 {
+        let t = k * 37 * MS + 5 * MS;
+        outs_a.extend(ticks(&mut a, t));
+        push_set(&mut a, t, 0.001 * k as f64);
+        outs_b.extend(drive_set(&mut b, t, t, 0.001 * k as f64));
+    }
+    assert_eq!(outs_a, outs_b);
+    assert!(outs_a.len() >= 7);
 }
