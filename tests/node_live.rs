@@ -445,3 +445,129 @@ fn run_serves_its_parameters() {
     }
     eprintln!("list_parameters: {} names: {names:?}", names.len());
 }
+
+#[test]
+fn run_serves_reset_and_set_pose() {
+    if !in_loopback_netns("run_serves_reset_and_set_pose") {
+        return;
+    }
+    const DOMAIN: u16 = 69;
+    let dir = tempfile::tempdir().unwrap();
+    let recording = dir.path().join("live.mcap");
+    let mut node_cmd = denkf(DOMAIN);
+    node_cmd
+        .args([
+            "run",
+            "--params-file",
+            "launch_configs/sim_demo.yaml",
+            "--record",
+        ])
+        .arg(&recording);
+    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    assert!(
+        node.stderr()
+            .contains("services /denkf/reset, /denkf/set_pose"),
+        "{}",
+        node.describe()
+    );
+
+    // The Cyclone DDS peer calls the services as an rmw_cyclonedds client (std_srvs/Trigger,
+    // tensegrity_denkf_msgs/SetPose, the 16-byte request header) while the simulator feeds
+    // the node.
+    let peer_json = dir.path().join("services.json");
+    let mut peer_cmd = Command::new(common::python());
+    peer_cmd
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .arg("services")
+        .arg(&peer_json)
+        .args(["--domain", &DOMAIN.to_string(), "--timeout", "30"]);
+    let mut peer = Logged::spawn(peer_cmd, dir.path(), "node_peer.py");
+    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
+        out.contains("ready")
+    });
+    let mut sim_cmd = denkf(DOMAIN);
+    sim_cmd.args([
+        "sim",
+        "--publish",
+        "--duration",
+        "9",
+        "--seed",
+        "4",
+        "--imu-locations",
+        "1,5,9,14,18",
+    ]);
+    let mut sim = Logged::spawn(sim_cmd, dir.path(), "denkf-sim");
+    let peer_status = peer.finish(Duration::from_secs(40));
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&peer_json).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("the peer's JSON: {e}\n{}", peer.describe()));
+    eprintln!("services: {:#}", report["calls"]);
+    assert!(
+        peer_status.success(),
+        "the peer failed ({peer_status})\n{}\n{report:#}\n{}",
+        peer.describe(),
+        node.describe()
+    );
+    assert_eq!(report["errors"], Value::Array(vec![]), "peer errors");
+    let calls = &report["calls"];
+    assert_eq!(calls["set_pose"]["reply"]["success"], true);
+    assert_eq!(calls["reset"]["reply"]["success"], true);
+    assert_eq!(calls["set_pose_bad_frame"]["reply"]["success"], false);
+    assert!(calls["set_pose"]["distance_m"].as_f64().unwrap() < 0.005);
+    assert!(calls["set_pose_topic"]["distance_m"].as_f64().unwrap() < 0.01);
+
+    let sim_status = sim.finish(Duration::from_secs(30));
+    assert!(sim_status.success(), "{}", sim.describe());
+    node.signal("TERM");
+    assert!(node.finish(Duration::from_secs(10)).success());
+    let out = node.stdout();
+    assert!(
+        out.contains("resets: 1  set_pose calls: 2 (refused 1)"),
+        "{}",
+        node.describe()
+    );
+    assert!(out.contains("pose set 2"), "{}", node.describe());
+
+    // The recording holds the calls: replay makes them at their arrival times and gives the
+    // very estimates the node published, drawn poses and re-initialisation included.
+    let replayed = dir.path().join("replayed.mcap");
+    let run = denkf(DOMAIN)
+        .arg("replay")
+        .arg(&recording)
+        .args(["--params-file", "launch_configs/sim_demo.yaml", "--out"])
+        .arg(&replayed)
+        .output()
+        .unwrap();
+    let replay_out = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        replay_out.contains("resets: 1  set_pose calls: 2 (refused 1)"),
+        "{replay_out}"
+    );
+    let cat = |bag: &Path, topic: &str| {
+        let out = denkf(DOMAIN)
+            .args(["bag", "cat", "--topic", topic])
+            .arg(bag)
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        String::from_utf8(out.stdout).unwrap()
+    };
+    for topic in ["/denkf/pose", "/denkf/ensemble"] {
+        let live = cat(&recording, topic);
+        let again = cat(&replayed, topic);
+        let (n, m) = (live.lines().count(), again.lines().count());
+        assert!(m >= 100 && m <= n, "{topic}: {n} live, {m} replayed");
+        assert!(
+            live.starts_with(&again),
+            "{topic}: the replay differs from the live run"
+        );
+    }
+}

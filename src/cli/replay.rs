@@ -2,8 +2,10 @@
 //!
 //! The bag's messages are fed in log-time order to the very [`Pipeline`] the live node runs,
 //! ticking on bag time (log time) by the params' `step_on` rule (at `rate_hz` from the first
-//! message, or at each set), before and after each message as the node does. The outputs go
-//! to a rosbag2 MCAP bag; with ground truth in the bag the accuracy is printed.
+//! message, or at each set), before and after each message as the node does. Messages on
+//! [`SET_POSE_TOPIC`] and [`RESET_TOPIC`] (where `denkf run --record` writes the node's
+//! `~/set_pose` and `~/reset` calls) are replayed as those calls. The outputs go to a rosbag2
+//! MCAP bag; with ground truth in the bag the accuracy is printed.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -17,6 +19,7 @@ use tensegrity_denkf::bag::{
 };
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
+use tensegrity_denkf::msg::std_msgs::Empty;
 use tensegrity_denkf::msg::tf2_msgs::TFMessage;
 use tensegrity_denkf::msg::{EnsembleState, PressureCommand, VirtualForce};
 use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
@@ -31,6 +34,10 @@ pub const ENSEMBLE_TOPIC: &str = "/denkf/ensemble";
 pub const VIRTUAL_FORCE_TOPIC: &str = "/denkf/virtual_force";
 /// The base -> tip transform.
 pub const TF_TOPIC: &str = "/tf";
+/// `set_pose` calls (`geometry_msgs/PoseWithCovarianceStamped`), replayed as such.
+pub const SET_POSE_TOPIC: &str = tensegrity_denkf::node::RECORD_SET_POSE_TOPIC;
+/// `reset` calls (`std_msgs/Empty`), replayed as such.
+pub const RESET_TOPIC: &str = tensegrity_denkf::node::RECORD_RESET_TOPIC;
 
 /// Replays a bag through the estimator pipeline and writes the estimates.
 ///
@@ -197,6 +204,10 @@ enum Role {
     Pressure,
     /// Index into the ground-truth topics, in order of preference.
     Truth(usize),
+    /// A `set_pose` call.
+    SetPose,
+    /// A `reset` call.
+    Reset,
 }
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
@@ -232,6 +243,10 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             Some(Role::Imu(i))
         } else if name == pressure_topic {
             Some(Role::Pressure)
+        } else if name == SET_POSE_TOPIC {
+            Some(Role::SetPose)
+        } else if name == RESET_TOPIC {
+            Some(Role::Reset)
         } else {
             truth_topics
                 .iter()
@@ -336,6 +351,16 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                     p: [o.x, o.y, o.z],
                     q: [q.x, q.y, q.z, q.w],
                 });
+                Ok(())
+            }),
+            Role::SetPose => m.decode::<PoseWithCovarianceStamped>().map(|pose| {
+                if let Err(e) = pipeline.set_pose(now, &pose) {
+                    tracing::warn!(log_time_ns = m.log_time_ns, "set_pose refused: {e}");
+                }
+                Ok(())
+            }),
+            Role::Reset => m.decode::<Empty>().map(|_| {
+                pipeline.reset();
                 Ok(())
             }),
         };

@@ -64,11 +64,14 @@
 
 mod node;
 mod qos;
+mod service;
 mod subscription;
 
 pub use node::{RosContext, RosContextBuilder, RosNode, RosNodeBuilder, RosPublisher};
 pub use qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 pub use ros2_client::qos::WhenFull;
+pub use ros2_client::{RmwRequestId, ServiceMapping};
+pub use service::{service_qos, RosServer};
 pub use subscription::{Received, RosSubscription, SubscriptionError};
 
 /// The largest ROS_DOMAIN_ID whose RTPS ports fit in 16 bits (7400 + 250 * id + offsets).
@@ -155,6 +158,25 @@ pub enum DdsError {
     WouldBlock {
         /// The topic's ROS name.
         topic: String,
+    },
+    /// ros2-client could not create a service's request reader or reply writer.
+    #[error("creating a server of {type_name} at {service}")]
+    Service {
+        /// The service's ROS name.
+        service: String,
+        /// The ROS 2 service type name.
+        type_name: &'static str,
+        /// ros2-client's error.
+        #[source]
+        source: ros2_client::CreateError,
+    },
+    /// A service reply could not be sent.
+    #[error("replying on {service}: {reason}")]
+    Respond {
+        /// The service's ROS name.
+        service: String,
+        /// ros2-client's error, as text.
+        reason: String,
     },
     /// Any other failure to publish (serialisation, I/O, a stopped background thread).
     #[error("publishing on {topic}")]

@@ -23,6 +23,25 @@
 //! | `~/virtual_force` | `tensegrity_denkf_msgs/VirtualForce` | reliable, keep last 10 |
 //! | `/tf` (when `publish_tf`) | `tf2_msgs/TFMessage` | reliable, keep last 100 (tf2's broadcaster) |
 //! | `/diagnostics` (1 Hz) | `diagnostic_msgs/DiagnosticArray` | reliable, keep last 10 |
+//! | `~/set_pose` (in) | `geometry_msgs/PoseWithCovarianceStamped` | reliable, keep last 10 |
+//!
+//! # Services
+//! | service | type | what |
+//! |---|---|---|
+//! | `~/reset` | `std_srvs/srv/Trigger` | drops the ensemble; the next synchronised set re-initialises it |
+//! | `~/set_pose` | `tensegrity_denkf_msgs/srv/SetPose` | the next step draws the ensemble around the pose |
+//!
+//! `~/set_pose` is also a topic (as robot_localization offers both): a pose published there is
+//! taken like a service call, without a reply. The rules (spread from the covariance's
+//! diagonal, frame, which sets are dropped) are [`Pipeline::set_pose`]'s and
+//! [`Pipeline::reset`]'s; the calls reach the pipeline through the same queue as the inputs,
+//! in arrival order, between ticks. `~/reset` is a `std_srvs/Trigger` rather than an `Empty`:
+//! a reset cannot fail, but the reply's message says what it did, and a client learns the node
+//! took the call. Both services answer after the call has been handed to the pipeline. The
+//! request/reply mapping onto DDS is the params' `service_mapping`: `cyclone` (rmw_cyclonedds'
+//! 16-byte request header; checked against a Cyclone DDS client in `tests/node_live.rs`) or
+//! `enhanced` (rmw_fastrtps; not checked here). QoS: reliable, volatile, keep last 10, as
+//! rclcpp's services.
 //!
 //! `~/x` is the ROS 2 private name `<namespace>/<node name>/x` (`/denkf/pose` by default). Every
 //! name goes through `--ros-args -r from:=to` remapping ([`RosArgs::remap`]). A best-effort
@@ -65,13 +84,19 @@ pub use ros_args::{NodeNames, RosArgs, RosArgsError};
 
 use crate::bag::QosProfile;
 use crate::dds::{
-    DdsError, RosContext, RosNode, RosPublisher, RosSubscription, SubscriptionError, WhenFull,
+    service_qos, DdsError, RosContext, RosNode, RosPublisher, RosServer, RosSubscription,
+    ServiceMapping, SubscriptionError, WhenFull,
 };
 use crate::msg::diagnostic_msgs::DiagnosticArray;
 use crate::msg::geometry_msgs::PoseWithCovarianceStamped;
 use crate::msg::sensor_msgs::Imu;
+use crate::msg::std_msgs::Empty;
+use crate::msg::std_srvs::{Trigger, TriggerResponse};
 use crate::msg::tf2_msgs::TFMessage;
-use crate::msg::{EnsembleState, PressureCommand, RosMessage, VirtualForce};
+use crate::msg::{
+    EnsembleState, PressureCommand, RosMessage, SetPose, SetPoseResponse, VirtualForce,
+};
+use crate::params::ServiceMappingName;
 use crate::pipeline::{
     Pipeline, PipelineCounters, PipelineModels, RejectReason, StepOutput, TickOutcome,
 };
@@ -82,7 +107,7 @@ use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
 /// The node's default base name (`denkf run` without `-r __node:=`).
@@ -93,6 +118,12 @@ pub const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
 pub const REJECTION_LOG_PERIOD: Duration = Duration::from_secs(5);
 /// How long a reliable output publisher waits for a full send window before dropping.
 pub const OUTPUT_WHEN_FULL: WhenFull = WhenFull::Wait(Duration::from_millis(10));
+/// Where `--record` writes `set_pose` calls (service or topic) and where `denkf replay` reads
+/// them: the default node's `~/set_pose`, whatever the node's name (as the inputs are recorded
+/// under the params' names).
+pub const RECORD_SET_POSE_TOPIC: &str = "/denkf/set_pose";
+/// Where `--record` writes `reset` calls (`std_msgs/Empty`) and `denkf replay` reads them.
+pub const RECORD_RESET_TOPIC: &str = "/denkf/reset";
 
 /// Why the node could not run.
 #[derive(Debug, thiserror::Error)]
@@ -127,6 +158,14 @@ pub struct NodeSetup {
     pub tf_topic: Option<String>,
     /// `/diagnostics`.
     pub diagnostics_topic: String,
+    /// `~/reset` (service).
+    pub reset_service: String,
+    /// `~/set_pose` (service).
+    pub set_pose_service: String,
+    /// `~/set_pose` (topic).
+    pub set_pose_topic: String,
+    /// How the services map onto DDS.
+    pub service_mapping: ServiceMapping,
     /// QoS of the IMU subscriptions.
     pub imu_qos: QosProfile,
     /// QoS of the pressure subscription.
@@ -159,6 +198,13 @@ impl NodeSetup {
             virtual_force_topic: topic("~/virtual_force"),
             tf_topic: params.publish_tf.then(|| topic("/tf")),
             diagnostics_topic: topic("/diagnostics"),
+            reset_service: topic("~/reset"),
+            set_pose_service: topic("~/set_pose"),
+            set_pose_topic: topic("~/set_pose"),
+            service_mapping: match params.service_mapping {
+                ServiceMappingName::Cyclone => ServiceMapping::Cyclone,
+                ServiceMappingName::Enhanced => ServiceMapping::Enhanced,
+            },
             imu_qos: QosProfile::sensor_data(5),
             pressure_qos: QosProfile::reliable(10),
             output_qos: QosProfile::reliable(10),
@@ -284,23 +330,79 @@ pub struct NodeSummary {
     pub stopped_by: &'static str,
 }
 
+/// A service's answer: `Ok(what was done)` or `Err(why not)`.
+type Reply = oneshot::Sender<Result<String, String>>;
+
 enum Input {
     Imu(usize, Box<Imu>, Nanos),
     Pressure(PressureCommand, Nanos),
+    /// A `~/reset` call.
+    Reset(Nanos, Option<Reply>),
+    /// A `~/set_pose` call (service, with a reply) or message (topic).
+    SetPose(Box<PoseWithCovarianceStamped>, Nanos, Option<Reply>),
 }
 
 impl Input {
     fn arrival_ns(&self) -> Nanos {
         match self {
-            Input::Imu(_, _, t) | Input::Pressure(_, t) => *t,
+            Input::Imu(_, _, t)
+            | Input::Pressure(_, t)
+            | Input::Reset(t, _)
+            | Input::SetPose(_, t, _) => *t,
         }
     }
 
     fn set_arrival_ns(&mut self, ns: Nanos) {
         match self {
-            Input::Imu(_, _, t) | Input::Pressure(_, t) => *t = ns,
+            Input::Imu(_, _, t)
+            | Input::Pressure(_, t)
+            | Input::Reset(t, _)
+            | Input::SetPose(_, t, _) => *t = ns,
         }
     }
+}
+
+/// Hands each request of `server` to the main loop and answers with what it replies.
+fn serve<S, F>(
+    server: RosServer<S>,
+    tx: mpsc::Sender<Input>,
+    clock: NodeClock,
+    input: impl Fn(S::Request, Nanos, Reply) -> Input + Send + 'static,
+    response: F,
+) -> tokio::task::JoinHandle<()>
+where
+    S: crate::msg::RosService + Send + Sync + 'static,
+    S::Request: ros2_client::Message + Send + Sync + 'static,
+    S::Response: ros2_client::Message + Send + Sync + 'static,
+    F: Fn(Result<String, String>) -> S::Response + Send + 'static,
+{
+    tokio::spawn(async move {
+        loop {
+            let (id, request) = match server.receive().await {
+                Ok(r) => r,
+                Err(ros2_client::ReadError::Closed) => break,
+                Err(e) => {
+                    tracing::warn!(service = server.name(), "request not readable: {e}");
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                    continue;
+                }
+            };
+            let (reply_tx, reply_rx) = oneshot::channel();
+            if tx
+                .send(input(request, clock.now_ns(), reply_tx))
+                .await
+                .is_err()
+            {
+                break;
+            }
+            let answer = reply_rx
+                .await
+                .unwrap_or_else(|_| Err("the node is stopping".to_string()));
+            if let Err(e) = server.respond(id, response(answer)).await {
+                tracing::warn!(service = server.name(), "{e}");
+            }
+        }
+    })
 }
 
 struct Outputs {
@@ -462,15 +564,60 @@ where
     let sub: RosSubscription<PressureCommand> =
         node.subscription(&setup.pressure_topic, &setup.pressure_qos)?;
     decode_counters.push(sub.decode_error_counter());
+    let tx_pressure = tx.clone();
     forwarders.push(tokio::spawn(async move {
         loop {
             let r = sub.take().await;
             let arrival = clock.now_ns();
-            if tx.send(Input::Pressure(r.message, arrival)).await.is_err() {
+            if tx_pressure
+                .send(Input::Pressure(r.message, arrival))
+                .await
+                .is_err()
+            {
                 break;
             }
         }
     }));
+    let sub: RosSubscription<PoseWithCovarianceStamped> =
+        node.subscription(&setup.set_pose_topic, &QosProfile::reliable(10))?;
+    let tx_pose = tx.clone();
+    forwarders.push(tokio::spawn(async move {
+        loop {
+            let r = sub.take().await;
+            let arrival = clock.now_ns();
+            let input = Input::SetPose(Box::new(r.message), arrival, None);
+            if tx_pose.send(input).await.is_err() {
+                break;
+            }
+        }
+    }));
+    let reset: RosServer<Trigger> =
+        node.server(&setup.reset_service, setup.service_mapping, &service_qos())?;
+    forwarders.push(serve(
+        reset,
+        tx.clone(),
+        clock,
+        |_, t, reply| Input::Reset(t, Some(reply)),
+        |answer| TriggerResponse {
+            success: answer.is_ok(),
+            message: answer.unwrap_or_else(|e| e),
+        },
+    ));
+    let set_pose: RosServer<SetPose> = node.server(
+        &setup.set_pose_service,
+        setup.service_mapping,
+        &service_qos(),
+    )?;
+    forwarders.push(serve(
+        set_pose,
+        tx,
+        clock,
+        |request, t, reply| Input::SetPose(Box::new(request.pose), t, Some(reply)),
+        |answer| SetPoseResponse {
+            success: answer.is_ok(),
+            message: answer.unwrap_or_else(|e| e),
+        },
+    ));
     let outputs = Outputs::create(&mut node, &setup)?;
     let inputs: Vec<String> = setup
         .imu_topics
@@ -485,7 +632,7 @@ where
         rate_hz = pipeline.params().rate_hz,
         step_on = pipeline.params().step_on.name(),
         model = %setup.model,
-        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}",
+        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}; services {}, {} ({:?} mapping)",
         inputs.len(),
         inputs,
         setup.pose_topic,
@@ -493,6 +640,9 @@ where
         setup.virtual_force_topic,
         setup.tf_topic.as_deref().map(|t| format!(", {t}")).unwrap_or_default(),
         setup.diagnostics_topic,
+        setup.reset_service,
+        setup.set_pose_service,
+        setup.service_mapping,
     );
 
     let recorder = match &setup.record {
@@ -658,6 +808,40 @@ impl<M: PipelineModels> LoopState<M> {
         let (index, result) = match input {
             Input::Imu(i, imu, t) => (i, self.pipeline.push_imu(i, t, &imu)),
             Input::Pressure(c, t) => (n_imu, self.pipeline.push_pressure(t, &c)),
+            Input::Reset(_, reply) => {
+                self.pipeline.reset();
+                tracing::info!(
+                    "reset: the ensemble is dropped; the next synchronised set re-initialises it"
+                );
+                if let Some(reply) = reply {
+                    let _ = reply.send(Ok(
+                        "ensemble dropped; the next synchronised set re-initialises it".into(),
+                    ));
+                }
+                return;
+            }
+            Input::SetPose(pose, t, reply) => {
+                let answer = match self.pipeline.set_pose(t, &pose) {
+                    Ok(()) => {
+                        let p = &pose.pose.pose.position;
+                        tracing::info!(
+                            x = p.x,
+                            y = p.y,
+                            z = p.z,
+                            "set_pose: the next step draws the ensemble around this pose"
+                        );
+                        Ok("pose taken: the next step draws the ensemble around it".to_string())
+                    }
+                    Err(e) => {
+                        tracing::warn!("set_pose refused: {e}");
+                        Err(e.to_string())
+                    }
+                };
+                if let Some(reply) = reply {
+                    let _ = reply.send(answer);
+                }
+                return;
+            }
         };
         if let Err(why) = result {
             if let Some(suppressed) = self.logged.allow((index, why.reason()), Instant::now()) {
@@ -736,7 +920,8 @@ impl<M: PipelineModels> LoopState<M> {
 
 /// Writes what the node took and published to a rosbag2 MCAP bag: the inputs under the params'
 /// topic names with their **arrival** times as log times (so `denkf replay` with the same params
-/// file and seed reproduces the estimates), the outputs at their stamps.
+/// file and seed reproduces the estimates), `reset` and `set_pose` calls likewise under
+/// [`RECORD_RESET_TOPIC`] and [`RECORD_SET_POSE_TOPIC`], the outputs at their stamps.
 struct Recorder {
     bag: crate::bag::BagWriter,
     imus: Vec<crate::bag::TopicId>,
@@ -744,6 +929,8 @@ struct Recorder {
     pose: crate::bag::TopicId,
     ensemble: crate::bag::TopicId,
     virtual_force: crate::bag::TopicId,
+    reset: crate::bag::TopicId,
+    set_pose: crate::bag::TopicId,
     failed: bool,
 }
 
@@ -774,6 +961,15 @@ impl Recorder {
             virtual_force: bag
                 .add_topic::<VirtualForce>(&setup.virtual_force_topic, q)
                 .map_err(fail)?,
+            reset: bag
+                .add_topic::<Empty>(RECORD_RESET_TOPIC, &QosProfile::reliable(10))
+                .map_err(fail)?,
+            set_pose: bag
+                .add_topic::<PoseWithCovarianceStamped>(
+                    RECORD_SET_POSE_TOPIC,
+                    &QosProfile::reliable(10),
+                )
+                .map_err(fail)?,
             imus,
             bag,
             failed: false,
@@ -797,6 +993,8 @@ impl Recorder {
         let r = match input {
             Input::Imu(i, imu, _) => self.bag.write(self.imus[*i], t, t, imu.as_ref()),
             Input::Pressure(c, _) => self.bag.write(self.pressure, t, t, c),
+            Input::Reset(..) => self.bag.write(self.reset, t, t, &Empty::default()),
+            Input::SetPose(pose, ..) => self.bag.write(self.set_pose, t, t, pose.as_ref()),
         };
         self.check(r);
     }
@@ -873,6 +1071,9 @@ mod tests {
         assert_eq!(setup.virtual_force_topic, "/denkf/virtual_force");
         assert_eq!(setup.tf_topic.as_deref(), Some("/tf"));
         assert_eq!(setup.diagnostics_topic, "/diagnostics");
+        assert_eq!(setup.reset_service, "/denkf/reset");
+        assert_eq!(setup.set_pose_service, "/denkf/set_pose");
+        assert_eq!(setup.service_mapping, ServiceMapping::Cyclone);
         let args = RosArgs::parse([
             "--ros-args",
             "-r",

@@ -16,6 +16,19 @@
       The rates are over the steady part: samples arrived more than --trim seconds after the
       topic's first and before its last. Exits 1 if a check failed or no pose arrived.
 
+  node_peer.py services OUT.json --domain D [--node /denkf] [--timeout S]
+      Calls the node's ~/set_pose and ~/reset services the way an rmw_cyclonedds client does
+      (rq/<node>/<srv>Request and rr/<node>/<srv>Reply, std_srvs::srv::dds_::Trigger_Request_
+      etc., the 16-byte client id + sequence number header, replies matched on both), and
+      publishes on the ~/set_pose topic, while reading <node>/pose, <node>/ensemble and
+      <node>/virtual_force. Prints "ready", waits for 30 poses, then: set_pose (service) to
+      P1, set_pose (topic) to P2, set_pose in frame `map` (must be refused), reset. After each
+      accepted call it finds the first estimate stamped after the call that is an
+      initialisation (used_observation with a zero residual: the ensemble was drawn, not
+      stepped) among the next three, and reports its pose. Writes OUT.json: {"calls": {name:
+      {"reply": {"success", "message"}, "estimates_before_init", "position", "distance_m",
+      "cov_diag"}}, "poses": n, "errors": [...]}. Exits 1 on an error.
+
   node_peer.py bad --domain D [--duration S]
       Publishes bad inputs for --duration seconds at 20 Hz, as a faulty driver would:
       /arm/imu/mount_01 (best effort) alternating NaN values and zero stamps, and
@@ -24,6 +37,7 @@
 import argparse
 import json
 import math
+import os
 import sys
 import time
 
@@ -37,6 +51,13 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 from ros_types import (
     DiagnosticArray,
+    Point,
+    Pose,
+    PoseWithCovariance,
+    SetPoseRequest,
+    SetPoseResponse,
+    TriggerRequest,
+    TriggerResponse,
     EnsembleState,
     Header,
     Imu,
@@ -232,6 +253,192 @@ def listen(args):
     return 1 if checks.errors else 0
 
 
+class ServiceClient:
+    """A service client as rmw_cyclonedds makes one: a request writer and a reply reader."""
+
+    def __init__(self, participant, service, request_type, response_type):
+        qos = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
+                  Policy.History.KeepLast(10))
+        self.service = service
+        self.request_type = request_type
+        self.writer = DataWriter(participant, Topic(participant, f'rq{service}Request', request_type),
+                                 qos=qos)
+        self.reader = DataReader(participant, Topic(participant, f'rr{service}Reply', response_type),
+                                 qos=qos)
+        self.client_id = int.from_bytes(os.urandom(8), 'little')
+        self.sequence = 0
+
+    def ready(self):
+        return bool(self.writer.get_matched_subscriptions()) and bool(self.reader.get_matched_publications())
+
+    def call(self, timeout, **fields):
+        self.sequence += 1
+        self.writer.write(self.request_type(client_id=self.client_id, sequence=self.sequence, **fields))
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            for reply in self.reader.take(N=16):
+                if isinstance(reply, InvalidSample):
+                    continue
+                if reply.client_id == self.client_id and reply.sequence == self.sequence:
+                    return reply
+            time.sleep(0.001)
+        return None
+
+
+def pose_message(frame, position, quaternion, variances):
+    cov = [0.0] * 36
+    for i, v in enumerate(variances):
+        cov[i * 7] = v
+    now = time.time_ns()
+    return PoseWithCovarianceStamped(
+        Header(Time(sec=now // 10**9, nanosec=now % 10**9), frame),
+        PoseWithCovariance(Pose(Point(*position), Quaternion(*quaternion)), cov))
+
+
+def services(args):
+    participant = DomainParticipant(args.domain)
+    reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
+                   Policy.History.KeepLast(64))
+    node = args.node.rstrip('/')
+    readers = {name: DataReader(participant, Topic(participant, f'rt{node}/{name}', ty), qos=reliable)
+               for name, ty in [('pose', PoseWithCovarianceStamped), ('ensemble', EnsembleState),
+                                ('virtual_force', VirtualForce)]}
+    set_pose_topic = DataWriter(participant, Topic(participant, f'rt{node}/set_pose', PoseWithCovarianceStamped),
+                                qos=Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
+                                        Policy.History.KeepLast(10)))
+    reset = ServiceClient(participant, f'{node}/reset', TriggerRequest, TriggerResponse)
+    set_pose = ServiceClient(participant, f'{node}/set_pose', SetPoseRequest, SetPoseResponse)
+    errors = []
+    # stamp -> {'pose': msg, 'ensemble': msg, 'virtual_force': msg}
+    estimates = {}
+    started = time.time()
+    print('ready', flush=True)
+
+    def collect(seconds):
+        end = time.time() + seconds
+        while time.time() < end:
+            got = False
+            for name, reader in readers.items():
+                for msg in reader.take(N=256):
+                    if isinstance(msg, InvalidSample):
+                        continue
+                    got = True
+                    estimates.setdefault(stamp_ns(msg.header), {})[name] = msg
+            if not got:
+                time.sleep(0.002)
+
+    def poses():
+        return sum(1 for e in estimates.values() if 'pose' in e)
+
+    while poses() < 30 and time.time() - started < args.timeout:
+        collect(0.05)
+    if poses() < 30:
+        errors.append(f'only {poses()} poses in {args.timeout} s')
+    while not (reset.ready() and set_pose.ready() and set_pose_topic.get_matched_subscriptions()):
+        if time.time() - started > args.timeout:
+            errors.append('the services or the set_pose topic did not match')
+            break
+        collect(0.05)
+
+    def first_initialisation(after_ns):
+        """The first estimate stamped after `after_ns` that was drawn (not stepped), and how many
+        complete estimates came before it."""
+        before = 0
+        for stamp in sorted(t for t in estimates if t > after_ns):
+            e = estimates[stamp]
+            if len(e) < 3:
+                continue
+            drawn = e['ensemble'].used_observation and all(r == 0.0 for r in e['virtual_force'].residual)
+            if drawn:
+                return stamp, e, before
+            before += 1
+        return None, None, before
+
+    calls = {}
+
+    def check_call(name, reply, called_ns, target, tolerance_m=0.005):
+        entry = {'reply': None if reply is None else {'success': bool(reply.success), 'message': reply.message}}
+        calls[name] = entry
+        if reply is not None and not reply.success:
+            errors.append(f'{name}: refused: {reply.message}')
+            return
+        collect(0.5)
+        stamp, e, before = first_initialisation(called_ns)
+        entry['estimates_before_init'] = before
+        if e is None:
+            errors.append(f'{name}: no drawn ensemble after the call')
+            return
+        if before > 1:
+            errors.append(f'{name}: {before} stepped estimates before the drawn one')
+        p = e['pose'].pose.pose.position
+        position = [p.x, p.y, p.z]
+        entry['position'] = position
+        entry['stamp_delay_ms'] = (stamp - called_ns) * 1e-6
+        entry['cov_diag'] = [e['pose'].pose.covariance[i * 7] for i in range(6)]
+        if target is not None:
+            d = math.dist(position, target)
+            entry['distance_m'] = d
+            if d > tolerance_m:
+                errors.append(f'{name}: the pose after the call is {d * 1e3:.1f} mm from the pose set')
+
+    # 1. set_pose (service) to P1, 1 mm / 0.01 rad spread.
+    p1 = [0.6, 0.6, -0.3]
+    h = 0.2
+    q1 = [math.sin(h / 2), 0.0, 0.0, math.cos(h / 2)]
+    called = time.time_ns()
+    reply = set_pose.call(5.0, pose=pose_message('base', p1, q1, [1e-6] * 3 + [1e-4] * 3))
+    if reply is None:
+        errors.append('set_pose: no reply in 5 s')
+    check_call('set_pose', reply, called, p1)
+    c = calls['set_pose'].get('cov_diag')
+    if c and not 0.2e-6 < c[0] < 5e-6:
+        errors.append(f'set_pose: position variance {c[0]:.3g} after the call, asked 1e-6')
+    e = estimates.get(first_initialisation(called)[0]) if c else None
+    if e:
+        o = e['pose'].pose.pose.orientation
+        dot = abs(o.x * q1[0] + o.y * q1[1] + o.z * q1[2] + o.w * q1[3])
+        calls['set_pose']['orientation_error_rad'] = 2 * math.acos(min(1.0, dot))
+        if calls['set_pose']['orientation_error_rad'] > 0.02:
+            errors.append(f'set_pose: orientation {calls["set_pose"]["orientation_error_rad"]:.3f} rad off')
+    collect(0.3)
+
+    # 2. The ~/set_pose topic, variances not given: the configured spread.
+    p2 = [-0.5, 0.4, -0.2]
+    called = time.time_ns()
+    set_pose_topic.write(pose_message('', p2, [0.0, 0.0, 0.0, 1.0], [0.0] * 6))
+    check_call('set_pose_topic', None, called, p2, tolerance_m=0.01)
+    collect(0.3)
+
+    # 3. A pose in another frame: refused, nothing changes.
+    reply = set_pose.call(5.0, pose=pose_message('map', p1, q1, [0.0] * 6))
+    calls['set_pose_bad_frame'] = {'reply': None if reply is None else
+                                   {'success': bool(reply.success), 'message': reply.message}}
+    if reply is None or reply.success or 'frame' not in reply.message:
+        errors.append(f'set_pose in frame map: {calls["set_pose_bad_frame"]}')
+
+    # 4. reset: the next set re-initialises from the sensors, far from the poses set.
+    collect(0.3)
+    called = time.time_ns()
+    reply = reset.call(5.0)
+    if reply is None:
+        errors.append('reset: no reply in 5 s')
+    check_call('reset', reply, called, None)
+    r = calls['reset'].get('position')
+    if r is not None:
+        far = min(math.dist(r, p1), math.dist(r, p2))
+        calls['reset']['distance_to_poses_set_m'] = far
+        if far < 0.2:
+            errors.append(f'reset: the re-initialised pose is {far:.3f} m from a pose set')
+    collect(0.5)
+    report = {'calls': calls, 'poses': poses(), 'errors': errors}
+    with open(args.out, 'w') as f:
+        json.dump(report, f, indent=1)
+    print(json.dumps(calls), flush=True)
+    for e in errors:
+        print('error:', e, file=sys.stderr)
+    return 1 if errors else 0
+
+
 def bad(args):
     participant = DomainParticipant(args.domain)
     best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
@@ -275,8 +482,13 @@ def main():
     b = sub.add_parser('bad')
     b.add_argument('--domain', type=int, required=True)
     b.add_argument('--duration', type=float, default=3.0)
+    v = sub.add_parser('services')
+    v.add_argument('out')
+    v.add_argument('--domain', type=int, required=True)
+    v.add_argument('--node', default='/denkf')
+    v.add_argument('--timeout', type=float, default=30.0)
     args = parser.parse_args()
-    sys.exit(listen(args) if args.command == 'listen' else bad(args))
+    sys.exit({'listen': listen, 'bad': bad, 'services': services}[args.command](args))
 
 
 if __name__ == '__main__':

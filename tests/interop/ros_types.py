@@ -1,10 +1,16 @@
 """ROS 2 message types as rmw_cyclonedds registers them, for the Cyclone DDS peers of the tests:
 final structs (plain CDR, not XCDR2) named <pkg>::msg::dds_::<Type>_, fields in .msg order.
+
+Services: rmw_cyclonedds sends a request on rq/<service>Request typed
+<pkg>::srv::dds_::<Srv>_Request_ and the reply on rr/<service>Reply typed ..._Response_; each
+sample starts with a 16-byte header, a uint64 client id and an int64 sequence number, which the
+server echoes in its reply (the client matches replies on both). The classes below spell that
+header as the first two members, so their CDR is exactly what rmw_cyclonedds puts on the wire.
 """
 import dataclasses
 
 from cyclonedds.idl import IdlStruct
-from cyclonedds.idl.types import array, float64, int32, sequence, uint8, uint32
+from cyclonedds.idl.types import array, float64, int32, int64, sequence, uint8, uint32, uint64
 
 
 @dataclasses.dataclass
@@ -154,3 +160,38 @@ class DiagnosticStatus(IdlStruct, typename='diagnostic_msgs::msg::dds_::Diagnost
 class DiagnosticArray(IdlStruct, typename='diagnostic_msgs::msg::dds_::DiagnosticArray_'):
     header: Header
     status: sequence[DiagnosticStatus]
+
+
+@dataclasses.dataclass
+class Empty(IdlStruct, typename='std_msgs::msg::dds_::Empty_'):
+    structure_needs_at_least_one_member: uint8 = 0
+
+
+@dataclasses.dataclass
+class TriggerRequest(IdlStruct, typename='std_srvs::srv::dds_::Trigger_Request_'):
+    client_id: uint64
+    sequence: int64
+    structure_needs_at_least_one_member: uint8 = 0
+
+
+@dataclasses.dataclass
+class TriggerResponse(IdlStruct, typename='std_srvs::srv::dds_::Trigger_Response_'):
+    client_id: uint64
+    sequence: int64
+    success: bool
+    message: str
+
+
+@dataclasses.dataclass
+class SetPoseRequest(IdlStruct, typename='tensegrity_denkf_msgs::srv::dds_::SetPose_Request_'):
+    client_id: uint64
+    sequence: int64
+    pose: PoseWithCovarianceStamped
+
+
+@dataclasses.dataclass
+class SetPoseResponse(IdlStruct, typename='tensegrity_denkf_msgs::srv::dds_::SetPose_Response_'):
+    client_id: uint64
+    sequence: int64
+    success: bool
+    message: str
