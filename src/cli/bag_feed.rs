@@ -25,6 +25,10 @@ pub enum Role {
     Pressure,
     /// The ground-truth pose.
     Truth,
+    /// A recorded `set_pose` call.
+    SetPose,
+    /// A recorded `reset` call.
+    Reset,
 }
 
 /// One topic of a bag as a first pass over it saw it.
@@ -144,6 +148,8 @@ pub struct OrderedFeed {
     imu_topics: Vec<String>,
     pressure_topic: String,
     truth_topic: Option<String>,
+    /// Topics of recorded `set_pose` and `reset` calls, when they are replayed.
+    calls: Option<(String, String)>,
     heap: BinaryHeap<Reverse<Pending>>,
     newest_ns: u64,
     handed_out_ns: u64,
@@ -170,6 +176,7 @@ impl OrderedFeed {
             imu_topics: params.imu_topics.clone(),
             pressure_topic: params.pressure_topic.clone(),
             truth_topic,
+            calls: None,
             heap: BinaryHeap::new(),
             newest_ns: 0,
             handed_out_ns: 0,
@@ -181,7 +188,21 @@ impl OrderedFeed {
         })
     }
 
+    /// Also hands out the recorded `set_pose` and `reset` calls on these topics.
+    pub fn with_calls(mut self, set_pose_topic: &str, reset_topic: &str) -> Self {
+        self.calls = Some((set_pose_topic.to_string(), reset_topic.to_string()));
+        self
+    }
+
     fn role(&self, topic: &str) -> Option<Role> {
+        if let Some((set_pose, reset)) = &self.calls {
+            if topic == set_pose {
+                return Some(Role::SetPose);
+            }
+            if topic == reset {
+                return Some(Role::Reset);
+            }
+        }
         if let Some(i) = self.imu_topics.iter().position(|t| t == topic) {
             Some(Role::Imu(i))
         } else if topic == self.pressure_topic {

@@ -168,6 +168,7 @@ fn extract_one(
             Role::Pressure => m.decode::<PressureCommand>().map(|c| {
                 let _ = stage.push_pressure(now, &c);
             }),
+            Role::SetPose | Role::Reset => Ok(()),
             Role::Truth => m.decode::<PoseStamped>().map(|p| {
                 let (o, q) = (&p.pose.position, &p.pose.orientation);
                 truth.push(StampedPose {

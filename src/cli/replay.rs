@@ -1,7 +1,10 @@
 //! `denkf replay`: the estimator pipeline over a recorded bag, as fast as it goes.
 //!
 //! The bag's messages are fed in log-time order to the very [`Pipeline`] the live node runs,
-//! ticking on bag time (log time) at `rate_hz` from the first message. The outputs go to a
+//! ticking on bag time (log time) by the params' `step_on` rule (at `rate_hz` from the first
+//! message, or at each set), before and after each message as the node does. Messages on
+//! [`SET_POSE_TOPIC`] and [`RESET_TOPIC`] (where `denkf run --record` writes the node's
+//! `~/set_pose` and `~/reset` calls) are replayed as those calls. The outputs go to a
 //! rosbag2 MCAP bag; with ground truth in the bag the accuracy is printed (each estimate
 //! against the truth interpolated at its stamp). The bag is streamed (memory stays flat over
 //! long bags); a damaged bag is replayed up to the damage, then the command fails.
@@ -16,6 +19,7 @@ use tensegrity_denkf::bag::{BagWriter, BagWriterOptions, QosProfile, TopicId};
 use tensegrity_denkf::filter::FilterMode;
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
+use tensegrity_denkf::msg::std_msgs::Empty;
 use tensegrity_denkf::msg::tf2_msgs::TFMessage;
 use tensegrity_denkf::msg::{EnsembleState, PressureCommand, VirtualForce};
 use tensegrity_denkf::node::{RosArgs, DEFAULT_NODE_NAME};
@@ -37,6 +41,10 @@ pub const ENSEMBLE_TOPIC: &str = "/denkf/ensemble";
 pub const VIRTUAL_FORCE_TOPIC: &str = "/denkf/virtual_force";
 /// The base -> tip transform.
 pub const TF_TOPIC: &str = "/tf";
+/// `set_pose` calls (`geometry_msgs/PoseWithCovarianceStamped`), replayed as such.
+pub const SET_POSE_TOPIC: &str = tensegrity_denkf::node::RECORD_SET_POSE_TOPIC;
+/// `reset` calls (`std_msgs/Empty`), replayed as such.
+pub const RESET_TOPIC: &str = tensegrity_denkf::node::RECORD_RESET_TOPIC;
 
 /// Replays a bag through the estimator pipeline and writes the estimates.
 ///
@@ -161,6 +169,29 @@ impl Writer {
     }
 }
 
+/// Performs the ticks due at `now`, as the node does, scoring and writing each.
+fn tick_all(
+    pipeline: &mut Pipeline<OnnxModels>,
+    now: i64,
+    writer: &mut Option<Writer>,
+    scorer: &mut Scorer,
+    latency: &mut LatencyHistogram,
+) -> anyhow::Result<()> {
+    loop {
+        let t = Instant::now();
+        let Some(out) = pipeline.tick(now) else {
+            return Ok(());
+        };
+        latency.record(t.elapsed());
+        if out.outcome == TickOutcome::FilterError {
+            if let Some(e) = pipeline.last_filter_error() {
+                tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
+            }
+        }
+        handle(out, writer, scorer)?;
+    }
+}
+
 /// Scores and writes one tick's output.
 fn handle(out: StepOutput, writer: &mut Option<Writer>, scorer: &mut Scorer) -> anyhow::Result<()> {
     if let Some(m) = &out.messages {
@@ -248,12 +279,14 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let untrained = untrained(models.manifest());
     let model_name = models.manifest().name.clone();
     let (rate_hz, seed, estimator) = (params.rate_hz, params.seed, params.estimator);
+    let step_on = params.step_on;
     let imu_labels = params.imu_labels.clone();
     let sync_topics = params.sync_topics();
     let n_imu = params.imu_topics.len();
     warn_missing_inputs(&topics, &params);
     let truth_topic = truth_topic(&topics, args.truth_topic.as_deref());
-    let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?;
+    let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?
+        .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
     let mut writer = match &args.out {
         Some(path) => Some(Writer::create(path, params.publish_tf)?),
         None => None,
@@ -284,22 +317,22 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         };
         used += 1;
         let now = m.log_time_ns as i64;
-        loop {
-            let t = Instant::now();
-            let Some(out) = pipeline.tick(now) else { break };
-            latency.record(t.elapsed());
-            if out.outcome == TickOutcome::FilterError {
-                if let Some(e) = pipeline.last_filter_error() {
-                    tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
-                }
-            }
-            handle(out, &mut writer, &mut scorer)?;
-        }
+        tick_all(&mut pipeline, now, &mut writer, &mut scorer, &mut latency)?;
         let result = match role {
             Role::Imu(i) => m.decode::<Imu>().map(|imu| pipeline.push_imu(i, now, &imu)),
             Role::Pressure => m
                 .decode::<PressureCommand>()
                 .map(|c| pipeline.push_pressure(now, &c)),
+            Role::SetPose => m.decode::<PoseWithCovarianceStamped>().map(|pose| {
+                if let Err(e) = pipeline.set_pose(now, &pose) {
+                    tracing::warn!(log_time_ns = m.log_time_ns, "set_pose refused: {e}");
+                }
+                Ok(())
+            }),
+            Role::Reset => m.decode::<Empty>().map(|_| {
+                pipeline.reset();
+                Ok(())
+            }),
             Role::Truth => m.decode::<PoseStamped>().map(|p| {
                 let (o, q) = (&p.pose.position, &p.pose.orientation);
                 scorer.truth(StampedPose {
@@ -329,6 +362,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             }
             Ok(Ok(())) => {}
         }
+        tick_all(&mut pipeline, now, &mut writer, &mut scorer, &mut latency)?;
         if used % 512 == 0 {
             bar.set_position(used);
         }
@@ -356,7 +390,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             estimator.name()
         );
     }
-    println!("rate_hz: {rate_hz}");
+    println!("rate_hz: {rate_hz}  step_on: {}", step_on.name());
     println!("ticks: {}", c.ticks);
     println!("steps: {}", c.steps());
     super::counters_report::print_step_counters(&c);

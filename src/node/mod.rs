@@ -23,6 +23,25 @@
 //! | `~/virtual_force` | `tensegrity_denkf_msgs/VirtualForce` | reliable, keep last 10 |
 //! | `/tf` (when `publish_tf`) | `tf2_msgs/TFMessage` | reliable, keep last 100 (tf2's broadcaster) |
 //! | `/diagnostics` (1 Hz) | `diagnostic_msgs/DiagnosticArray` | reliable, keep last 10 |
+//! | `~/set_pose` (in) | `geometry_msgs/PoseWithCovarianceStamped` | reliable, keep last 10 |
+//!
+//! # Services
+//! | service | type | what |
+//! |---|---|---|
+//! | `~/reset` | `std_srvs/srv/Trigger` | drops the ensemble; the next synchronised set re-initialises it |
+//! | `~/set_pose` | `tensegrity_denkf_msgs/srv/SetPose` | the next step draws the ensemble around the pose |
+//!
+//! `~/set_pose` is also a topic (as robot_localization offers both): a pose published there is
+//! taken like a service call, without a reply. The rules (spread from the covariance's
+//! diagonal, frame, which sets are dropped) are [`Pipeline::set_pose`]'s and
+//! [`Pipeline::reset`]'s; the calls reach the pipeline through the same queue as the inputs,
+//! in arrival order, between ticks. `~/reset` is a `std_srvs/Trigger` rather than an `Empty`:
+//! a reset cannot fail, but the reply's message says what it did, and a client learns the node
+//! took the call. Both services answer after the call has been handed to the pipeline. The
+//! request/reply mapping onto DDS is the params' `service_mapping`: `cyclone` (rmw_cyclonedds'
+//! 16-byte request header; checked against a Cyclone DDS client in `tests/node_live.rs`) or
+//! `enhanced` (rmw_fastrtps; not checked here). QoS: reliable, volatile, keep last 10, as
+//! rclcpp's services.
 //!
 //! `~/x` is the ROS 2 private name `<namespace>/<node name>/x` (`/denkf/pose` by default). Every
 //! name goes through `--ros-args -r from:=to` remapping ([`RosArgs::remap`]). A best-effort
@@ -34,13 +53,16 @@
 //! - Each input's **arrival** time is read on that clock when it is taken from DDS (raised, if
 //!   need be, so that arrivals never decrease and never precede a tick already performed); the
 //!   pipeline's rate counters and sensor timeout use it.
-//! - Ticks are due at `t0 + round(k * 1e9 / rate_hz)` ns on it, `t0` being the **first input's
-//!   arrival** (as replay's schedule starts at the first message); a timer wakes the node at
-//!   each due time. Each tick comes after the inputs that arrived before its due time; an input
-//!   arriving exactly at it comes after, as in `denkf replay`.
-//! - The outputs' **header stamps are the scheduled tick times** on the node's clock, not the
-//!   inputs' stamps: an estimate stamped T is the filter's state at T, made from the inputs
-//!   that had arrived before T.
+//! - With `step_on: timer`, ticks are due at `t0 + round(k * 1e9 / rate_hz)` ns on it, `t0`
+//!   being the **first input's arrival** (as replay's schedule starts at the first message); a
+//!   timer wakes the node at each due time. Each tick comes after the inputs that arrived
+//!   before its due time; an input arriving exactly at it comes after, as in `denkf replay`.
+//!   With `step_on: set`, the node steps right after the input that completes a set, and the
+//!   timer only wakes it for the predict-only ticks of a sensor timeout
+//!   ([the pipeline's tick rule](crate::pipeline)).
+//! - The outputs' **header stamps are the tick times** on the node's clock, not the inputs'
+//!   stamps: an estimate stamped T is the filter's state at T, made from the inputs that had
+//!   arrived by T (with `step_on: set`, T is the arrival of the set's last input).
 //! - The **inputs' header stamps** only key the synchroniser (and must increase per topic);
 //!   they need not be on the node's clock (the simulator stamps from 2026-01-01).
 //!
@@ -62,13 +84,19 @@ pub use ros_args::{NodeNames, RosArgs, RosArgsError};
 
 use crate::bag::QosProfile;
 use crate::dds::{
-    DdsError, RosContext, RosNode, RosPublisher, RosSubscription, SubscriptionError, WhenFull,
+    service_qos, DdsError, RosContext, RosNode, RosPublisher, RosServer, RosSubscription,
+    ServiceMapping, SubscriptionError, WhenFull,
 };
 use crate::msg::diagnostic_msgs::DiagnosticArray;
 use crate::msg::geometry_msgs::PoseWithCovarianceStamped;
 use crate::msg::sensor_msgs::Imu;
+use crate::msg::std_msgs::Empty;
+use crate::msg::std_srvs::{Trigger, TriggerResponse};
 use crate::msg::tf2_msgs::TFMessage;
-use crate::msg::{EnsembleState, PressureCommand, RosMessage, VirtualForce};
+use crate::msg::{
+    EnsembleState, PressureCommand, RosMessage, SetPose, SetPoseResponse, VirtualForce,
+};
+use crate::params::ServiceMappingName;
 use crate::pipeline::{
     Pipeline, PipelineCounters, PipelineModels, RejectReason, StepOutput, TickOutcome,
 };
@@ -79,7 +107,7 @@ use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-use tokio::sync::mpsc;
+use tokio::sync::{mpsc, oneshot};
 use tokio::time::Instant;
 
 /// The node's default base name (`denkf run` without `-r __node:=`).
@@ -90,6 +118,12 @@ pub const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
 pub const REJECTION_LOG_PERIOD: Duration = Duration::from_secs(5);
 /// How long a reliable output publisher waits for a full send window before dropping.
 pub const OUTPUT_WHEN_FULL: WhenFull = WhenFull::Wait(Duration::from_millis(10));
+/// Where `--record` writes `set_pose` calls (service or topic) and where `denkf replay` reads
+/// them: the default node's `~/set_pose`, whatever the node's name (as the inputs are recorded
+/// under the params' names).
+pub const RECORD_SET_POSE_TOPIC: &str = "/denkf/set_pose";
+/// Where `--record` writes `reset` calls (`std_msgs/Empty`) and `denkf replay` reads them.
+pub const RECORD_RESET_TOPIC: &str = "/denkf/reset";
 
 /// Why the node could not run.
 #[derive(Debug, thiserror::Error)]
@@ -124,6 +158,14 @@ pub struct NodeSetup {
     pub tf_topic: Option<String>,
     /// `/diagnostics`.
     pub diagnostics_topic: String,
+    /// `~/reset` (service).
+    pub reset_service: String,
+    /// `~/set_pose` (service).
+    pub set_pose_service: String,
+    /// `~/set_pose` (topic).
+    pub set_pose_topic: String,
+    /// How the services map onto DDS.
+    pub service_mapping: ServiceMapping,
     /// QoS of the IMU subscriptions.
     pub imu_qos: QosProfile,
     /// QoS of the pressure subscription.
@@ -156,6 +198,13 @@ impl NodeSetup {
             virtual_force_topic: topic("~/virtual_force"),
             tf_topic: params.publish_tf.then(|| topic("/tf")),
             diagnostics_topic: topic("/diagnostics"),
+            reset_service: topic("~/reset"),
+            set_pose_service: topic("~/set_pose"),
+            set_pose_topic: topic("~/set_pose"),
+            service_mapping: match params.service_mapping {
+                ServiceMappingName::Cyclone => ServiceMapping::Cyclone,
+                ServiceMappingName::Enhanced => ServiceMapping::Enhanced,
+            },
             imu_qos: QosProfile::sensor_data(5),
             pressure_qos: QosProfile::reliable(10),
             output_qos: QosProfile::reliable(10),
@@ -281,23 +330,79 @@ pub struct NodeSummary {
     pub stopped_by: &'static str,
 }
 
+/// A service's answer: `Ok(what was done)` or `Err(why not)`.
+type Reply = oneshot::Sender<Result<String, String>>;
+
 enum Input {
     Imu(usize, Box<Imu>, Nanos),
     Pressure(PressureCommand, Nanos),
+    /// A `~/reset` call.
+    Reset(Nanos, Option<Reply>),
+    /// A `~/set_pose` call (service, with a reply) or message (topic).
+    SetPose(Box<PoseWithCovarianceStamped>, Nanos, Option<Reply>),
 }
 
 impl Input {
     fn arrival_ns(&self) -> Nanos {
         match self {
-            Input::Imu(_, _, t) | Input::Pressure(_, t) => *t,
+            Input::Imu(_, _, t)
+            | Input::Pressure(_, t)
+            | Input::Reset(t, _)
+            | Input::SetPose(_, t, _) => *t,
         }
     }
 
     fn set_arrival_ns(&mut self, ns: Nanos) {
         match self {
-            Input::Imu(_, _, t) | Input::Pressure(_, t) => *t = ns,
+            Input::Imu(_, _, t)
+            | Input::Pressure(_, t)
+            | Input::Reset(t, _)
+            | Input::SetPose(_, t, _) => *t = ns,
         }
     }
+}
+
+/// Hands each request of `server` to the main loop and answers with what it replies.
+fn serve<S, F>(
+    server: RosServer<S>,
+    tx: mpsc::Sender<Input>,
+    clock: NodeClock,
+    input: impl Fn(S::Request, Nanos, Reply) -> Input + Send + 'static,
+    response: F,
+) -> tokio::task::JoinHandle<()>
+where
+    S: crate::msg::RosService + Send + Sync + 'static,
+    S::Request: ros2_client::Message + Send + Sync + 'static,
+    S::Response: ros2_client::Message + Send + Sync + 'static,
+    F: Fn(Result<String, String>) -> S::Response + Send + 'static,
+{
+    tokio::spawn(async move {
+        loop {
+            let (id, request) = match server.receive().await {
+                Ok(r) => r,
+                Err(ros2_client::ReadError::Closed) => break,
+                Err(e) => {
+                    tracing::warn!(service = server.name(), "request not readable: {e}");
+                    tokio::time::sleep(Duration::from_millis(10)).await;
+                    continue;
+                }
+            };
+            let (reply_tx, reply_rx) = oneshot::channel();
+            if tx
+                .send(input(request, clock.now_ns(), reply_tx))
+                .await
+                .is_err()
+            {
+                break;
+            }
+            let answer = reply_rx
+                .await
+                .unwrap_or_else(|_| Err("the node is stopping".to_string()));
+            if let Err(e) = server.respond(id, response(answer)).await {
+                tracing::warn!(service = server.name(), "{e}");
+            }
+        }
+    })
 }
 
 struct Outputs {
@@ -459,15 +564,60 @@ where
     let sub: RosSubscription<PressureCommand> =
         node.subscription(&setup.pressure_topic, &setup.pressure_qos)?;
     decode_counters.push(sub.decode_error_counter());
+    let tx_pressure = tx.clone();
     forwarders.push(tokio::spawn(async move {
         loop {
             let r = sub.take().await;
             let arrival = clock.now_ns();
-            if tx.send(Input::Pressure(r.message, arrival)).await.is_err() {
+            if tx_pressure
+                .send(Input::Pressure(r.message, arrival))
+                .await
+                .is_err()
+            {
                 break;
             }
         }
     }));
+    let sub: RosSubscription<PoseWithCovarianceStamped> =
+        node.subscription(&setup.set_pose_topic, &QosProfile::reliable(10))?;
+    let tx_pose = tx.clone();
+    forwarders.push(tokio::spawn(async move {
+        loop {
+            let r = sub.take().await;
+            let arrival = clock.now_ns();
+            let input = Input::SetPose(Box::new(r.message), arrival, None);
+            if tx_pose.send(input).await.is_err() {
+                break;
+            }
+        }
+    }));
+    let reset: RosServer<Trigger> =
+        node.server(&setup.reset_service, setup.service_mapping, &service_qos())?;
+    forwarders.push(serve(
+        reset,
+        tx.clone(),
+        clock,
+        |_, t, reply| Input::Reset(t, Some(reply)),
+        |answer| TriggerResponse {
+            success: answer.is_ok(),
+            message: answer.unwrap_or_else(|e| e),
+        },
+    ));
+    let set_pose: RosServer<SetPose> = node.server(
+        &setup.set_pose_service,
+        setup.service_mapping,
+        &service_qos(),
+    )?;
+    forwarders.push(serve(
+        set_pose,
+        tx,
+        clock,
+        |request, t, reply| Input::SetPose(Box::new(request.pose), t, Some(reply)),
+        |answer| SetPoseResponse {
+            success: answer.is_ok(),
+            message: answer.unwrap_or_else(|e| e),
+        },
+    ));
     let outputs = Outputs::create(&mut node, &setup)?;
     let inputs: Vec<String> = setup
         .imu_topics
@@ -480,8 +630,9 @@ where
         domain_id = context.domain_id(),
         loopback_only = context.loopback_only(),
         rate_hz = pipeline.params().rate_hz,
+        step_on = pipeline.params().step_on.name(),
         model = %setup.model,
-        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}",
+        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}; services {}, {} ({:?} mapping)",
         inputs.len(),
         inputs,
         setup.pose_topic,
@@ -489,6 +640,9 @@ where
         setup.virtual_force_topic,
         setup.tf_topic.as_deref().map(|t| format!(", {t}")).unwrap_or_default(),
         setup.diagnostics_topic,
+        setup.reset_service,
+        setup.set_pose_service,
+        setup.service_mapping,
     );
 
     let recorder = match &setup.record {
@@ -542,6 +696,7 @@ where
                     inputs: &state.inputs,
                     model: &setup.model,
                     rate_hz: state.pipeline.params().rate_hz,
+                    step_on: state.pipeline.params().step_on.name(),
                     now: &now,
                     before: &diag_before,
                     window_s: now_i.duration_since(diag_at).as_secs_f64(),
@@ -653,6 +808,40 @@ impl<M: PipelineModels> LoopState<M> {
         let (index, result) = match input {
             Input::Imu(i, imu, t) => (i, self.pipeline.push_imu(i, t, &imu)),
             Input::Pressure(c, t) => (n_imu, self.pipeline.push_pressure(t, &c)),
+            Input::Reset(_, reply) => {
+                self.pipeline.reset();
+                tracing::info!(
+                    "reset: the ensemble is dropped; the next synchronised set re-initialises it"
+                );
+                if let Some(reply) = reply {
+                    let _ = reply.send(Ok(
+                        "ensemble dropped; the next synchronised set re-initialises it".into(),
+                    ));
+                }
+                return;
+            }
+            Input::SetPose(pose, t, reply) => {
+                let answer = match self.pipeline.set_pose(t, &pose) {
+                    Ok(()) => {
+                        let p = &pose.pose.pose.position;
+                        tracing::info!(
+                            x = p.x,
+                            y = p.y,
+                            z = p.z,
+                            "set_pose: the next step draws the ensemble around this pose"
+                        );
+                        Ok("pose taken: the next step draws the ensemble around it".to_string())
+                    }
+                    Err(e) => {
+                        tracing::warn!("set_pose refused: {e}");
+                        Err(e.to_string())
+                    }
+                };
+                if let Some(reply) = reply {
+                    let _ = reply.send(answer);
+                }
+                return;
+            }
         };
         if let Err(why) = result {
             if let Some(suppressed) = self.logged.allow((index, why.reason()), Instant::now()) {
@@ -666,10 +855,12 @@ impl<M: PipelineModels> LoopState<M> {
         }
     }
 
-    /// Takes what the channel holds, then hands the inputs and performs the ticks due now in
-    /// the order replay does with log times: each tick after the inputs that arrived before
-    /// its scheduled time (an input arriving exactly at it comes after). The schedule starts
-    /// at the first input's arrival (tick 0, which only waits).
+    /// Takes what the channel holds, then hands the inputs over and performs the ticks due in
+    /// the order replay does with log times: before each input, the ticks due by its arrival
+    /// (a tick due exactly at it comes first); after it, the ticks it made due (`step_on: set`:
+    /// the set it completed, or a `set_pose`); at the end, the ticks due now. With
+    /// `step_on: timer` the schedule starts at the first input's arrival (tick 0, which only
+    /// waits).
     fn advance(&mut self, clock: &NodeClock, rx: &mut mpsc::Receiver<Input>) {
         while let Ok(input) = rx.try_recv() {
             let input = self.admit(input);
@@ -677,35 +868,26 @@ impl<M: PipelineModels> LoopState<M> {
         }
         // Read after the channel: every queued arrival is at or before `now`.
         let now = clock.now_ns();
-        loop {
-            let due = match self.pipeline.next_tick_ns() {
-                Some(due) => due,
-                None => match self.queue.front() {
-                    Some(first) => first.arrival_ns(),
-                    None => return,
-                },
-            };
-            while self.queue.front().is_some_and(|i| i.arrival_ns() < due) {
-                if let Some(input) = self.queue.pop_front() {
-                    self.push(input);
-                }
-            }
-            if due > now {
-                break;
-            }
-            self.tick(due);
-        }
         while let Some(input) = self.queue.pop_front() {
+            let at = input.arrival_ns();
+            self.ticks_until(at);
             self.push(input);
+            self.ticks_until(at);
         }
+        self.ticks_until(now);
     }
 
-    /// The pipeline's tick due at `due` (the first call fixes the schedule there); publishes
-    /// and records its output.
-    fn tick(&mut self, due: Nanos) {
+    /// Every tick due at `now`; publishes and records their outputs.
+    fn ticks_until(&mut self, now: Nanos) {
+        while self.tick(now) {}
+    }
+
+    /// The pipeline's earliest tick due at `now` (with `step_on: timer`, the first call fixes
+    /// the schedule there), published and recorded; false when none was due.
+    fn tick(&mut self, now: Nanos) -> bool {
         let t = std::time::Instant::now();
-        let Some(out) = self.pipeline.tick(due) else {
-            return;
+        let Some(out) = self.pipeline.tick(now) else {
+            return false;
         };
         let dt = t.elapsed().as_secs_f64();
         self.time_floor = self.time_floor.max(out.stamp_ns);
@@ -732,12 +914,14 @@ impl<M: PipelineModels> LoopState<M> {
                 tracing::info!("first estimate published");
             }
         }
+        true
     }
 }
 
 /// Writes what the node took and published to a rosbag2 MCAP bag: the inputs under the params'
 /// topic names with their **arrival** times as log times (so `denkf replay` with the same params
-/// file and seed reproduces the estimates), the outputs at their stamps.
+/// file and seed reproduces the estimates), `reset` and `set_pose` calls likewise under
+/// [`RECORD_RESET_TOPIC`] and [`RECORD_SET_POSE_TOPIC`], the outputs at their stamps.
 struct Recorder {
     bag: crate::bag::BagWriter,
     imus: Vec<crate::bag::TopicId>,
@@ -745,6 +929,8 @@ struct Recorder {
     pose: crate::bag::TopicId,
     ensemble: crate::bag::TopicId,
     virtual_force: crate::bag::TopicId,
+    reset: crate::bag::TopicId,
+    set_pose: crate::bag::TopicId,
     failed: bool,
 }
 
@@ -775,6 +961,15 @@ impl Recorder {
             virtual_force: bag
                 .add_topic::<VirtualForce>(&setup.virtual_force_topic, q)
                 .map_err(fail)?,
+            reset: bag
+                .add_topic::<Empty>(RECORD_RESET_TOPIC, &QosProfile::reliable(10))
+                .map_err(fail)?,
+            set_pose: bag
+                .add_topic::<PoseWithCovarianceStamped>(
+                    RECORD_SET_POSE_TOPIC,
+                    &QosProfile::reliable(10),
+                )
+                .map_err(fail)?,
             imus,
             bag,
             failed: false,
@@ -798,6 +993,8 @@ impl Recorder {
         let r = match input {
             Input::Imu(i, imu, _) => self.bag.write(self.imus[*i], t, t, imu.as_ref()),
             Input::Pressure(c, _) => self.bag.write(self.pressure, t, t, c),
+            Input::Reset(..) => self.bag.write(self.reset, t, t, &Empty::default()),
+            Input::SetPose(pose, ..) => self.bag.write(self.set_pose, t, t, pose.as_ref()),
         };
         self.check(r);
     }
@@ -874,6 +1071,9 @@ mod tests {
         assert_eq!(setup.virtual_force_topic, "/denkf/virtual_force");
         assert_eq!(setup.tf_topic.as_deref(), Some("/tf"));
         assert_eq!(setup.diagnostics_topic, "/diagnostics");
+        assert_eq!(setup.reset_service, "/denkf/reset");
+        assert_eq!(setup.set_pose_service, "/denkf/set_pose");
+        assert_eq!(setup.service_mapping, ServiceMapping::Cyclone);
         let args = RosArgs::parse([
             "--ros-args",
             "-r",

@@ -277,36 +277,63 @@ impl InputStage {
         Ok(())
     }
 
-    /// Takes the earliest tick due at `now_ns`, if any: counts it, moves the newest unused set
-    /// into [`Self::obs`] / [`Self::present`]. Call in a loop until `None`.
-    pub fn take_due_tick(&mut self, now_ns: Nanos) -> Option<DueTick> {
+    /// The time of the next scheduled tick at `rate_hz` (`t0 + round(k * 1e9 / rate_hz)`, `k`
+    /// the ticks counted so far), `t0` being fixed by the first call to `now_ns`.
+    pub fn scheduled_tick_ns(&mut self, now_ns: Nanos) -> Nanos {
         if self.t0_ns.is_none() {
             self.t0_ns = Some(now_ns);
         }
-        let stamp_ns = self.tick_time(self.counters.ticks);
+        self.tick_time(self.counters.ticks)
+    }
+
+    /// Arrival of the newest set not yet used by a tick, if one waits.
+    pub fn waiting_set_arrival_ns(&self) -> Option<Nanos> {
+        self.latest.as_ref().and(self.last_set_arrival_ns)
+    }
+
+    /// Drops the waiting set, if any (counted as superseded).
+    pub fn drop_waiting_set(&mut self) {
+        if self.latest.take().is_some() {
+            self.counters.superseded_sets += 1;
+        }
+    }
+
+    /// Moves the waiting set, if any, into [`Self::obs`] / [`Self::present`]; false if none.
+    pub fn take_waiting_set(&mut self) -> bool {
+        let Some(set) = self.latest.take() else {
+            return false;
+        };
+        for (i, p) in self.present.iter_mut().enumerate() {
+            *p = false;
+            if let Some(Slot::Imu(v)) = set.message(i) {
+                self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
+                *p = true;
+            }
+        }
+        true
+    }
+
+    /// No set has arrived for more than `sensor_timeout` before `stamp_ns` (or none ever).
+    pub fn stale_at(&self, stamp_ns: Nanos) -> bool {
+        self.last_set_arrival_ns
+            .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns)
+    }
+
+    /// The `step_on: timer` rule alone: takes the earliest scheduled tick due at `now_ns`, if
+    /// any, counts it and moves the newest unused set into [`Self::obs`] / [`Self::present`].
+    /// Call in a loop until `None`. (`denkf extract` ticks this way; the pipeline adds
+    /// `set_pose` and `step_on: set`.)
+    pub fn take_due_tick(&mut self, now_ns: Nanos) -> Option<DueTick> {
+        let stamp_ns = self.scheduled_tick_ns(now_ns);
         if now_ns < stamp_ns {
             return None;
         }
         self.counters.ticks += 1;
-        let set = self.latest.take();
-        let has_observation = set.is_some();
-        if let Some(set) = &set {
-            for (i, p) in self.present.iter_mut().enumerate() {
-                *p = false;
-                if let Some(Slot::Imu(v)) = set.message(i) {
-                    self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
-                    *p = true;
-                }
-            }
-        }
-        let stale = !has_observation
-            && self
-                .last_set_arrival_ns
-                .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns);
+        let has_observation = self.take_waiting_set();
         Some(DueTick {
             stamp_ns,
             has_observation,
-            stale,
+            stale: !has_observation && self.stale_at(stamp_ns),
         })
     }
 }
