@@ -142,6 +142,18 @@ pub struct DenkfParams {
     /// Whether to publish the base -> tip transform on /tf.
     #[serde(default = "default_true")]
     pub publish_tf: bool,
+    /// Seconds an input's header stamp may go back before it counts as a time jump (a looped
+    /// bag, a restarted driver): the inputs and the filter restart instead of refusing every
+    /// message until the stamps catch up. Smaller steps back are refused. 0: never.
+    #[serde(default = "default_time_jump")]
+    pub time_jump: f64,
+    /// Seconds a header stamp may be ahead of the message's arrival on the node's clock (bag
+    /// log time in replay); beyond, it is refused as a future stamp. 0: not checked.
+    #[serde(default = "default_max_stamp_lead")]
+    pub max_stamp_lead: f64,
+    /// The `header.frame_id` of each IMU topic, same order; empty: not checked.
+    #[serde(default)]
+    pub imu_frames: Vec<String>,
     /// The estimator: `denkf` (the filter), or a baseline for comparisons: `sensor_only` (the
     /// sensor model alone) or `open_loop` (the transition model alone after the first set).
     #[serde(default)]
@@ -187,6 +199,14 @@ impl Default for FrameParams {
             tip: crate::arm::TIP_FRAME.to_string(),
         }
     }
+}
+
+fn default_time_jump() -> f64 {
+    1.0
+}
+
+fn default_max_stamp_lead() -> f64 {
+    1.0
 }
 
 fn default_model_dir() -> String {
@@ -354,6 +374,24 @@ impl DenkfParams {
             return bad(
                 "virtual_force.contact_threshold",
                 format!("{} is not a non-negative number", vf.contact_threshold),
+            );
+        }
+        for (key, v) in [
+            ("time_jump", self.time_jump),
+            ("max_stamp_lead", self.max_stamp_lead),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(key, format!("{v} is not a non-negative number of seconds"));
+            }
+        }
+        if !self.imu_frames.is_empty() && self.imu_frames.len() != self.imu_topics.len() {
+            return bad(
+                "imu_frames",
+                format!(
+                    "{} frames for {} imu_topics (or leave it empty)",
+                    self.imu_frames.len(),
+                    self.imu_topics.len()
+                ),
             );
         }
         for (key, frame) in [

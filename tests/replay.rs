@@ -144,7 +144,7 @@ fn demo_bag_one_pose_per_tick_psd_and_reproducible() {
 }
 
 #[test]
-fn faults_bag_reports_rejections_and_predicts_through_the_silent_window() {
+fn faults_bag_reports_rejections_and_estimates_through_the_silent_window() {
     let dir = tempfile::tempdir().unwrap();
     let text = std::fs::read_to_string(root().join("launch_configs/replay_test_models.yaml"))
         .unwrap()
@@ -193,7 +193,16 @@ fn faults_bag_reports_rejections_and_predicts_through_the_silent_window() {
         })
         .collect();
     assert!(inside.len() > 40, "{} steps in the window", inside.len());
-    assert!(inside.iter().all(|e| !e.used_observation));
+    // IMU 9 is left out of the sets after sensor_timeout: the others keep the filter updating.
+    let updated = inside.iter().filter(|e| e.used_observation).count();
+    assert!(
+        updated * 10 >= inside.len() * 9,
+        "{updated} of {} updated",
+        inside.len()
+    );
+    assert!(number_after(&stdout, "imu_silenced:") >= 1, "{stdout}");
+    assert!(number_after(&stdout, "imu_returned:") >= 1, "{stdout}");
+    assert!(number_after(&stdout, "partial_sets:") > 100, "{stdout}");
     // And the filter updates again afterwards.
     assert!(ensembles
         .iter()

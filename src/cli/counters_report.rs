@@ -17,6 +17,10 @@ pub fn print_step_counters(c: &PipelineCounters) {
         "sets: {}  superseded: {}  sync_dropped: {}",
         c.sets, c.superseded_sets, c.sync_dropped
     );
+    println!(
+        "time_jumps: {}  imu_silenced: {}  imu_returned: {}  partial_sets: {}",
+        c.time_jumps, c.imu_silenced, c.imu_returned, c.partial_sets
+    );
     let reasons: Vec<String> = RejectReason::ALL
         .iter()
         .map(|r| format!("{}={}", r.name(), c.rejected_for(*r)))

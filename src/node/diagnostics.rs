@@ -92,6 +92,10 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
         kv("resets", now.resets),
         kv("set_pose_calls", now.set_pose_calls),
         kv("set_pose_refused", now.set_pose_refused),
+        kv("time_jumps", now.time_jumps),
+        kv("imu_silenced", now.imu_silenced),
+        kv("imu_returned", now.imu_returned),
+        kv("partial_sets", now.partial_sets),
     ];
     for r in RejectReason::ALL.iter() {
         values.push(kv(&format!("rejected.{}", r.name()), now.rejected_for(*r)));
@@ -123,16 +127,38 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
         values.push(kv(&format!("input.{topic}.rejected"), c.rejected_total()));
         let decode = d.stats.decode_errors.get(i).copied().unwrap_or(0);
         values.push(kv(&format!("input.{topic}.decode_errors"), decode));
+        if i < 32 {
+            let silent = now.silent_imus & (1 << i) != 0;
+            values.push(kv(&format!("input.{topic}.silent"), silent));
+        }
     }
+    let jumps = now.time_jumps - before.time_jumps;
+    let silent: Vec<&str> = d
+        .inputs
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i < 32 && now.silent_imus & (1 << i) != 0)
+        .map(|(_, t)| t.as_str())
+        .collect();
     let (level, message) = if filter_errors > 0 {
         (
             DiagnosticStatus::ERROR,
             format!("{filter_errors} filter errors in the last {w:.1} s"),
         )
+    } else if jumps > 0 {
+        (
+            DiagnosticStatus::WARN,
+            format!("time jump: input stamps went back, inputs and filter restarted ({jumps} in the last {w:.1} s)"),
+        )
     } else if steps == 0 {
         (
             DiagnosticStatus::WARN,
             "no estimate: waiting for a synchronised set and a pressure command".to_string(),
+        )
+    } else if !silent.is_empty() {
+        (
+            DiagnosticStatus::WARN,
+            format!("silent, left out of the sets: {}", silent.join(", ")),
         )
     } else if timeouts > 0 || share > 0.5 || rejected > 0 {
         (

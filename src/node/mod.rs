@@ -805,6 +805,7 @@ impl<M: PipelineModels> LoopState<M> {
             r.input(&input);
         }
         let n_imu = self.inputs.len() - 1;
+        let before = *self.pipeline.counters();
         let (index, result) = match input {
             Input::Imu(i, imu, t) => (i, self.pipeline.push_imu(i, t, &imu)),
             Input::Pressure(c, t) => (n_imu, self.pipeline.push_pressure(t, &c)),
@@ -843,6 +844,20 @@ impl<M: PipelineModels> LoopState<M> {
                 return;
             }
         };
+        let after = self.pipeline.counters();
+        if after.time_jumps > before.time_jumps {
+            tracing::warn!(
+                topic = %self.inputs[index],
+                "time jump: the stamps went back by more than time_jump; the inputs and the filter restart"
+            );
+        }
+        if after.silent_imus != before.silent_imus {
+            let names: Vec<&str> = (0..n_imu)
+                .filter(|i| after.silent_imus & (1 << i) != 0)
+                .map(|i| self.inputs[i].as_str())
+                .collect();
+            tracing::warn!(silent = ?names, "IMUs silent for sensor_timeout are left out of the sets");
+        }
         if let Err(why) = result {
             if let Some(suppressed) = self.logged.allow((index, why.reason()), Instant::now()) {
                 tracing::warn!(

@@ -79,6 +79,17 @@ pub struct PipelineCounters {
     pub set_pose_calls: u64,
     /// Refused `set_pose` calls (wrong frame, non-finite values).
     pub set_pose_refused: u64,
+    /// Time jumps: an input's stamp went back by more than `time_jump` (a looped bag, a
+    /// restarted driver); the inputs and the filter restarted.
+    pub time_jumps: u64,
+    /// Times an IMU fell silent for `sensor_timeout` and was left out of the sets.
+    pub imu_silenced: u64,
+    /// Times a silent IMU came back into the sets.
+    pub imu_returned: u64,
+    /// Sets made without one or more silent IMUs (`imu_present` 0 for them).
+    pub partial_sets: u64,
+    /// IMUs silent now, one bit per IMU input (params order).
+    pub silent_imus: u32,
 }
 
 impl PipelineCounters {

@@ -51,14 +51,32 @@ pub enum Rejection {
     /// The header stamp is zero (an unstamped message).
     #[error("header stamp is zero")]
     ZeroStamp,
-    /// The header stamp is not after the previous accepted one of the same input.
-    #[error("header stamp {stamp} ns is not after the previous {previous} ns")]
+    /// The header stamp is before the previous accepted one of the same input (by less than
+    /// `time_jump`: a bigger step back is a time jump, which restarts the inputs instead).
+    #[error("header stamp {stamp} ns is before the previous {previous} ns")]
     StampBackwards {
         /// The previous accepted stamp.
         previous: Nanos,
         /// This message's stamp.
         stamp: Nanos,
     },
+    /// The header stamp equals the previous accepted one of the same input (a duplicate).
+    #[error("duplicate: header stamp {stamp} ns again")]
+    Duplicate {
+        /// The repeated stamp.
+        stamp: Nanos,
+    },
+    /// The header stamp is more than `max_stamp_lead` ahead of the message's arrival.
+    #[error("header stamp {stamp} ns is {lead_ns} ns ahead of its arrival")]
+    FutureStamp {
+        /// This message's stamp.
+        stamp: Nanos,
+        /// How far ahead of the arrival it is.
+        lead_ns: Nanos,
+    },
+    /// The IMU message's `header.frame_id` is not the one `imu_frames` gives for its topic.
+    #[error("frame_id is not the IMU's frame in imu_frames")]
+    WrongFrame,
 }
 
 /// A rejection's reason without its details: the counters' index.
@@ -72,18 +90,27 @@ pub enum RejectReason {
     WrongPressureCount,
     /// [`Rejection::ZeroStamp`].
     ZeroStamp,
-    /// [`Rejection::StampBackwards`] (duplicates included).
+    /// [`Rejection::StampBackwards`].
     StampBackwards,
+    /// [`Rejection::Duplicate`].
+    Duplicate,
+    /// [`Rejection::FutureStamp`].
+    FutureStamp,
+    /// [`Rejection::WrongFrame`].
+    WrongFrame,
 }
 
 impl RejectReason {
     /// Every reason, in counter order.
-    pub const ALL: [RejectReason; 5] = [
+    pub const ALL: [RejectReason; 8] = [
         RejectReason::UnknownInput,
         RejectReason::NonFinite,
         RejectReason::WrongPressureCount,
         RejectReason::ZeroStamp,
         RejectReason::StampBackwards,
+        RejectReason::Duplicate,
+        RejectReason::FutureStamp,
+        RejectReason::WrongFrame,
     ];
 
     /// A short snake_case name for logs and diagnostics.
@@ -94,6 +121,9 @@ impl RejectReason {
             RejectReason::WrongPressureCount => "wrong_pressure_count",
             RejectReason::ZeroStamp => "zero_stamp",
             RejectReason::StampBackwards => "stamp_backwards",
+            RejectReason::Duplicate => "duplicate",
+            RejectReason::FutureStamp => "future_stamp",
+            RejectReason::WrongFrame => "wrong_frame",
         }
     }
 
@@ -112,6 +142,9 @@ impl Rejection {
             Rejection::WrongPressureCount { .. } => RejectReason::WrongPressureCount,
             Rejection::ZeroStamp => RejectReason::ZeroStamp,
             Rejection::StampBackwards { .. } => RejectReason::StampBackwards,
+            Rejection::Duplicate { .. } => RejectReason::Duplicate,
+            Rejection::FutureStamp { .. } => RejectReason::FutureStamp,
+            Rejection::WrongFrame => RejectReason::WrongFrame,
         }
     }
 }

@@ -2,6 +2,17 @@
 //! unused set, the newest action and the tick schedule (the rules are in the
 //! [pipeline docs](super)). It knows no models: [`super::Pipeline`] steps the filter on what a
 //! due tick hands out, and `denkf extract` writes the same per-tick inputs as training data.
+//!
+//! Besides the per-message checks ([`Rejection`]), two rules keep the sets coming:
+//! - **Time jumps.** A stamp more than `time_jump` behind its input's previous one (a bag
+//!   played in a loop, a driver restarted) restarts the stage: the synchroniser is emptied,
+//!   every input's stamp history forgotten, the message accepted, and the jump counted and
+//!   reported ([`InputStage::take_time_jump`]) so that the filter restarts too.
+//! - **Silent IMUs.** An IMU with no accepted message for `sensor_timeout` while others keep
+//!   coming is left out: the synchroniser is rebuilt over the other inputs and its sets carry
+//!   `imu_present = 0` for it (the models' way of handling a missing modality). Its next
+//!   message brings it back. With no IMU left, no set forms (the filter predicts). Both are
+//!   counted, and the silent IMUs are in the counters as a bit mask.
 
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::PressureCommand;
@@ -14,10 +25,11 @@ use crate::sync::{
     SyncPolicy,
 };
 
-/// Inputs as the synchroniser holds them: `Copy`, no allocation.
+/// Inputs as the synchroniser holds them: `Copy`, no allocation. An IMU carries its input
+/// index, as the synchroniser may run over a subset of the inputs.
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Slot {
-    Imu([f64; VALUES_PER_IMU]),
+    Imu(usize, [f64; VALUES_PER_IMU]),
     Pressure,
 }
 
@@ -36,7 +48,18 @@ pub struct DueTick {
 /// Checks, synchronises and schedules the inputs (see the [module docs](self)).
 pub struct InputStage {
     params: DenkfParams,
-    sync: Box<dyn SyncPolicy<Slot> + Send>,
+    /// Over the live inputs; `None` while every IMU is silent.
+    sync: Option<Box<dyn SyncPolicy<Slot> + Send>>,
+    /// The synchroniser's inputs (indices into the params' inputs).
+    live: Vec<usize>,
+    /// Arrival of the last accepted message per input.
+    last_accept_ns: Vec<Option<Nanos>>,
+    /// First arrival of any message.
+    first_arrival_ns: Option<Nanos>,
+    /// Drops of synchronisers since replaced.
+    dropped_before: u64,
+    /// A time jump not yet handed to the pipeline.
+    time_jump_pending: bool,
     /// Scratch the synchroniser appends to.
     emitted: Vec<MatchedSet<Slot>>,
     /// The newest set not yet used by a tick.
@@ -63,6 +86,33 @@ fn seconds_to_ns(s: f64) -> Nanos {
     (s * 1e9).round() as Nanos
 }
 
+/// The params' synchroniser over `inputs` (indices into the IMUs then the pressure command).
+fn build_sync(
+    params: &DenkfParams,
+    inputs: &[usize],
+) -> Result<Box<dyn SyncPolicy<Slot> + Send>, PipelineError> {
+    let s = &params.sync;
+    Ok(match s.policy {
+        SyncPolicyName::Approximate => {
+            let mut options = ApproximateTimeOptions::new(s.queue_size)
+                .with_max_interval(seconds_to_ns(s.max_interval))
+                .with_age_penalty(s.age_penalty);
+            if !s.inter_message_lower_bound.is_empty() {
+                let bounds: Vec<Nanos> = inputs
+                    .iter()
+                    .map(|i| seconds_to_ns(s.inter_message_lower_bound[*i]))
+                    .collect();
+                options = options.with_inter_message_lower_bounds(&bounds);
+            }
+            Box::new(ApproximateTime::new(inputs.len(), options)?)
+        }
+        SyncPolicyName::Exact => Box::new(ExactTime::new(
+            inputs.len(),
+            ExactTimeOptions::new(s.queue_size),
+        )?),
+    })
+}
+
 impl InputStage {
     /// Builds the synchroniser from validated params; `action_units` (one per pressure, e.g.
     /// `kPa`) is the unit the action is handed out in.
@@ -83,27 +133,8 @@ impl InputStage {
             .iter()
             .map(|u| pascal_factor(u).ok_or_else(|| PipelineError::ActionUnit { unit: u.clone() }))
             .collect::<Result<Vec<_>, _>>()?;
-        let s = &params.sync;
-        let sync: Box<dyn SyncPolicy<Slot> + Send> = match s.policy {
-            SyncPolicyName::Approximate => {
-                let mut options = ApproximateTimeOptions::new(s.queue_size)
-                    .with_max_interval(seconds_to_ns(s.max_interval))
-                    .with_age_penalty(s.age_penalty);
-                if !s.inter_message_lower_bound.is_empty() {
-                    let bounds: Vec<Nanos> = s
-                        .inter_message_lower_bound
-                        .iter()
-                        .map(|b| seconds_to_ns(*b))
-                        .collect();
-                    options = options.with_inter_message_lower_bounds(&bounds);
-                }
-                Box::new(ApproximateTime::new(n_inputs, options)?)
-            }
-            SyncPolicyName::Exact => Box::new(ExactTime::new(
-                n_inputs,
-                ExactTimeOptions::new(s.queue_size),
-            )?),
-        };
+        let live: Vec<usize> = (0..n_inputs).collect();
+        let sync = Some(build_sync(&params, &live)?);
         let counters = PipelineCounters {
             n_inputs,
             ..PipelineCounters::default()
@@ -119,6 +150,11 @@ impl InputStage {
             have_action: false,
             last_stamp: vec![None; n_inputs],
             emitted: Vec::with_capacity(4),
+            live,
+            last_accept_ns: vec![None; n_inputs],
+            first_arrival_ns: None,
+            dropped_before: 0,
+            time_jump_pending: false,
             latest: None,
             last_set_arrival_ns: None,
             t0_ns: None,
@@ -177,21 +213,100 @@ impl InputStage {
         self.t0_ns.unwrap_or(0) + (k as f64 * self.period_ns).round() as Nanos
     }
 
-    /// Counts the arrival and checks the stamp; the value checks are the caller's.
+    /// Counts the arrival and checks the stamp; the value checks are the caller's. A time jump
+    /// restarts the stage and lets the message through.
     fn admit(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos) -> Result<(), Rejection> {
         let c = &mut self.counters.input[input];
         c.received += 1;
         c.first_arrival_ns.get_or_insert(arrival_ns);
         c.last_arrival_ns = Some(arrival_ns);
+        self.first_arrival_ns.get_or_insert(arrival_ns);
         if stamp == 0 {
             return Err(Rejection::ZeroStamp);
         }
+        let lead = seconds_to_ns(self.params.max_stamp_lead);
+        if lead > 0 && stamp.saturating_sub(arrival_ns) > lead {
+            return Err(Rejection::FutureStamp {
+                stamp,
+                lead_ns: stamp - arrival_ns,
+            });
+        }
         if let Some(previous) = self.last_stamp[input] {
-            if stamp <= previous {
+            let jump = seconds_to_ns(self.params.time_jump);
+            if jump > 0 && stamp < previous.saturating_sub(jump) {
+                self.restart_on_time_jump();
+            } else if stamp == previous {
+                return Err(Rejection::Duplicate { stamp });
+            } else if stamp < previous {
                 return Err(Rejection::StampBackwards { previous, stamp });
             }
         }
         Ok(())
+    }
+
+    /// Empties the synchroniser and forgets the stamps: the inputs start over.
+    fn restart_on_time_jump(&mut self) {
+        self.counters.time_jumps += 1;
+        self.time_jump_pending = true;
+        self.last_stamp.iter_mut().for_each(|s| *s = None);
+        self.drop_waiting_set();
+        self.rebuild_sync();
+    }
+
+    /// Whether a time jump restarted the stage since the last call (the pipeline then restarts
+    /// the filter).
+    pub fn take_time_jump(&mut self) -> bool {
+        std::mem::take(&mut self.time_jump_pending)
+    }
+
+    /// A new synchroniser over the live inputs (none while no IMU is live).
+    fn rebuild_sync(&mut self) {
+        if let Some(old) = &self.sync {
+            self.dropped_before += old.stats().total_dropped();
+        }
+        let n_imu = self.params.imu_topics.len();
+        self.sync = if self.live.iter().any(|i| *i < n_imu) {
+            // The params were validated and the live inputs are a subset: this cannot fail.
+            build_sync(&self.params, &self.live).ok()
+        } else {
+            None
+        };
+    }
+
+    /// Brings back `input` if it was silent; when `input` itself keeps coming (its `previous`
+    /// message within `sensor_timeout`), leaves out the IMUs quiet for `sensor_timeout` at
+    /// `now_ns` (a gap in every input is a late set, not a silent IMU). Rebuilds the
+    /// synchroniser when that changes who is live.
+    fn update_live(&mut self, input: usize, now_ns: Nanos, previous: Option<Nanos>) {
+        let n_imu = self.params.imu_topics.len();
+        let since = self.first_arrival_ns.unwrap_or(now_ns);
+        let steady = previous.is_some_and(|p| now_ns.saturating_sub(p) <= self.timeout_ns);
+        let mut changed = false;
+        for i in 0..n_imu {
+            let silent_bit = 1u32 << i;
+            let is_silent = self.counters.silent_imus & silent_bit != 0;
+            if i == input {
+                if is_silent {
+                    self.counters.silent_imus &= !silent_bit;
+                    self.counters.imu_returned += 1;
+                    changed = true;
+                }
+                continue;
+            }
+            let last = self.last_accept_ns[i].unwrap_or(since);
+            if steady && !is_silent && now_ns.saturating_sub(last) > self.timeout_ns {
+                self.counters.silent_imus |= silent_bit;
+                self.counters.imu_silenced += 1;
+                changed = true;
+            }
+        }
+        if changed {
+            self.live = (0..=n_imu)
+                .filter(|i| *i == n_imu || self.counters.silent_imus & (1 << i) == 0)
+                .collect();
+            self.drop_waiting_set();
+            self.rebuild_sync();
+        }
     }
 
     fn reject(&mut self, input: usize, why: Rejection) -> Rejection {
@@ -201,22 +316,30 @@ impl InputStage {
 
     fn feed(&mut self, input: usize, arrival_ns: Nanos, stamp: Nanos, slot: Slot) {
         self.last_stamp[input] = Some(stamp);
+        let previous = self.last_accept_ns[input].replace(arrival_ns);
         self.counters.input[input].accepted += 1;
+        self.update_live(input, arrival_ns, previous);
+        let Some(k) = self.live.iter().position(|i| *i == input) else {
+            return;
+        };
+        let Some(sync) = self.sync.as_mut() else {
+            return;
+        };
         // The index is in range by construction: push cannot fail.
-        if self
-            .sync
-            .push(input, stamp, slot, &mut self.emitted)
-            .is_ok()
-        {
+        if sync.push(k, stamp, slot, &mut self.emitted).is_ok() {
+            let partial = self.live.len() < self.params.imu_topics.len() + 1;
             for set in self.emitted.drain(..) {
                 self.counters.sets += 1;
+                if partial {
+                    self.counters.partial_sets += 1;
+                }
                 if self.latest.replace(set).is_some() {
                     self.counters.superseded_sets += 1;
                 }
                 self.last_set_arrival_ns = Some(arrival_ns);
             }
         }
-        self.counters.sync_dropped = self.sync.stats().total_dropped();
+        self.counters.sync_dropped = self.dropped_before + sync.stats().total_dropped();
     }
 
     /// One IMU message of the IMU topic `topic_index` (params order), arrived at `arrival_ns`
@@ -234,12 +357,22 @@ impl InputStage {
         if let Err(why) = self.admit(topic_index, arrival_ns, stamp) {
             return Err(self.reject(topic_index, why));
         }
+        if let Some(frame) = self.params.imu_frames.get(topic_index) {
+            if imu.header.frame_id != *frame {
+                return Err(self.reject(topic_index, Rejection::WrongFrame));
+            }
+        }
         let (a, w) = (&imu.linear_acceleration, &imu.angular_velocity);
         let values = [a.x, a.y, a.z, w.x, w.y, w.z];
         if !values.iter().all(|v| v.is_finite()) {
             return Err(self.reject(topic_index, Rejection::NonFinite));
         }
-        self.feed(topic_index, arrival_ns, stamp, Slot::Imu(values));
+        self.feed(
+            topic_index,
+            arrival_ns,
+            stamp,
+            Slot::Imu(topic_index, values),
+        );
         Ok(())
     }
 
@@ -303,11 +436,11 @@ impl InputStage {
         let Some(set) = self.latest.take() else {
             return false;
         };
-        for (i, p) in self.present.iter_mut().enumerate() {
-            *p = false;
-            if let Some(Slot::Imu(v)) = set.message(i) {
+        self.present.iter_mut().for_each(|p| *p = false);
+        for k in 0..self.live.len() {
+            if let Some(Slot::Imu(i, v)) = set.message(k) {
                 self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
-                *p = true;
+                self.present[*i] = true;
             }
         }
         true

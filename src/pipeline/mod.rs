@@ -484,7 +484,9 @@ impl<M: PipelineModels> Pipeline<M> {
         arrival_ns: Nanos,
         imu: &Imu,
     ) -> Result<(), Rejection> {
-        self.inputs.push_imu(topic_index, arrival_ns, imu)
+        let result = self.inputs.push_imu(topic_index, arrival_ns, imu);
+        self.restart_after_time_jump();
+        result
     }
 
     /// One pressure command (Pa), arrived at `arrival_ns`. The newest accepted one is the action.
@@ -493,7 +495,17 @@ impl<M: PipelineModels> Pipeline<M> {
         arrival_ns: Nanos,
         command: &PressureCommand,
     ) -> Result<(), Rejection> {
-        self.inputs.push_pressure(arrival_ns, command)
+        let result = self.inputs.push_pressure(arrival_ns, command);
+        self.restart_after_time_jump();
+        result
+    }
+
+    /// After a time jump the filter restarts too: the next set re-initialises it.
+    fn restart_after_time_jump(&mut self) {
+        if self.inputs.take_time_jump() {
+            self.filter.reset();
+            self.pending_pose = None;
+        }
     }
 
     /// Performs the earliest tick due at `now_ns` (see the tick rule in the module docs), or

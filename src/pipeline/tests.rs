@@ -203,10 +203,10 @@ fn backwards_zero_and_duplicate_stamps_are_rejected() {
             stamp: 90 * MS
         })
     );
-    assert!(matches!(
+    assert_eq!(
         p.push_imu(0, 2, &imu(100 * MS, 0.0)),
-        Err(Rejection::StampBackwards { .. })
-    ));
+        Err(Rejection::Duplicate { stamp: 100 * MS })
+    );
     assert_eq!(p.push_imu(1, 3, &imu(0, 0.0)), Err(Rejection::ZeroStamp));
     assert_eq!(
         p.push_pressure(4, &pressure(100 * MS, 40))
@@ -220,7 +220,8 @@ fn backwards_zero_and_duplicate_stamps_are_rejected() {
     p.push_imu(1, 6, &imu(95 * MS, 0.0)).unwrap();
     p.push_imu(0, 7, &imu(110 * MS, 0.0)).unwrap();
     let c = p.counters();
-    assert_eq!(c.input[0].rejected_for(RejectReason::StampBackwards), 2);
+    assert_eq!(c.input[0].rejected_for(RejectReason::StampBackwards), 1);
+    assert_eq!(c.input[0].rejected_for(RejectReason::Duplicate), 1);
     assert_eq!(c.input[1].rejected_for(RejectReason::ZeroStamp), 1);
     assert_eq!(c.input[5].rejected_for(RejectReason::StampBackwards), 1);
     assert_eq!(c.rejected_total(), 4);
@@ -495,4 +496,96 @@ fn step_on_timer_is_unchanged_by_ticking_after_each_input() {
     }
     assert_eq!(outs_a, outs_b);
     assert!(outs_a.len() >= 7);
+}
+
+fn pipeline_with(edit: impl FnOnce(&mut DenkfParams)) -> Pipeline<Toy> {
+    let mut params = params("exact");
+    edit(&mut params);
+    params.validate().unwrap();
+    Pipeline::new(params, Toy::default()).unwrap()
+}
+
+#[test]
+fn future_stamps_and_wrong_frames_are_rejected() {
+    let mut p = pipeline_with(|q| {
+        q.imu_frames = (1..=5).map(|l| format!("imu_{l}")).collect();
+    });
+    let mut m = imu(2500 * MS, 0.0);
+    m.header.frame_id = "imu_1".into();
+    // 2.5 s ahead of its arrival at 1 s: more than max_stamp_lead (1 s).
+    assert!(matches!(
+        p.push_imu(0, 1000 * MS, &m),
+        Err(Rejection::FutureStamp { lead_ns, .. }) if lead_ns == 1500 * MS
+    ));
+    m.header.stamp = Time::from_nanos(1500 * MS);
+    p.push_imu(0, 1000 * MS, &m).unwrap();
+    let mut other = imu(1500 * MS, 0.0);
+    other.header.frame_id = "imu_9".into();
+    assert_eq!(p.push_imu(1, 1000 * MS, &other), Err(Rejection::WrongFrame));
+    let c = p.counters();
+    assert_eq!(c.rejected_for(RejectReason::FutureStamp), 1);
+    assert_eq!(c.rejected_for(RejectReason::WrongFrame), 1);
+    // Off when 0.
+    let mut q = pipeline_with(|q| q.max_stamp_lead = 0.0);
+    q.push_imu(0, 0, &imu(3600 * 1000 * MS, 0.0)).unwrap();
+}
+
+#[test]
+fn a_time_jump_restarts_the_inputs_and_the_filter() {
+    let mut p = pipeline();
+    p.tick(0);
+    for k in 1..=15 {
+        push_set(&mut p, k * 100 * MS, 0.0);
+        p.tick(k * 100 * MS + 50 * MS);
+    }
+    assert!(p.filter().estimate().is_some());
+    // The bag loops: stamps start again from 100 ms (1.4 s back), arrivals go on.
+    for i in 0..5 {
+        p.push_imu(i, 1600 * MS, &imu(100 * MS, 0.0)).unwrap();
+    }
+    p.push_pressure(1600 * MS, &pressure(100 * MS, 40)).unwrap();
+    let c = *p.counters();
+    assert_eq!(c.time_jumps, 1);
+    assert_eq!(c.rejected_total(), 0);
+    // The filter restarted: the next tick re-initialises from the set that came after the jump.
+    let out = p.tick(1650 * MS).unwrap();
+    assert_eq!(out.outcome, TickOutcome::Initialised);
+    // A small step back is still refused, not a jump.
+    assert!(matches!(
+        p.push_imu(0, 1700 * MS, &imu(90 * MS, 0.0)),
+        Err(Rejection::StampBackwards { .. })
+    ));
+    assert_eq!(p.counters().time_jumps, 1);
+}
+
+#[test]
+fn a_silent_imu_is_left_out_of_the_sets_until_it_returns() {
+    let mut p = pipeline();
+    p.tick(0);
+    let mut t = 100 * MS;
+    let mut partial_ticks = 0;
+    for k in 0..20 {
+        // IMU 2 stops after the third set and comes back at the fifteenth.
+        for i in 0..5 {
+            if i != 2 || !(3..15).contains(&k) {
+                p.push_imu(i, t, &imu(t, 0.0)).unwrap();
+            }
+        }
+        p.push_pressure(t, &pressure(t, 40)).unwrap();
+        let out = p.tick(t + 50 * MS).unwrap();
+        if (6..15).contains(&k) {
+            // Past the 200 ms timeout: sets without IMU 2 keep the filter updating.
+            assert_eq!(out.outcome, TickOutcome::Updated, "set {k}");
+            assert!(
+                !p.inputs().present()[2] && p.inputs().present()[1],
+                "set {k}"
+            );
+            partial_ticks += 1;
+        }
+        t += 100 * MS;
+    }
+    let c = p.counters();
+    assert_eq!((c.imu_silenced, c.imu_returned, c.silent_imus), (1, 1, 0));
+    assert!(c.partial_sets >= partial_ticks, "{c:?}");
+    assert!(p.inputs().present().iter().all(|b| *b));
 }
