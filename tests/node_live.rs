@@ -568,3 +568,48 @@ fn run_serves_reset_and_set_pose() {
         );
     }
 }
+
+#[test]
+fn run_survives_publishers_of_another_type_or_incompatible_qos() {
+    if !in_loopback_netns("run_survives_publishers_of_another_type_or_incompatible_qos") {
+        return;
+    }
+    const DOMAIN: u16 = 73;
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = denkf(DOMAIN);
+    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
+    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let out = Command::new(common::python())
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .args([
+            "mismatched",
+            "--domain",
+            &DOMAIN.to_string(),
+            "--duration",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    node.signal("TERM");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{}", node.describe());
+    // DDS matches neither writer: nothing reaches the pipeline, nothing is published, and the
+    // summary shows the inputs as they are: no message received.
+    let stdout = node.stdout();
+    for topic in ["/arm/imu/mount_01", "/arm/pressure/command"] {
+        let line = stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with(topic))
+            .unwrap_or_else(|| panic!("no {topic} line in\n{stdout}"));
+        assert!(line.contains(" 0 msgs"), "{line}");
+    }
+    assert!(stdout.contains("published: 0"), "{stdout}");
+}

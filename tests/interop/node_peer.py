@@ -33,6 +33,11 @@
       Publishes bad inputs for --duration seconds at 20 Hz, as a faulty driver would:
       /arm/imu/mount_01 (best effort) alternating NaN values and zero stamps, and
       /arm/pressure/command (reliable) with 3 pressures instead of 40. Prints "sent N".
+
+  node_peer.py mismatched --domain D [--duration S]
+      Publishes for --duration seconds at 20 Hz what the node cannot take: /arm/imu/mount_01
+      with another type (geometry_msgs/Vector3) and /arm/pressure/command best effort where
+      the node's reader is reliable (incompatible QoS). DDS matches neither. Prints "sent N".
 """
 import argparse
 import json
@@ -469,6 +474,27 @@ def bad(args):
     return 0
 
 
+def mismatched(args):
+    participant = DomainParticipant(args.domain)
+    best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
+    wrong_type = DataWriter(participant, Topic(participant, 'rt/arm/imu/mount_01', Vector3),
+                            qos=best_effort)
+    weak_cmd = DataWriter(participant,
+                          Topic(participant, 'rt/arm/pressure/command', PressureCommand),
+                          qos=best_effort)
+    start = time.time()
+    n = 0
+    while time.time() - start < args.duration:
+        now_ns = time.time_ns()
+        stamp = Time(sec=now_ns // 10**9, nanosec=now_ns % 10**9)
+        wrong_type.write(Vector3(1.0, 2.0, 3.0))
+        weak_cmd.write(PressureCommand(Header(stamp, 'base'), [1.0] * 40))
+        n += 1
+        time.sleep(0.05)
+    print(f'sent {n}', flush=True)
+    return 0
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = parser.add_subparsers(dest='command', required=True)
@@ -482,13 +508,17 @@ def main():
     b = sub.add_parser('bad')
     b.add_argument('--domain', type=int, required=True)
     b.add_argument('--duration', type=float, default=3.0)
+    w = sub.add_parser('mismatched')
+    w.add_argument('--domain', type=int, required=True)
+    w.add_argument('--duration', type=float, default=3.0)
     v = sub.add_parser('services')
     v.add_argument('out')
     v.add_argument('--domain', type=int, required=True)
     v.add_argument('--node', default='/denkf')
     v.add_argument('--timeout', type=float, default=30.0)
     args = parser.parse_args()
-    sys.exit({'listen': listen, 'bad': bad, 'services': services}[args.command](args))
+    commands = {'listen': listen, 'bad': bad, 'mismatched': mismatched, 'services': services}
+    sys.exit(commands[args.command](args))
 
 
 if __name__ == '__main__':
