@@ -5,7 +5,7 @@ use super::metadata::MetadataFile;
 use super::qos::{from_rosbag2_yaml, QosProfile};
 use super::BagError;
 use crate::msg::{cdr, RosMessage};
-use mcap::records::Record;
+use mcap::records::{op, Record};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::HashMap;
 use std::fs::File;
@@ -67,6 +67,111 @@ struct SchemaInfo {
     name: String,
     encoding: String,
     text: String,
+}
+
+/// The longest record the reader accepts, chunks included, before decompression or after.
+const RECORD_LENGTH_LIMIT: u64 = 1 << 30;
+/// The largest ratio of decompressed to compressed size of the chunk compressions MCAP uses
+/// (zstd: a 4-byte RLE block holds 128 KiB; lz4 stays below 256).
+const MAX_COMPRESSION_RATIO: u64 = 1 << 15;
+/// The most bytes read from the file at once.
+const READ_SIZE: usize = 1 << 20;
+
+/// The record length limit for a file of `file_len` bytes: no record, compressed or not, can be
+/// longer than the file could hold, so a corrupt length field cannot make the reader allocate
+/// more than that (nor more than [`RECORD_LENGTH_LIMIT`]).
+fn record_length_limit(file_len: u64) -> usize {
+    let limit = file_len
+        .saturating_mul(MAX_COMPRESSION_RATIO)
+        .min(RECORD_LENGTH_LIMIT);
+    usize::try_from(limit).unwrap_or(usize::MAX)
+}
+
+/// Whether the length-prefixed strings, bytes and maps of a record fit inside it (and an
+/// attachment has room for its CRC): checked before `mcap::parse_record`, which reserves the
+/// lengths strings claim (up to 4 GiB each) and slices an attachment without checking.
+fn fields_fit(opcode: u8, data: &[u8]) -> Option<()> {
+    let mut f = Fields(data);
+    match opcode {
+        op::HEADER => {
+            f.prefixed()?; // profile
+            f.prefixed()?; // library
+        }
+        op::SCHEMA => {
+            f.take(2)?; // id
+            f.prefixed()?; // name
+            f.prefixed()?; // encoding
+            f.prefixed()?; // data
+        }
+        op::CHANNEL => {
+            f.take(4)?; // id, schema id
+            f.prefixed()?; // topic
+            f.prefixed()?; // message encoding
+            f.string_map()?; // metadata
+        }
+        op::CHUNK => {
+            f.take(28)?; // times, uncompressed size and CRC
+            f.prefixed()?; // compression
+        }
+        op::CHUNK_INDEX => {
+            f.take(32)?; // times, chunk offset and length
+            f.prefixed()?; // message index offsets
+            f.take(8)?; // message index length
+            f.prefixed()?; // compression
+        }
+        op::ATTACHMENT => {
+            f.take(16)?; // times
+            f.prefixed()?; // name
+            f.prefixed()?; // media type
+            f.take(8)?; // data length
+            f.0.len().checked_sub(4)?; // data, then the CRC
+        }
+        op::ATTACHMENT_INDEX => {
+            f.take(40)?; // offset, length, times, data size
+            f.prefixed()?; // name
+            f.prefixed()?; // media type
+        }
+        op::METADATA => {
+            f.prefixed()?; // name
+            f.string_map()?; // metadata
+        }
+        op::METADATA_INDEX => {
+            f.take(16)?; // offset, length
+            f.prefixed()?; // name
+        }
+        _ => {}
+    }
+    Some(())
+}
+
+/// The fields of a record, read front to back.
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        let (head, rest) = self.0.split_at_checked(n)?;
+        self.0 = rest;
+        Some(head)
+    }
+
+    /// A `u32` length, then that many bytes.
+    fn prefixed(&mut self) -> Option<&'a [u8]> {
+        let len = match *self.take(4)? {
+            [a, b, c, d] => u32::from_le_bytes([a, b, c, d]),
+            _ => return None,
+        };
+        self.take(usize::try_from(len).ok()?)
+    }
+
+    /// A `u32` length in bytes, then key and value strings filling exactly that many.
+    fn string_map(&mut self) -> Option<()> {
+        let mut entries = Fields(self.prefixed()?);
+        while !entries.0.is_empty() {
+            entries.prefixed()?;
+            entries.prefixed()?;
+        }
+        Some(())
+    }
 }
 
 /// The MCAP file being read and the sans-io reader over it.
@@ -147,13 +252,14 @@ impl BagReader {
 
     fn open_next_file(&mut self) -> Option<Result<(), BagError>> {
         let path = self.pending_files.next()?;
-        let file = match File::open(&path) {
-            Ok(f) => f,
+        let opened = File::open(&path).and_then(|f| Ok((f.metadata()?.len(), f)));
+        let (file_len, file) = match opened {
+            Ok(opened) => opened,
             Err(source) => return Some(Err(BagError::Io { path, source })),
         };
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
-            .with_record_length_limit(1 << 30);
+            .with_record_length_limit(record_length_limit(file_len));
         self.current = Some(FileStream {
             path,
             file,
@@ -188,7 +294,9 @@ impl BagReader {
             };
             match event {
                 LinearReadEvent::ReadRequest(need) => {
-                    let buf = stream.reader.insert(need);
+                    // The reader asks for what a record's length field claims; reading it in
+                    // pieces makes the buffer grow with the bytes the file really holds.
+                    let buf = stream.reader.insert(need.min(READ_SIZE));
                     match stream.file.read(buf) {
                         Ok(n) => {
                             stream.reader.notify_read(n);
@@ -203,6 +311,12 @@ impl BagReader {
                     }
                 }
                 LinearReadEvent::Record { opcode, data } => {
+                    if fields_fit(opcode, data).is_none() {
+                        let (path, offset) = (stream.path.clone(), stream.offset);
+                        let reason =
+                            format!("record 0x{opcode:02x}: a field's length runs past the record");
+                        return Err(catalog.damaged(&path, offset, reason));
+                    }
                     let record = match mcap::parse_record(opcode, data) {
                         Ok(r) => r,
                         Err(e) => {
