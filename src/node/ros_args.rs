@@ -160,10 +160,11 @@ fn check_namespace(value: &str) -> Result<String, &'static str> {
     if !value.starts_with('/') {
         return Err("must be absolute (start with /)");
     }
-    if value == "/" {
-        return Ok(value.to_string());
-    }
     let trimmed = value.trim_end_matches('/');
+    if trimmed.is_empty() {
+        // Only slashes: the root namespace, trailing slashes dropped as for any namespace.
+        return Ok("/".to_string());
+    }
     for token in trimmed[1..].split('/') {
         check_base_name(token)?;
     }
@@ -460,6 +461,22 @@ mod tests {
         ));
         assert!(matches!(
             RosArgs::parse(["--ros-args", "-r", "__node:=9x"]),
+            Err(RosArgsError::BadName { .. })
+        ));
+    }
+
+    #[test]
+    fn a_namespace_of_slashes_is_the_root() {
+        // Regression: `__ns:=//` sliced an empty string past its end (a panic).
+        for ns in ["/", "//", "///"] {
+            let rule = format!("__ns:={ns}");
+            let args = RosArgs::parse(["--ros-args", "-r", rule.as_str()]).unwrap();
+            assert_eq!(args.names("denkf").fully_qualified(), "/denkf", "{ns}");
+        }
+        let args = RosArgs::parse(["--ros-args", "-r", "__ns:=/arm1//"]).unwrap();
+        assert_eq!(args.namespace.as_deref(), Some("/arm1"));
+        assert!(matches!(
+            RosArgs::parse(["--ros-args", "-r", "__ns:=//arm1"]),
             Err(RosArgsError::BadName { .. })
         ));
     }
