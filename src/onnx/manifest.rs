@@ -530,14 +530,16 @@ impl Manifest {
                 format!("is {}, the pose needs at least 7", d.state),
             ));
         }
-        if d.obs_raw != VALUES_PER_IMU * d.imu_slots {
+        // Checked: a huge `imu_slots` must be refused, not overflow.
+        let expected_obs_raw = VALUES_PER_IMU.checked_mul(d.imu_slots);
+        if expected_obs_raw != Some(d.obs_raw) {
+            let expected =
+                expected_obs_raw.map_or("more than fits in usize".to_string(), |n| n.to_string());
             return Err(bad(
                 "dims.obs_raw",
                 format!(
-                    "is {}, expected {VALUES_PER_IMU} values per IMU slot x {} slots = {}",
-                    d.obs_raw,
-                    d.imu_slots,
-                    VALUES_PER_IMU * d.imu_slots
+                    "is {}, expected {VALUES_PER_IMU} values per IMU slot x {} slots = {expected}",
+                    d.obs_raw, d.imu_slots,
                 ),
             ));
         }
@@ -872,6 +874,14 @@ mod tests {
         let e = r.unwrap_err();
         assert!(matches!(e, ManifestError::Parse { .. }));
         assert!(e.to_string().contains("only \"E\""), "{e}");
+    }
+
+    #[test]
+    fn huge_imu_slots_is_refused_without_overflow() {
+        // Regression: 6 x imu_slots overflowed (a panic with overflow checks on).
+        let (f, r) = invalid_field(edited(|v| v["dims"]["imu_slots"] = u64::MAX.into()));
+        assert_eq!(f, "dims.obs_raw");
+        assert!(r.contains("more than fits"), "{r}");
     }
 
     #[test]
