@@ -1,0 +1,39 @@
+# The arm's default configuration: five IMUs (the paper's placement Z = [1, 5, 9, 14, 18]) and
+# the pressure command, synchronised with message_filters' ApproximateTime.
+# ROS 2 params-file format: `denkf run --params-file launch_configs/arm_default.yaml`.
+denkf:
+  ros__parameters:
+    # sensor_msgs/Imu topics in the order of the observation vector, and their mount labels.
+    imu_topics:
+      - /arm/imu/mount_01
+      - /arm/imu/mount_05
+      - /arm/imu/mount_09
+      - /arm/imu/mount_14
+      - /arm/imu/mount_18
+    imu_labels: [1, 5, 9, 14, 18]
+    # tensegrity_denkf_msgs/PressureCommand, pressures in Pa.
+    pressure_topic: /arm/pressure/command
+    pressure_count: 40
+    # Filter rate (Hz): the rate the temporal embedding is told.
+    rate_hz: 30.0
+    sync:
+      policy: approximate        # approximate | exact
+      queue_size: 10             # messages kept per input
+      max_interval: 0.01         # s, largest span of a set
+      age_penalty: 0.1
+      inter_message_lower_bound: []   # s per input (IMUs, then pressure); empty: none
+    # Models: a directory with manifest.json and the four ONNX files. Relative paths are taken
+    # from the params file's directory's parent (the repository root here), then the cwd.
+    model_dir: models/test-paper-sized
+    ensemble_size: 32            # E, members
+    seed: 0                      # initial draw and dropout masks
+    sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
+    intra_op_threads: 1          # ONNX Runtime threads per session
+    virtual_force:
+      p: 10.0                    # Minkowski exponent (paper: 10)
+      position_scale: 1000.0     # m -> mm before the norm
+      contact_threshold: 50.0    # contact when delta exceeds this
+    frames:
+      base: base
+      tip: tip
+    publish_tf: true             # base -> tip on /tf
