@@ -1065,3 +1065,49 @@ fn pose_initialisation_with_a_given_spread() {
         Err(FilterError::NonFinite { .. })
     ));
 }
+
+#[test]
+fn a_collapsed_ensemble_is_dropped_and_reinitialised_from_the_sensor() {
+    let config = FilterConfig::default()
+        .with_initial_spread(vec![0.1; 7])
+        .with_spread_bounds(1e-3, 10.0);
+    // Noise-free process and sensor with tiny R: the ensemble collapses onto the observation.
+    let mut f = DenkfFilter::new(config, Linear::new(0, 0.0, 0.0, 1e-10)).unwrap();
+    f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    let err = (0..5)
+        .find_map(|_| f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).err())
+        .expect("the ensemble collapses within five updates");
+    match err {
+        FilterError::SpreadOutOfBounds {
+            after: "update",
+            status: SpreadStatus::Collapsed { std, .. },
+        } => assert!(std < 1e-3, "std {std}"),
+        other => panic!("expected a collapse, got {other:?}"),
+    }
+    assert_eq!(f.state(), FilterState::Uninitialised);
+    assert!(matches!(
+        f.step(&[0.0; 7], None),
+        Err(FilterError::NotInitialised)
+    ));
+    let e = f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    assert_eq!(e.kind, StepKind::Initialised);
+    assert!(e.check_spread(1e-3, 10.0).is_healthy());
+}
+
+#[test]
+fn a_diverging_ensemble_is_dropped_after_the_predict_step() {
+    let config = FilterConfig::default().with_spread_bounds(1e-9, 10.0);
+    // Process noise of std 40 per step: the first predict leaves the healthy band.
+    let mut f = DenkfFilter::new(config, Linear::new(3, 40.0, 0.01, 1e-3)).unwrap();
+    f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    match f.step(&[0.0; 7], None) {
+        Err(FilterError::SpreadOutOfBounds {
+            after: "predict",
+            status: SpreadStatus::Diverged { std, .. },
+        }) => assert!(std > 10.0, "std {std}"),
+        other => panic!("expected a divergence, got {other:?}"),
+    }
+    assert_eq!(f.state(), FilterState::Uninitialised);
+    let e = f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    assert_eq!(e.kind, StepKind::Initialised);
+}

@@ -5,8 +5,8 @@ use tensegrity_denkf::pipeline::{PipelineCounters, RejectReason};
 /// Step outcomes, the predict-only share, synchronisation and rejections, one line each.
 pub fn print_step_counters(c: &PipelineCounters) {
     println!(
-        "  initialised {}, updated {}, predicted-only {} (sensor timeouts {}), observation refused {}, waiting {}, filter errors {}, pose set {}",
-        c.initialised, c.updated, c.predicted_only, c.timeouts, c.observation_refused, c.waiting, c.filter_errors, c.pose_set
+        "  initialised {}, updated {}, predicted-only {} (sensor timeouts {}), observation refused {}, waiting {}, filter errors {} (ensembles dropped {}), pose set {}",
+        c.initialised, c.updated, c.predicted_only, c.timeouts, c.observation_refused, c.waiting, c.filter_errors, c.ensemble_dropped, c.pose_set
     );
     println!(
         "resets: {}  set_pose calls: {} (refused {})",

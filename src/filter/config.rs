@@ -138,6 +138,12 @@ pub struct FilterConfig {
     pub init_from_observation: bool,
     /// The estimator: the DEnKF or one of the single-model baselines. Default DEnKF.
     pub mode: FilterMode,
+    /// Smallest per-dimension ensemble std (model units) after a step; below, the ensemble
+    /// has collapsed and is dropped. Default 1e-9.
+    pub min_spread: f64,
+    /// Largest per-dimension ensemble std (model units) after a step; above, the ensemble
+    /// is diverging and is dropped. Default 100 (a hundred training-data std devs).
+    pub max_spread: f64,
 }
 
 impl Default for FilterConfig {
@@ -155,6 +161,8 @@ impl Default for FilterConfig {
             contact_threshold: 50.0,
             init_from_observation: true,
             mode: FilterMode::Denkf,
+            min_spread: 1e-9,
+            max_spread: 100.0,
         }
     }
 }
@@ -228,6 +236,13 @@ impl FilterConfig {
         self
     }
 
+    /// Set the healthy band of the per-dimension ensemble std (model units).
+    pub fn with_spread_bounds(mut self, min: f64, max: f64) -> Self {
+        self.min_spread = min;
+        self.max_spread = max;
+        self
+    }
+
     /// Set the estimator mode.
     pub fn with_mode(mut self, mode: FilterMode) -> Self {
         self.mode = mode;
@@ -249,6 +264,15 @@ impl FilterConfig {
         }
         if self.obs_dim == 0 {
             return Err(FilterError::EmptyDimension { what: "obs_dim" });
+        }
+        if !(self.min_spread >= 0.0 && self.min_spread < self.max_spread) {
+            return Err(invalid(
+                "min_spread/max_spread",
+                format!(
+                    "need 0 <= min < max, got {} and {}",
+                    self.min_spread, self.max_spread
+                ),
+            ));
         }
         if self.mode == FilterMode::SensorOnly && self.obs_dim != self.state_dim {
             return Err(invalid(

@@ -6,7 +6,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::filter::config::{FilterConfig, FilterMode, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
-use crate::filter::ensemble::draw_members;
+use crate::filter::ensemble::{check_spread, draw_members};
 use crate::filter::error::{FilterError, ModelError, ModelStage};
 use crate::filter::estimate::{Estimate, StepKind};
 use crate::filter::models::{Models, Observation};
@@ -353,6 +353,24 @@ impl<M: Models> DenkfFilter<M> {
         if kind == StepKind::Updated {
             self.fill_physical()
                 .inspect_err(|_| self.state = FilterState::Uninitialised)?;
+        }
+        let status = check_spread(
+            &self.est.model_spread,
+            self.config.min_spread,
+            self.config.max_spread,
+        );
+        if !status.is_healthy() {
+            self.state = FilterState::Uninitialised;
+            return Err(FilterError::SpreadOutOfBounds {
+                after: if kind == StepKind::Updated {
+                    "update"
+                } else {
+                    "predict"
+                },
+                status,
+            });
+        }
+        if kind == StepKind::Updated {
             self.fill_virtual_force();
         } else {
             self.est.residual.fill(0.0);

@@ -148,6 +148,17 @@ pub enum FilterError {
         /// "predict" or "update".
         after: &'static str,
     },
+    /// The ensemble's spread left `[min_spread, max_spread]` (model units) in some dimension:
+    /// collapsed (the filter would stop listening to observations) or diverging. The filter
+    /// has dropped it and is uninitialised again; the next observation re-initialises it from
+    /// the sensor.
+    #[error("ensemble spread out of bounds after the {after} step: {status:?}; re-initialising from the sensor")]
+    SpreadOutOfBounds {
+        /// "predict" or "update".
+        after: &'static str,
+        /// Which dimension, and its standard deviation.
+        status: crate::filter::SpreadStatus,
+    },
     /// A quaternion (a member's, a mean's or a given pose's) has (near) zero norm.
     #[error("quaternion of `{what}` has norm {norm}, cannot normalise")]
     DegenerateQuaternion {

@@ -85,6 +85,7 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
         ),
         kv("sensor_timeouts", now.timeouts),
         kv("filter_errors", now.filter_errors),
+        kv("ensemble_dropped", now.ensemble_dropped),
         kv("sets", now.sets),
         kv("sync_dropped", now.sync_dropped),
         kv("superseded_sets", now.superseded_sets),

@@ -71,6 +71,9 @@ pub struct PipelineCounters {
     pub observation_refused: u64,
     /// Ticks where the filter failed (the ensemble is dropped and re-initialised later).
     pub filter_errors: u64,
+    /// Of those, the ensembles dropped as unhealthy: spread out of `[min_spread, max_spread]`
+    /// (collapse or divergence) or a non-finite member. The next set re-initialises them.
+    pub ensemble_dropped: u64,
     /// Ticks that drew the ensemble around a pose given by `set_pose`.
     pub pose_set: u64,
     /// `reset` calls.
