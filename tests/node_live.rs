@@ -613,3 +613,99 @@ fn run_survives_publishers_of_another_type_or_incompatible_qos() {
     }
     assert!(stdout.contains("published: 0"), "{stdout}");
 }
+
+#[test]
+fn replay_publish_plays_the_bag_with_clock_at_the_recorded_rate() {
+    if !in_loopback_netns("replay_publish_plays_the_bag_with_clock_at_the_recorded_rate") {
+        return;
+    }
+    const DOMAIN: u16 = 74;
+    const RATE_HZ: f64 = 30.0;
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("arm.mcap");
+    let sim = denkf(DOMAIN)
+        .args(["sim", "--duration", "12", "--rate", "30", "--seed", "11"])
+        .args(["--imu-locations", "1,5,9,14,18", "--out"])
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let replay = |publish: bool| {
+        let mut cmd = denkf(DOMAIN);
+        cmd.arg("replay")
+            .arg(&bag)
+            .args(["--params-file", "launch_configs/sim_demo.yaml"]);
+        if publish {
+            cmd.args(["--publish", "--delay", "2"]);
+        }
+        cmd
+    };
+
+    let peer_json = dir.path().join("peer.json");
+    let mut peer_cmd = Command::new(common::python());
+    peer_cmd
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .arg("listen")
+        .arg(&peer_json)
+        .args(["--domain", &DOMAIN.to_string(), "--clock"])
+        .args(["--timeout", "40", "--idle", "2.0", "--trim", "1.0"]);
+    let mut peer = Logged::spawn(peer_cmd, dir.path(), "peer");
+    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
+        out.contains("ready")
+    });
+    let mut played = Logged::spawn(replay(true), dir.path(), "replay-publish");
+    let status = played.finish(Duration::from_secs(60));
+    assert!(status.success(), "{status}\n{}", played.describe());
+    let status = peer.finish(Duration::from_secs(60));
+    assert!(status.success(), "{status}\n{}", peer.describe());
+
+    // Publishing changes nothing in the estimates: the figures equal a plain replay's.
+    let plain = replay(false).output().unwrap();
+    assert!(plain.status.success());
+    let accuracy = |text: &str| {
+        text.lines()
+            .find(|l| l.starts_with("accuracy vs"))
+            .map(str::to_string)
+            .unwrap_or_else(|| panic!("no accuracy line in\n{text}"))
+    };
+    let played_out = played.stdout();
+    assert_eq!(
+        accuracy(&played_out),
+        accuracy(&String::from_utf8_lossy(&plain.stdout))
+    );
+    let sent = |topic: &str| -> u64 {
+        let line = played_out
+            .lines()
+            .find(|l| l.trim_start().starts_with(topic))
+            .unwrap_or_else(|| panic!("no {topic} line in\n{played_out}"));
+        line.split_whitespace().nth(1).unwrap().parse().unwrap()
+    };
+
+    let report: Value = serde_json::from_slice(&std::fs::read(&peer_json).unwrap()).unwrap();
+    assert_eq!(report["errors"].as_array().unwrap().len(), 0, "{report}");
+    let pose = &report["topics"]["/denkf/pose"];
+    // Every estimate arrives, paced at the recorded rate and stamped with bag time.
+    assert_eq!(pose["count"].as_u64().unwrap(), sent("/denkf/pose"));
+    for key in ["rate_arrival_hz", "rate_stamp_hz"] {
+        let hz = pose[key].as_f64().unwrap();
+        assert!((hz - RATE_HZ).abs() < 0.05 * RATE_HZ, "{key} {hz}");
+    }
+    assert!(sent("/arm/imu/mount_01") >= 359, "{played_out}");
+    // /clock: 100 Hz of bag time plus each estimate's stamp, never back, spanning the poses,
+    // running at x1.
+    let clock = &report["clock"];
+    let ticks = clock["count"].as_u64().unwrap();
+    assert_eq!(ticks, sent("/clock"), "{clock}");
+    let grid = 1190..=1201 + sent("/denkf/pose");
+    assert!(grid.contains(&ticks), "{clock}");
+    let speed = clock["speed"].as_f64().unwrap();
+    assert!((speed - 1.0).abs() < 0.05, "{clock}");
+    assert!(
+        report["min_eig_pose"].as_f64().unwrap() >= -1e-9,
+        "{report}"
+    );
+}

@@ -9,6 +9,7 @@ pub mod logging;
 pub mod npy;
 pub mod params_load;
 pub mod replay;
+pub mod replay_publish;
 pub mod run_cmd;
 pub mod runtime_cmd;
 pub mod sim_cmd;

@@ -22,7 +22,7 @@ use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::std_msgs::Empty;
 use tensegrity_denkf::msg::tf2_msgs::TFMessage;
 use tensegrity_denkf::msg::{EnsembleState, PressureCommand, VirtualForce};
-use tensegrity_denkf::node::{RosArgs, DEFAULT_NODE_NAME};
+use tensegrity_denkf::node::{NodeSetup, RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
 
 use super::bag_feed::{
@@ -30,6 +30,7 @@ use super::bag_feed::{
 };
 use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
+use super::replay_publish::{LivePublisher, PublishOptions};
 use super::truth::{Scorer, StampedPose};
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason, StepOutput, TickOutcome};
 
@@ -75,6 +76,17 @@ pub struct ReplayArgs {
     /// Write the figures (counters, speed, accuracy) as JSON to this file.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
+    /// Also play the replay onto DDS at the recorded rate, like `ros2 bag play --clock`: the
+    /// bag's inputs and ground truth on their topics, the estimates on the node's, and
+    /// `/clock` with the bag time (run beside it with `use_sim_time`).
+    #[arg(long)]
+    pub publish: bool,
+    /// With --publish: playback speed (1 = the recorded rate).
+    #[arg(long, default_value_t = 1.0, requires = "publish")]
+    pub speed: f64,
+    /// With --publish: seconds to wait after joining DDS, for discovery, before playing.
+    #[arg(long, default_value_t = 1.0, requires = "publish")]
+    pub delay: f64,
     /// ROS 2 arguments as for `denkf run`: `--ros-args -p name:=value --params-file FILE`
     /// (e.g. `-p rate_hz:=10 -p estimator:=sensor_only`).
     #[arg(
@@ -169,26 +181,42 @@ impl Writer {
     }
 }
 
-/// Performs the ticks due at `now`, as the node does, scoring and writing each.
+/// Where a tick's output goes: the accuracy, the estimates bag, DDS.
+struct Sinks {
+    writer: Option<Writer>,
+    scorer: Scorer,
+    live: Option<LivePublisher>,
+    latency: LatencyHistogram,
+}
+
+/// Performs the ticks due at `now`, as the node does, scoring, writing and publishing each.
 fn tick_all(
     pipeline: &mut Pipeline<OnnxModels>,
     now: i64,
-    writer: &mut Option<Writer>,
-    scorer: &mut Scorer,
-    latency: &mut LatencyHistogram,
+    sinks: &mut Sinks,
 ) -> anyhow::Result<()> {
     loop {
         let t = Instant::now();
         let Some(out) = pipeline.tick(now) else {
             return Ok(());
         };
-        latency.record(t.elapsed());
+        sinks.latency.record(t.elapsed());
         if out.outcome == TickOutcome::FilterError {
             if let Some(e) = pipeline.last_filter_error() {
                 tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
             }
         }
-        handle(out, writer, scorer)?;
+        sinks.handle(out)?;
+    }
+}
+
+impl Sinks {
+    /// Scores, writes and publishes one tick's output.
+    fn handle(&mut self, out: StepOutput) -> anyhow::Result<()> {
+        if let Some(live) = &mut self.live {
+            live.estimates(&out);
+        }
+        handle(out, &mut self.writer, &mut self.scorer)
     }
 }
 
@@ -287,14 +315,36 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let truth_topic = truth_topic(&topics, args.truth_topic.as_deref());
     let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?
         .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
-    let mut writer = match &args.out {
+    let writer = match &args.out {
         Some(path) => Some(Writer::create(path, params.publish_tf)?),
         None => None,
     };
+    let live = if args.publish {
+        let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model_name);
+        let options = PublishOptions {
+            speed: args.speed,
+            delay_s: args.delay,
+        };
+        let imu_topics = params.imu_topics.clone();
+        Some(LivePublisher::start(
+            &setup,
+            &imu_topics,
+            &params.pressure_topic,
+            truth_topic.as_deref(),
+            options,
+        )?)
+    } else {
+        None
+    };
     let mut pipeline = Pipeline::new(params, models).context("building the pipeline")?;
 
-    // Truth is interpolated across gaps up to three periods.
-    let mut scorer = Scorer::new((3e9 / rate_hz) as i64);
+    let mut sinks = Sinks {
+        writer,
+        // Truth is interpolated across gaps up to three periods.
+        scorer: Scorer::new((3e9 / rate_hz) as i64),
+        live,
+        latency: LatencyHistogram::default(),
+    };
     let bar = ProgressBar::new_spinner();
     bar.set_style(
         ProgressStyle::with_template("replay {spinner} {pos} msgs ({per_sec}) {elapsed}")
@@ -302,7 +352,6 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     );
     let mut decode_errors = 0u64;
     let mut logged: BTreeSet<(usize, RejectReason)> = BTreeSet::new();
-    let mut latency = LatencyHistogram::default();
     let mut damaged = None;
     let mut used = 0u64;
     let started = Instant::now();
@@ -317,12 +366,24 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         };
         used += 1;
         let now = m.log_time_ns as i64;
-        tick_all(&mut pipeline, now, &mut writer, &mut scorer, &mut latency)?;
+        if let Some(live) = &mut sinks.live {
+            live.advance_to(now);
+        }
+        tick_all(&mut pipeline, now, &mut sinks)?;
+        let live = &mut sinks.live;
         let result = match role {
-            Role::Imu(i) => m.decode::<Imu>().map(|imu| pipeline.push_imu(i, now, &imu)),
-            Role::Pressure => m
-                .decode::<PressureCommand>()
-                .map(|c| pipeline.push_pressure(now, &c)),
+            Role::Imu(i) => m.decode::<Imu>().map(|imu| {
+                if let Some(l) = live {
+                    l.imu(i, &imu);
+                }
+                pipeline.push_imu(i, now, &imu)
+            }),
+            Role::Pressure => m.decode::<PressureCommand>().map(|c| {
+                if let Some(l) = live {
+                    l.pressure(&c);
+                }
+                pipeline.push_pressure(now, &c)
+            }),
             Role::SetPose => m.decode::<PoseWithCovarianceStamped>().map(|pose| {
                 if let Err(e) = pipeline.set_pose(now, &pose) {
                     tracing::warn!(log_time_ns = m.log_time_ns, "set_pose refused: {e}");
@@ -334,8 +395,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                 Ok(())
             }),
             Role::Truth => m.decode::<PoseStamped>().map(|p| {
+                if let Some(l) = live {
+                    l.truth(&p);
+                }
                 let (o, q) = (&p.pose.position, &p.pose.orientation);
-                scorer.truth(StampedPose {
+                sinks.scorer.truth(StampedPose {
                     stamp_ns: p.header.stamp.as_nanos(),
                     p: [o.x, o.y, o.z],
                     q: [q.x, q.y, q.z, q.w],
@@ -362,17 +426,24 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             }
             Ok(Ok(())) => {}
         }
-        tick_all(&mut pipeline, now, &mut writer, &mut scorer, &mut latency)?;
+        tick_all(&mut pipeline, now, &mut sinks)?;
         if used % 512 == 0 {
             bar.set_position(used);
         }
     }
     bar.finish_and_clear();
     let wall = started.elapsed();
+    let Sinks {
+        writer,
+        mut scorer,
+        live,
+        latency,
+    } = sinks;
     let written = match writer {
         Some(w) => Some(w.bag.finish()?),
         None => None,
     };
+    let published = live.map(LivePublisher::finish);
     let accuracy = scorer.finish();
 
     let c = *pipeline.counters();
@@ -442,6 +513,9 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             s.message_count
         ),
         None => println!("estimates: not written (no --out)"),
+    }
+    if let Some(p) = &published {
+        super::replay_publish::print_summary(p);
     }
     if let Some(path) = &args.summary_json {
         let summary = Summary {

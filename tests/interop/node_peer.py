@@ -2,6 +2,7 @@
 """A Cyclone DDS peer reading `denkf run`'s outputs, standing in for an rclpy tool.
 
   node_peer.py listen OUT.json --domain D [--node /denkf] [--timeout S] [--idle S] [--trim S]
+                     [--clock]
       Subscribes (reliable, as rclpy's default QoS) to <node>/pose, <node>/ensemble,
       <node>/virtual_force, /tf and /diagnostics: DDS topics rt/<name>, type names
       <pkg>::msg::dds_::<Type>_, final (XCDR1) types. Prints "ready" once its readers exist, then
@@ -15,6 +16,10 @@
        "level", "name"}, "errors": [...]}.
       The rates are over the steady part: samples arrived more than --trim seconds after the
       topic's first and before its last. Exits 1 if a check failed or no pose arrived.
+      --clock also reads /clock (rosgraph_msgs/Clock, reliable) as a node on sim time would and
+      adds {"clock": {"count", "first_ns", "last_ns", "backwards", "speed"}} (speed: bag time
+      over wall time between the first and last tick); a clock that goes back, or a pose
+      stamped outside the clock's span, is an error.
 
   node_peer.py services OUT.json --domain D [--node /denkf] [--timeout S]
       Calls the node's ~/set_pose and ~/reset services the way an rmw_cyclonedds client does
@@ -55,6 +60,7 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 from ros_types import (
+    Clock,
     DiagnosticArray,
     Point,
     Pose,
@@ -197,6 +203,10 @@ def listen(args):
     for name, ty, check, stamped in topics:
         topic = Topic(participant, 'rt' + name, ty)
         readers.append((name, DataReader(participant, topic, qos=reliable), check, stamped))
+    clock_reader = None
+    clock_ticks = []  # (arrival wall s, clock ns)
+    if args.clock:
+        clock_reader = DataReader(participant, Topic(participant, 'rt/clock', Clock), qos=reliable)
 
     started = time.time()
     arrivals = {name: [] for name, *_ in readers}
@@ -211,6 +221,11 @@ def listen(args):
         if last is not None and now - last > args.idle:
             break
         got = False
+        if clock_reader is not None:
+            for msg in clock_reader.take(N=256):
+                if not isinstance(msg, InvalidSample):
+                    got = True
+                    clock_ticks.append((time.time(), msg.clock.sec * 1_000_000_000 + msg.clock.nanosec))
         for name, reader, check, stamped in readers:
             for msg in reader.take(N=256):
                 if isinstance(msg, InvalidSample):
@@ -246,6 +261,8 @@ def listen(args):
         report[f'min_eig_{kind}'] = None if math.isinf(checks.min_eig[kind]) else checks.min_eig[kind]
         report[f'max_asym_{kind}'] = checks.max_asym[kind]
     report['diagnostics'] = {'count': len(arrivals['/diagnostics']), 'last': checks.diag_last}
+    if args.clock:
+        report['clock'] = clock_report(clock_ticks, stamps[pose_topic], checks)
     if not arrivals[pose_topic]:
         checks.error(f'no pose arrived in {args.timeout} s')
     with open(args.out, 'w') as f:
@@ -256,6 +273,24 @@ def listen(args):
     for e in checks.errors[:20]:
         print('error:', e, file=sys.stderr)
     return 1 if checks.errors else 0
+
+
+def clock_report(ticks, pose_stamps_s, checks):
+    """The /clock figures; a clock going back or a pose outside its span is an error."""
+    if not ticks:
+        checks.error('no /clock arrived')
+        return {'count': 0}
+    values = [ns for _, ns in ticks]
+    backwards = sum(1 for a, b in zip(values, values[1:]) if b < a)
+    if backwards:
+        checks.error(f'/clock went back {backwards} times')
+    first, last = values[0], values[-1]
+    outside = [s for s in pose_stamps_s if not first * 1e-9 - 1e-6 <= s <= last * 1e-9 + 1e-6]
+    if outside:
+        checks.error(f'{len(outside)} poses stamped outside the /clock span, e.g. {outside[0]:.9f}')
+    wall = ticks[-1][0] - ticks[0][0]
+    return {'count': len(ticks), 'first_ns': first, 'last_ns': last, 'backwards': backwards,
+            'speed': (last - first) * 1e-9 / wall if wall > 0 else None}
 
 
 class ServiceClient:
@@ -505,6 +540,7 @@ def main():
     p.add_argument('--timeout', type=float, default=30.0)
     p.add_argument('--idle', type=float, default=1.0)
     p.add_argument('--trim', type=float, default=1.0)
+    p.add_argument('--clock', action='store_true')
     b = sub.add_parser('bad')
     b.add_argument('--domain', type=int, required=True)
     b.add_argument('--duration', type=float, default=3.0)
