@@ -176,12 +176,16 @@ fn node_estimates_live_beside_the_simulator() {
         last["level"], last["message"], values["step_latency_mean_ms"]
     );
 
-    // Live and replay run the same pipeline: replaying the recorded inputs (log time = arrival)
-    // with the same params and seed gives the very estimates the node published.
-    let replayed = dir.path().join("replayed.mcap");
-    let out = denkf(DOMAIN)
+    assert_replay_reproduces_the_live_run(dir.path(), &recording, DOMAIN);
+}
+
+/// Live and replay run the same pipeline: replaying the recorded inputs (log time = arrival)
+/// with the same params and seed gives the very estimates the node published.
+fn assert_replay_reproduces_the_live_run(dir: &Path, recording: &Path, domain: u16) {
+    let replayed = dir.join("replayed.mcap");
+    let out = denkf(domain)
         .arg("replay")
-        .arg(&recording)
+        .arg(recording)
         .args(["--params-file", "launch_configs/sim_demo.yaml", "--out"])
         .arg(&replayed)
         .output()
@@ -192,7 +196,7 @@ fn node_estimates_live_beside_the_simulator() {
         String::from_utf8_lossy(&out.stderr)
     );
     let cat = |bag: &Path, topic: &str| {
-        let out = denkf(DOMAIN)
+        let out = denkf(domain)
             .args(["bag", "cat", "--topic", topic])
             .arg(bag)
             .output()
@@ -208,7 +212,7 @@ fn node_estimates_live_beside_the_simulator() {
     // SIGTERM, so the replay's estimates are the live ones up to there.
     let mut compared = 0;
     for topic in ["/denkf/pose", "/denkf/ensemble", "/denkf/virtual_force"] {
-        let live = cat(&recording, topic);
+        let live = cat(recording, topic);
         let again = cat(&replayed, topic);
         let (n, m) = (live.lines().count(), again.lines().count());
         assert!(
@@ -708,4 +712,92 @@ fn replay_publish_plays_the_bag_with_clock_at_the_recorded_rate() {
         report["min_eig_pose"].as_f64().unwrap() >= -1e-9,
         "{report}"
     );
+}
+
+#[test]
+fn node_estimates_a_bag_played_by_a_cyclone_peer() {
+    if !in_loopback_netns("node_estimates_a_bag_played_by_a_cyclone_peer") {
+        return;
+    }
+    const DOMAIN: u16 = 75;
+    const RATE_HZ: f64 = 30.0;
+    let dir = tempfile::tempdir().unwrap();
+    let recording = dir.path().join("live.mcap");
+    let mut node_cmd = denkf(DOMAIN);
+    node_cmd
+        .args([
+            "run",
+            "--params-file",
+            "launch_configs/sim_demo.yaml",
+            "--record",
+        ])
+        .arg(&recording);
+    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let peer_json = dir.path().join("peer.json");
+    let mut listen_cmd = Command::new(common::python());
+    listen_cmd
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .arg("listen")
+        .arg(&peer_json)
+        .args(["--domain", &DOMAIN.to_string()])
+        .args(["--timeout", "30", "--idle", "1.0", "--trim", "1.0"]);
+    let mut listener = Logged::spawn(listen_cmd, dir.path(), "node_peer.py-listen");
+    listener.wait_for("ready", Duration::from_secs(30), |out, _| {
+        out.contains("ready")
+    });
+
+    // The inputs come from the shipped bag, written by Cyclone DDS, not by this crate.
+    let play = Command::new(common::python())
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .arg("play")
+        .arg(common::root().join("bags/demo_30hz.mcap"))
+        .args(["--domain", &DOMAIN.to_string(), "--duration", "8"])
+        .output()
+        .unwrap();
+    assert!(
+        play.status.success(),
+        "{}",
+        String::from_utf8_lossy(&play.stderr)
+    );
+    let sent = String::from_utf8_lossy(&play.stdout).to_string();
+    node.signal("TERM");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{}", node.describe());
+    let status = listener.finish(Duration::from_secs(20));
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&peer_json).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("the peer's JSON: {e}\n{}", listener.describe()));
+    assert!(status.success(), "{status}\n{report:#}");
+    assert_eq!(report["errors"], Value::Array(vec![]), "peer errors");
+
+    // 8 s of the bag, six topics at 30 Hz: all of it arrived and none was refused.
+    let n_sent: u64 = sent
+        .trim()
+        .strip_prefix("sent ")
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{sent}"));
+    assert!((1440..=1446).contains(&n_sent), "{sent}");
+    let out = node.stdout();
+    assert!(out.contains("rejections: 0"), "{}", node.describe());
+    for topic in ["/arm/imu/mount_01", "/arm/pressure/command"] {
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(topic))
+            .unwrap_or_else(|| panic!("no {topic} line in\n{out}"));
+        let n: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        assert!(n >= 235, "{line}");
+    }
+    let pose = &report["topics"]["/denkf/pose"];
+    let rate = pose["rate_arrival_hz"].as_f64().unwrap();
+    assert!((rate - RATE_HZ).abs() <= 0.05 * RATE_HZ, "{pose}");
+    assert!(
+        report["used_observation"].as_u64().unwrap() >= 200,
+        "{report}"
+    );
+    assert!(report["min_eig_pose"].as_f64().unwrap() >= -1e-9);
+    assert!(report["min_eig_ensemble"].as_f64().unwrap() >= -1e-9);
+    assert_replay_reproduces_the_live_run(dir.path(), &recording, DOMAIN);
 }

@@ -34,6 +34,13 @@
       {"reply": {"success", "message"}, "estimates_before_init", "position", "distance_m",
       "cov_diag"}}, "poses": n, "errors": [...]}. Exits 1 on an error.
 
+  node_peer.py play BAG --domain D [--duration S] [--speed F]
+      Plays BAG's IMU (/arm/imu/*) and pressure-command topics onto DDS as `ros2 bag play`
+      would, with Cyclone DDS: each message's CDR bytes from the bag (read with the mcap
+      package) deserialised into the type built from the .msg files and written when its log
+      time comes (divided by --speed), the IMUs best effort, the command reliable. Stops after
+      --duration seconds of bag time. Prints "sent N".
+
   node_peer.py bad --domain D [--duration S]
       Publishes bad inputs for --duration seconds at 20 Hz, as a faulty driver would:
       /arm/imu/mount_01 (best effort) alternating NaN values and zero stamps, and
@@ -479,6 +486,46 @@ def services(args):
     return 1 if errors else 0
 
 
+def play(args):
+    import ros_types
+    from mcap.reader import make_reader
+    best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
+    reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
+                   Policy.History.KeepLast(10))
+    participant = DomainParticipant(args.domain)
+    writers = {}
+    sent = 0
+    with open(args.bag, 'rb') as f:
+        reader = make_reader(f)
+        channels = reader.get_summary().channels
+        schemas = reader.get_summary().schemas
+        for channel in channels.values():
+            topic = channel.topic
+            if not (topic.startswith('/arm/imu/') or topic == '/arm/pressure/command'):
+                continue
+            ty = getattr(ros_types, schemas[channel.schema_id].name.rsplit('/', 1)[1])
+            qos = best_effort if topic.startswith('/arm/imu/') else reliable
+            writers[channel.id] = (ty, DataWriter(participant, Topic(participant, 'rt' + topic, ty), qos=qos))
+        time.sleep(1.0)  # discovery
+        start, first = time.monotonic(), None
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.id not in writers:
+                continue
+            first = message.log_time if first is None else first
+            bag_s = (message.log_time - first) * 1e-9
+            if bag_s > args.duration:
+                break
+            delay = start + bag_s / args.speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            ty, writer = writers[channel.id]
+            writer.write(ty.deserialize(message.data))
+            sent += 1
+    time.sleep(0.5)
+    print(f'sent {sent}', flush=True)
+    return 0
+
+
 def bad(args):
     participant = DomainParticipant(args.domain)
     best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
@@ -541,6 +588,11 @@ def main():
     p.add_argument('--idle', type=float, default=1.0)
     p.add_argument('--trim', type=float, default=1.0)
     p.add_argument('--clock', action='store_true')
+    y = sub.add_parser('play')
+    y.add_argument('bag')
+    y.add_argument('--domain', type=int, required=True)
+    y.add_argument('--duration', type=float, default=10.0)
+    y.add_argument('--speed', type=float, default=1.0)
     b = sub.add_parser('bad')
     b.add_argument('--domain', type=int, required=True)
     b.add_argument('--duration', type=float, default=3.0)
@@ -553,7 +605,7 @@ def main():
     v.add_argument('--node', default='/denkf')
     v.add_argument('--timeout', type=float, default=30.0)
     args = parser.parse_args()
-    commands = {'listen': listen, 'bad': bad, 'mismatched': mismatched, 'services': services}
+    commands = {'listen': listen, 'play': play, 'bad': bad, 'mismatched': mismatched, 'services': services}
     sys.exit(commands[args.command](args))
 
 
