@@ -158,6 +158,10 @@ pub struct DenkfParams {
     /// sensor model alone) or `open_loop` (the transition model alone after the first set).
     #[serde(default)]
     pub estimator: crate::filter::FilterMode,
+    /// Per-topic QoS, as ROS 2's `qos_overrides.<topic>.<publisher|subscription>.<policy>`
+    /// (see [`crate::qos_overrides`]). Default: none (IMUs sensor data, the rest reliable).
+    #[serde(default)]
+    pub qos_overrides: crate::qos_overrides::QosOverrides,
 }
 
 /// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm).
@@ -405,6 +409,9 @@ impl DenkfParams {
         if self.frames.base == self.frames.tip {
             return bad("frames.tip", "must differ from frames.base".into());
         }
+        if let Some(why) = self.qos_overrides.problem() {
+            return bad("qos_overrides", why);
+        }
         Ok(())
     }
 
@@ -514,6 +521,26 @@ mod tests {
         assert!(e.contains("sensor_timeout"), "{e}");
         let e = with("tip: tip", "tip: base").unwrap_err().to_string();
         assert!(e.contains("frames.tip"), "{e}");
+        let qos = |o: &str| {
+            with(
+                "rate_hz: 30.0",
+                &format!("rate_hz: 30.0\n    qos_overrides:\n{o}"),
+            )
+        };
+        let e = qos("      /arm/imu/mount_01:\n        subscription: {depth: 0}")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("qos_overrides") && e.contains("depth"), "{e}");
+        let e = qos("      /arm/imu/mount_01:\n        subscription: {reliability: maybe}")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("qos_overrides") && e.contains("reliability"),
+            "{e}"
+        );
+        let p =
+            qos("      /arm/imu/mount_01:\n        subscription: {reliability: reliable}").unwrap();
+        assert_eq!(p.qos_overrides.0.len(), 1);
         let e = DenkfParams::from_params_file(ARM, "other_node")
             .unwrap_err()
             .to_string();

@@ -619,6 +619,63 @@ fn run_survives_publishers_of_another_type_or_incompatible_qos() {
 }
 
 #[test]
+fn qos_overrides_from_the_params_set_a_subscription_s_qos() {
+    if !in_loopback_netns("qos_overrides_from_the_params_set_a_subscription_s_qos") {
+        return;
+    }
+    const DOMAIN: u16 = 76;
+    let dir = tempfile::tempdir().unwrap();
+    // The best-effort pressure publisher the default (reliable) reader never matches is
+    // matched once the params make the subscription best effort, as rclcpp's qos_overrides.
+    let mut cmd = denkf(DOMAIN);
+    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"])
+        .args(["--ros-args", "-p"])
+        .arg("qos_overrides./arm/pressure/command.subscription.reliability:=best_effort")
+        .args(["-p", "qos_overrides./nowhere.subscription.depth:=3"]);
+    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let out = Command::new(common::python())
+        .arg(common::root().join("tests/interop/node_peer.py"))
+        .args([
+            "mismatched",
+            "--domain",
+            &DOMAIN.to_string(),
+            "--duration",
+            "3",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    node.signal("TERM");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{}", node.describe());
+    let stdout = node.stdout();
+    let line = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("/arm/pressure/command"))
+        .unwrap_or_else(|| panic!("no pressure line in\n{stdout}"));
+    let received: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    assert!(received >= 40, "{line}");
+    // The IMU of another type still is not matched; the unknown topic is warned about.
+    let imu = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("/arm/imu/mount_01"))
+        .unwrap();
+    assert!(imu.contains(" 0 msgs"), "{imu}");
+    assert!(
+        node.stderr().contains("qos_overrides names /nowhere"),
+        "{}",
+        node.describe()
+    );
+}
+
+#[test]
 fn replay_publish_plays_the_bag_with_clock_at_the_recorded_rate() {
     if !in_loopback_netns("replay_publish_plays_the_bag_with_clock_at_the_recorded_rate") {
         return;

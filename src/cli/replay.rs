@@ -328,6 +328,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         let imu_topics = params.imu_topics.clone();
         Some(LivePublisher::start(
             &setup,
+            &params.qos_overrides,
             &imu_topics,
             &params.pressure_topic,
             truth_topic.as_deref(),

@@ -25,6 +25,7 @@ use tensegrity_denkf::msg::tf2_msgs::TFMessage;
 use tensegrity_denkf::msg::{EnsembleState, PressureCommand, RosMessage, VirtualForce};
 use tensegrity_denkf::node::NodeSetup;
 use tensegrity_denkf::pipeline::StepOutput;
+use tensegrity_denkf::qos_overrides::{Endpoint, QosOverrides};
 
 /// `/clock` messages per second of bag time (besides the ones at estimate stamps), as
 /// `ros2 bag play --clock 100`.
@@ -77,9 +78,12 @@ pub struct PublishSummary {
 
 impl LivePublisher {
     /// Joins DDS as the node `setup` names and creates the publishers: the bag's input topics
-    /// as `imu_topics` and `pressure_topic` name them, `truth_topic` when given.
+    /// as `imu_topics` and `pressure_topic` name them, `truth_topic` when given (their QoS as
+    /// `overrides` give it for a publisher, else sensor data for the IMUs, reliable for the
+    /// rest).
     pub fn start(
         setup: &NodeSetup,
+        overrides: &QosOverrides,
         imu_topics: &[String],
         pressure_topic: &str,
         truth_topic: Option<&str>,
@@ -114,23 +118,26 @@ impl LivePublisher {
             )
             .build()?;
         let spinner = node.start_spinner()?;
-        let out_q = &setup.output_qos;
+        let qos = |t: &str, d| overrides.profile(&[t], Endpoint::Publisher, d);
         let imus = imu_topics
             .iter()
-            .map(|t| node.publisher(t, &QosProfile::sensor_data(5)))
+            .map(|t| node.publisher(t, &qos(t, QosProfile::sensor_data(5))))
             .collect::<Result<Vec<_>, DdsError>>()?;
         let me = Self {
-            pressure: node.publisher(pressure_topic, &QosProfile::reliable(10))?,
+            pressure: node.publisher(
+                pressure_topic,
+                &qos(pressure_topic, QosProfile::reliable(10)),
+            )?,
             truth: truth_topic
-                .map(|t| node.publisher(t, &QosProfile::reliable(10)))
+                .map(|t| node.publisher(t, &qos(t, QosProfile::reliable(10))))
                 .transpose()?,
-            pose: node.publisher(&setup.pose_topic, out_q)?,
-            ensemble: node.publisher(&setup.ensemble_topic, out_q)?,
-            virtual_force: node.publisher(&setup.virtual_force_topic, out_q)?,
+            pose: node.publisher(&setup.pose_topic, &setup.pose_qos)?,
+            ensemble: node.publisher(&setup.ensemble_topic, &setup.ensemble_qos)?,
+            virtual_force: node.publisher(&setup.virtual_force_topic, &setup.virtual_force_qos)?,
             tf: setup
                 .tf_topic
                 .as_deref()
-                .map(|t| node.publisher(t, &QosProfile::reliable(100)))
+                .map(|t| node.publisher(t, &setup.tf_qos))
                 .transpose()?,
             clock: node.publisher(CLOCK_TOPIC, &QosProfile::reliable(1))?,
             imus,

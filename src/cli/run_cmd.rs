@@ -69,6 +69,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model)
         .with_parameters(&declared)
         .with_record(args.record.clone());
+    for topic in &setup.unknown_qos_topics {
+        tracing::warn!("qos_overrides names {topic}, which is none of this node's topics: ignored");
+    }
     let inputs: Vec<String> = setup
         .imu_topics
         .iter()

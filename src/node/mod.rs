@@ -100,6 +100,7 @@ use crate::params::ServiceMappingName;
 use crate::pipeline::{
     Pipeline, PipelineCounters, PipelineModels, RejectReason, StepOutput, TickOutcome,
 };
+use crate::qos_overrides::Endpoint;
 use crate::sync::Nanos;
 use ros2_client::ParameterValue;
 use std::collections::HashMap;
@@ -166,12 +167,20 @@ pub struct NodeSetup {
     pub set_pose_topic: String,
     /// How the services map onto DDS.
     pub service_mapping: ServiceMapping,
-    /// QoS of the IMU subscriptions.
-    pub imu_qos: QosProfile,
-    /// QoS of the pressure subscription.
+    /// QoS of each IMU subscription (default sensor data, depth 5), `imu_topics` order.
+    pub imu_qos: Vec<QosProfile>,
+    /// QoS of the pressure subscription (default reliable, depth 10).
     pub pressure_qos: QosProfile,
-    /// QoS of the pose, ensemble and virtual-force publishers.
-    pub output_qos: QosProfile,
+    /// QoS of the `~/pose` publisher (default reliable, depth 10).
+    pub pose_qos: QosProfile,
+    /// QoS of the `~/ensemble` publisher (same default).
+    pub ensemble_qos: QosProfile,
+    /// QoS of the `~/virtual_force` publisher (same default).
+    pub virtual_force_qos: QosProfile,
+    /// QoS of the `/tf` publisher (default reliable, depth 100).
+    pub tf_qos: QosProfile,
+    /// `qos_overrides` topics that are none of the node's (for a warning).
+    pub unknown_qos_topics: Vec<String>,
     /// Parameters to declare (served by the parameter services, read-only).
     pub parameters: Vec<(String, ParameterValue)>,
     /// The models' name, for the logs and the diagnostics.
@@ -190,13 +199,53 @@ impl NodeSetup {
     ) -> Self {
         let names = args.names(default_name);
         let topic = |t: &str| args.remap(&names, t);
+        let imu_topics: Vec<String> = params.imu_topics.iter().map(|t| topic(t)).collect();
+        let pressure_topic = topic(&params.pressure_topic);
+        let pose_topic = topic("~/pose");
+        let ensemble_topic = topic("~/ensemble");
+        let virtual_force_topic = topic("~/virtual_force");
+        let tf_topic = topic("/tf");
+        let o = &params.qos_overrides;
+        let sub = |names: &[&str], d| o.profile(names, Endpoint::Subscription, d);
+        let publ = |name: &str, d| o.profile(&[name], Endpoint::Publisher, d);
+        let imu_qos = imu_topics
+            .iter()
+            .zip(&params.imu_topics)
+            .map(|(resolved, given)| sub(&[resolved, given], QosProfile::sensor_data(5)))
+            .collect();
+        let pressure_qos = sub(
+            &[&pressure_topic, &params.pressure_topic],
+            QosProfile::reliable(10),
+        );
+        let mut known: Vec<&str> = imu_topics.iter().map(String::as_str).collect();
+        known.extend(params.imu_topics.iter().map(String::as_str));
+        known.extend([
+            pressure_topic.as_str(),
+            params.pressure_topic.as_str(),
+            pose_topic.as_str(),
+            ensemble_topic.as_str(),
+            virtual_force_topic.as_str(),
+            tf_topic.as_str(),
+        ]);
+        let unknown_qos_topics = o
+            .unknown_topics(&known)
+            .into_iter()
+            .map(str::to_string)
+            .collect();
         Self {
-            imu_topics: params.imu_topics.iter().map(|t| topic(t)).collect(),
-            pressure_topic: topic(&params.pressure_topic),
-            pose_topic: topic("~/pose"),
-            ensemble_topic: topic("~/ensemble"),
-            virtual_force_topic: topic("~/virtual_force"),
-            tf_topic: params.publish_tf.then(|| topic("/tf")),
+            imu_qos,
+            pressure_qos,
+            pose_qos: publ(&pose_topic, QosProfile::reliable(10)),
+            ensemble_qos: publ(&ensemble_topic, QosProfile::reliable(10)),
+            virtual_force_qos: publ(&virtual_force_topic, QosProfile::reliable(10)),
+            tf_qos: publ(&tf_topic, QosProfile::reliable(100)),
+            unknown_qos_topics,
+            imu_topics,
+            pressure_topic,
+            pose_topic,
+            ensemble_topic,
+            virtual_force_topic,
+            tf_topic: params.publish_tf.then_some(tf_topic),
             diagnostics_topic: topic("/diagnostics"),
             reset_service: topic("~/reset"),
             set_pose_service: topic("~/set_pose"),
@@ -205,9 +254,6 @@ impl NodeSetup {
                 ServiceMappingName::Cyclone => ServiceMapping::Cyclone,
                 ServiceMappingName::Enhanced => ServiceMapping::Enhanced,
             },
-            imu_qos: QosProfile::sensor_data(5),
-            pressure_qos: QosProfile::reliable(10),
-            output_qos: QosProfile::reliable(10),
             parameters: Vec::new(),
             model: model.to_string(),
             record: None,
@@ -416,15 +462,19 @@ struct Outputs {
 
 impl Outputs {
     fn create(node: &mut RosNode, setup: &NodeSetup) -> Result<Self, DdsError> {
-        let q = &setup.output_qos;
+        let s = setup;
         Ok(Self {
-            pose: node.publisher_with(&setup.pose_topic, q, OUTPUT_WHEN_FULL)?,
-            ensemble: node.publisher_with(&setup.ensemble_topic, q, OUTPUT_WHEN_FULL)?,
-            virtual_force: node.publisher_with(&setup.virtual_force_topic, q, OUTPUT_WHEN_FULL)?,
-            tf: setup
+            pose: node.publisher_with(&s.pose_topic, &s.pose_qos, OUTPUT_WHEN_FULL)?,
+            ensemble: node.publisher_with(&s.ensemble_topic, &s.ensemble_qos, OUTPUT_WHEN_FULL)?,
+            virtual_force: node.publisher_with(
+                &s.virtual_force_topic,
+                &s.virtual_force_qos,
+                OUTPUT_WHEN_FULL,
+            )?,
+            tf: s
                 .tf_topic
                 .as_deref()
-                .map(|t| node.publisher_with(t, &QosProfile::reliable(100), OUTPUT_WHEN_FULL))
+                .map(|t| node.publisher_with(t, &s.tf_qos, OUTPUT_WHEN_FULL))
                 .transpose()?,
             diagnostics: node.publisher_with(
                 &setup.diagnostics_topic,
@@ -544,7 +594,7 @@ where
     let mut decode_counters: Vec<Arc<AtomicU64>> = Vec::new();
     let mut forwarders = Vec::new();
     for (i, topic) in setup.imu_topics.iter().enumerate() {
-        let sub: RosSubscription<Imu> = node.subscription(topic, &setup.imu_qos)?;
+        let sub: RosSubscription<Imu> = node.subscription(topic, &setup.imu_qos[i])?;
         decode_counters.push(sub.decode_error_counter());
         let tx = tx.clone();
         forwarders.push(tokio::spawn(async move {
@@ -959,22 +1009,21 @@ impl Recorder {
         let mut bag = crate::bag::BagWriter::create(path, crate::bag::BagWriterOptions::default())
             .map_err(fail)?;
         let mut imus = Vec::new();
-        for t in &params.imu_topics {
-            imus.push(bag.add_topic::<Imu>(t, &setup.imu_qos).map_err(fail)?);
+        for (t, q) in params.imu_topics.iter().zip(&setup.imu_qos) {
+            imus.push(bag.add_topic::<Imu>(t, q).map_err(fail)?);
         }
-        let q = &setup.output_qos;
         Ok(Self {
             pressure: bag
                 .add_topic::<PressureCommand>(&params.pressure_topic, &setup.pressure_qos)
                 .map_err(fail)?,
             pose: bag
-                .add_topic::<PoseWithCovarianceStamped>(&setup.pose_topic, q)
+                .add_topic::<PoseWithCovarianceStamped>(&setup.pose_topic, &setup.pose_qos)
                 .map_err(fail)?,
             ensemble: bag
-                .add_topic::<EnsembleState>(&setup.ensemble_topic, q)
+                .add_topic::<EnsembleState>(&setup.ensemble_topic, &setup.ensemble_qos)
                 .map_err(fail)?,
             virtual_force: bag
-                .add_topic::<VirtualForce>(&setup.virtual_force_topic, q)
+                .add_topic::<VirtualForce>(&setup.virtual_force_topic, &setup.virtual_force_qos)
                 .map_err(fail)?,
             reset: bag
                 .add_topic::<Empty>(RECORD_RESET_TOPIC, &QosProfile::reliable(10))
@@ -1104,7 +1153,7 @@ mod tests {
         assert_eq!(setup.imu_topics[1], "/arm/imu/mount_05");
         assert_eq!(setup.pose_topic, "/pose");
         assert_eq!(setup.ensemble_topic, "/arm1/denkf/ensemble");
-        assert_eq!(setup.imu_qos, QosProfile::sensor_data(5));
+        assert_eq!(setup.imu_qos, vec![QosProfile::sensor_data(5); 5]);
         assert_eq!(setup.pressure_qos, QosProfile::reliable(10));
     }
 }
