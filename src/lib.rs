@@ -5,6 +5,9 @@
 
 /// The arm's ROS 2 interface: topic names, frames, units.
 pub mod arm;
+
+/// Accuracy against ground truth: interpolated truth, MAE/RMSE, streamed.
+pub mod accuracy;
 /// Rosbag2-conformant MCAP bags: writing, reading (files and rosbag2 directories), damage reports.
 pub mod bag;
 /// A thin ROS 2 shell over ros2-client: a context that honours ROS_DOMAIN_ID, nodes, typed publishers.

@@ -162,6 +162,11 @@ pub struct DenkfParams {
     /// (see [`crate::qos_overrides`]). Default: none (IMUs sensor data, the rest reliable).
     #[serde(default)]
     pub qos_overrides: crate::qos_overrides::QosOverrides,
+    /// A MoCap pose topic (geometry_msgs/PoseStamped, base frame) for live error figures in
+    /// `/diagnostics` and the end summary (`mocap.*`); empty (the default): none. It never
+    /// feeds the filter.
+    #[serde(default)]
+    pub mocap_topic: String,
 }
 
 /// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm).

@@ -44,7 +44,8 @@ fn node_estimates_live_beside_the_simulator() {
             "launch_configs/sim_demo.yaml",
             "--record",
         ])
-        .arg(&recording);
+        .arg(&recording)
+        .args(["--ros-args", "-p", "mocap_topic:=/mocap/tip_pose"]);
     let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
     node.wait_for("ready", Duration::from_secs(30), |_, err| {
         err.contains("ready: subscribed")
@@ -171,6 +172,20 @@ fn node_estimates_live_beside_the_simulator() {
         values["model"].as_str().unwrap().contains("denkf-pe-te"),
         "{last:#}"
     );
+    // Live error figures against the simulator's MoCap (its stamps are on the simulator's
+    // epoch, so they are taken at arrival).
+    let mocap_mae: f64 = values["mocap.position_mae_mm"]
+        .as_str()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no mocap.position_mae_mm: {last:#}"));
+    assert!(mocap_mae > 0.0 && mocap_mae < 200.0, "{last:#}");
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("accuracy vs the MoCap"))
+        .unwrap_or_else(|| panic!("no MoCap accuracy line\n{out}"));
+    let matched: u64 = line.split(['(', ' ']).find_map(|w| w.parse().ok()).unwrap();
+    assert!(matched >= 100, "{line}");
+    eprintln!("{line}");
     eprintln!(
         "diagnostics: {n_diag} messages; last: level {} `{}`, step latency mean {} ms",
         last["level"], last["message"], values["step_latency_mean_ms"]

@@ -33,7 +33,7 @@ use tensegrity_denkf::pipeline::{pascal_factor, InputStage};
 use super::bag_feed::{configure_from_bag, survey, warn_missing_inputs, OrderedFeed, Role};
 use super::npy::write_npy;
 use super::params_load::{load_params, LoadedParams};
-use super::truth::{StampedPose, TruthAt, TruthTrack};
+use tensegrity_denkf::accuracy::{StampedPose, TruthAt, TruthTrack};
 
 /// Writes the per-tick training arrays of bags.
 #[derive(Debug, clap::Args)]

@@ -14,7 +14,6 @@ pub mod run_cmd;
 pub mod runtime_cmd;
 pub mod sim_cmd;
 pub mod sync_report;
-pub mod truth;
 
 use clap::{Parser, Subcommand};
 

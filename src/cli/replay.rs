@@ -31,7 +31,7 @@ use super::bag_feed::{
 use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
 use super::replay_publish::{LivePublisher, PublishOptions};
-use super::truth::{Scorer, StampedPose};
+use tensegrity_denkf::accuracy::{Scorer, StampedPose};
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason, StepOutput, TickOutcome};
 
 /// Output topics.

@@ -119,5 +119,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         summary.stats.latency_total_mean_s * 1e3,
         summary.stats.publish_failures
     );
+    if let Some(m) = &summary.mocap {
+        let a = &m.accuracy;
+        println!(
+            "accuracy vs the MoCap ({} matched, {} without MoCap around them; {} MoCap samples, {} stamped by arrival): position MAE {:.2} mm RMSE {:.2} mm, orientation MAE {:.4} rad RMSE {:.4} rad",
+            a.matched, m.unmatched, m.received, m.restamped, a.pos_mae_mm(), a.pos_rmse_mm(), a.rot_mae(), a.rot_rmse()
+        );
+    }
     Ok(())
 }

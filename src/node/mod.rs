@@ -77,6 +77,9 @@
 //! here panics on input.
 
 pub mod diagnostics;
+pub mod mocap;
+
+use mocap::LiveAccuracy;
 pub mod ros_args;
 
 pub use diagnostics::{diagnostics_message, DiagnosticsInput, NodeStats};
@@ -88,7 +91,7 @@ use crate::dds::{
     ServiceMapping, SubscriptionError, WhenFull,
 };
 use crate::msg::diagnostic_msgs::DiagnosticArray;
-use crate::msg::geometry_msgs::PoseWithCovarianceStamped;
+use crate::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Empty;
 use crate::msg::std_srvs::{Trigger, TriggerResponse};
@@ -117,6 +120,8 @@ pub const DEFAULT_NODE_NAME: &str = "denkf";
 pub const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
 /// At most one log line per input and rejection reason in this period.
 pub const REJECTION_LOG_PERIOD: Duration = Duration::from_secs(5);
+/// The widest gap between two MoCap samples the live error figures interpolate across.
+pub const MOCAP_MAX_GAP: Duration = Duration::from_millis(250);
 /// How long a reliable output publisher waits for a full send window before dropping.
 pub const OUTPUT_WHEN_FULL: WhenFull = WhenFull::Wait(Duration::from_millis(10));
 /// Where `--record` writes `set_pose` calls (service or topic) and where `denkf replay` reads
@@ -181,6 +186,10 @@ pub struct NodeSetup {
     pub tf_qos: QosProfile,
     /// `qos_overrides` topics that are none of the node's (for a warning).
     pub unknown_qos_topics: Vec<String>,
+    /// The MoCap pose topic scored against (`mocap_topic`), when set.
+    pub mocap_topic: Option<String>,
+    /// Its QoS (default sensor data, depth 5).
+    pub mocap_qos: QosProfile,
     /// Parameters to declare (served by the parameter services, read-only).
     pub parameters: Vec<(String, ParameterValue)>,
     /// The models' name, for the logs and the diagnostics.
@@ -205,6 +214,7 @@ impl NodeSetup {
         let ensemble_topic = topic("~/ensemble");
         let virtual_force_topic = topic("~/virtual_force");
         let tf_topic = topic("/tf");
+        let mocap_topic = (!params.mocap_topic.is_empty()).then(|| topic(&params.mocap_topic));
         let o = &params.qos_overrides;
         let sub = |names: &[&str], d| o.profile(names, Endpoint::Subscription, d);
         let publ = |name: &str, d| o.profile(&[name], Endpoint::Publisher, d);
@@ -226,7 +236,9 @@ impl NodeSetup {
             ensemble_topic.as_str(),
             virtual_force_topic.as_str(),
             tf_topic.as_str(),
+            params.mocap_topic.as_str(),
         ]);
+        known.extend(mocap_topic.as_deref());
         let unknown_qos_topics = o
             .unknown_topics(&known)
             .into_iter()
@@ -240,6 +252,11 @@ impl NodeSetup {
             virtual_force_qos: publ(&virtual_force_topic, QosProfile::reliable(10)),
             tf_qos: publ(&tf_topic, QosProfile::reliable(100)),
             unknown_qos_topics,
+            mocap_qos: sub(
+                &[mocap_topic.as_deref().unwrap_or(""), &params.mocap_topic],
+                QosProfile::sensor_data(5),
+            ),
+            mocap_topic,
             imu_topics,
             pressure_topic,
             pose_topic,
@@ -374,6 +391,21 @@ pub struct NodeSummary {
     pub wall_s: f64,
     /// What stopped it.
     pub stopped_by: &'static str,
+    /// The live error figures, with `mocap_topic` set.
+    pub mocap: Option<MocapSummary>,
+}
+
+/// The live error figures of a run against the MoCap.
+#[derive(Debug, Clone, Copy)]
+pub struct MocapSummary {
+    /// Position and orientation errors of the scored estimates.
+    pub accuracy: crate::accuracy::Accuracy,
+    /// Estimates with no MoCap around their stamp.
+    pub unmatched: u64,
+    /// MoCap samples received.
+    pub received: u64,
+    /// Of those, stamped by arrival (their stamp was off the node's clock).
+    pub restamped: u64,
 }
 
 /// A service's answer: `Ok(what was done)` or `Err(why not)`.
@@ -641,6 +673,24 @@ where
             }
         }
     }));
+    // The MoCap has its own channel: it is scored against, never an input of the pipeline,
+    // so it neither ticks the filter nor moves the node's time floor (replay of a recording
+    // without it gives the same estimates).
+    let (mocap_tx, mut mocap_rx) = mpsc::channel::<(Box<PoseStamped>, Nanos)>(256);
+    if let Some(topic) = &setup.mocap_topic {
+        let sub: RosSubscription<PoseStamped> = node.subscription(topic, &setup.mocap_qos)?;
+        forwarders.push(tokio::spawn(async move {
+            loop {
+                let r = sub.take().await;
+                let arrival = clock.now_ns();
+                if mocap_tx.send((Box::new(r.message), arrival)).await.is_err() {
+                    break;
+                }
+            }
+        }));
+    } else {
+        drop(mocap_tx);
+    }
     let reset: RosServer<Trigger> =
         node.server(&setup.reset_service, setup.service_mapping, &service_qos())?;
     forwarders.push(serve(
@@ -695,6 +745,15 @@ where
         setup.service_mapping,
     );
 
+    // The MoCap is interpolated across gaps up to MOCAP_MAX_GAP; its stamps are trusted within
+    // max_stamp_lead (1 s when that check is off) of their arrival.
+    let mocap = setup.mocap_topic.as_ref().map(|_| {
+        let lead = match pipeline.params().max_stamp_lead {
+            s if s > 0.0 => s,
+            _ => 1.0,
+        };
+        LiveAccuracy::new(MOCAP_MAX_GAP.as_nanos() as Nanos, (lead * 1e9) as Nanos)
+    });
     let recorder = match &setup.record {
         Some(path) => Some(Recorder::create(path, &setup, pipeline.params())?),
         None => None,
@@ -711,6 +770,7 @@ where
         inputs,
         recorder,
         time_floor: Nanos::MIN,
+        mocap,
     };
     let mut stop = std::pin::pin!(stop);
     let mut diag_before = *state.pipeline.counters();
@@ -752,12 +812,21 @@ where
                     window_s: now_i.duration_since(diag_at).as_secs_f64(),
                     stats: &stats,
                 });
+                let mut msg = msg;
+                if let (Some(m), Some(status)) = (&mut state.mocap, msg.status.first_mut()) {
+                    status.values.extend(m.diagnostics());
+                }
                 Outputs::send(&mut state.outputs.failures, &state.outputs.diagnostics, msg);
                 diag_before = now;
                 diag_at = now_i;
                 state.latency_window = (0.0, 0.0, 0);
                 while next_diag <= now_i {
                     next_diag += DIAGNOSTICS_PERIOD;
+                }
+            }
+            Some((pose, arrival)) = mocap_rx.recv() => {
+                if let Some(m) = &mut state.mocap {
+                    m.truth(&pose, arrival);
                 }
             }
             input = rx.recv() => match input {
@@ -802,6 +871,12 @@ where
     }
     drop(context);
     Ok(NodeSummary {
+        mocap: state.mocap.as_ref().map(|m| MocapSummary {
+            accuracy: m.total(),
+            unmatched: m.unmatched(),
+            received: m.received,
+            restamped: m.restamped,
+        }),
         counters: *state.pipeline.counters(),
         stats,
         published: state.published,
@@ -829,6 +904,8 @@ struct LoopState<M: PipelineModels> {
     /// tick's stamp. So arrival times increase in push order and no input lands before a tick
     /// already performed, which is the order replay rebuilds from log times.
     time_floor: Nanos,
+    /// Live error figures, with `mocap_topic` set.
+    mocap: Option<LiveAccuracy>,
 }
 
 impl<M: PipelineModels> LoopState<M> {
@@ -971,6 +1048,9 @@ impl<M: PipelineModels> LoopState<M> {
         }
         if let Some(r) = &mut self.recorder {
             r.output(&out);
+        }
+        if let Some(m) = &mut self.mocap {
+            m.estimate(&out);
         }
         if self.outputs.publish(out) {
             self.published += 1;

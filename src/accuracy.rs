@@ -1,6 +1,7 @@
 //! Ground truth at the estimates' stamps, streamed: the truth pose interpolated between the two
 //! samples around a stamp (position linearly, orientation by normalised lerp on one
-//! hemisphere), and the accuracy of a run accumulated estimate by estimate.
+//! hemisphere), and the accuracy of a run accumulated estimate by estimate. Sans-io: replay
+//! scores against a bag's ground truth with it, the live node against a MoCap topic.
 
 use std::collections::VecDeque;
 
@@ -142,7 +143,22 @@ impl Accuracy {
     pub fn rot_rmse(&self) -> f64 {
         self.mean(self.sum_a2).sqrt()
     }
+
+    /// The estimates added since `before` (an earlier copy of this one).
+    pub fn since(&self, before: &Accuracy) -> Accuracy {
+        Accuracy {
+            matched: self.matched - before.matched,
+            sum_d: self.sum_d - before.sum_d,
+            sum_d2: self.sum_d2 - before.sum_d2,
+            sum_a: self.sum_a - before.sum_a,
+            sum_a2: self.sum_a2 - before.sum_a2,
+        }
+    }
 }
+
+/// Estimates a [`Scorer`] keeps waiting for truth; beyond, the oldest counts as unmatched (a
+/// truth source that stopped must not grow the node's memory).
+pub const MAX_PENDING: usize = 4096;
 
 /// Estimates waiting for the truth after their stamp, scored as it arrives.
 #[derive(Debug)]
@@ -167,6 +183,10 @@ impl Scorer {
 
     /// An estimate to score.
     pub fn estimate(&mut self, e: StampedPose) {
+        if self.pending.len() == MAX_PENDING {
+            self.pending.pop_front();
+            self.unmatched += 1;
+        }
         self.pending.push_back(e);
         self.resolve();
     }
@@ -251,5 +271,22 @@ mod tests {
         assert_eq!(a.matched, 1);
         assert!((a.pos_mae_mm() - 1.0).abs() < 1e-9);
         assert_eq!(s.unmatched, 2);
+    }
+
+    #[test]
+    fn pending_estimates_are_bounded_and_windows_subtract() {
+        let mut s = Scorer::new(1000);
+        s.truth(pose(0, 0.0, I));
+        // The truth stopped: estimates past it wait, up to MAX_PENDING.
+        for t in 1..=(MAX_PENDING as i64 + 10) {
+            s.estimate(pose(t, 0.0, I));
+        }
+        assert_eq!(s.unmatched, 10);
+        s.truth(pose(20_000, 0.0, I));
+        let before = s.accuracy;
+        s.estimate(pose(20_000, 0.002, I));
+        let window = s.accuracy.since(&before);
+        assert_eq!(window.matched, 1);
+        assert!((window.pos_mae_mm() - 2.0).abs() < 1e-9);
     }
 }
