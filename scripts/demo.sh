@@ -19,9 +19,8 @@ echo "== synchronisation with launch_configs/arm_default.yaml"
 $denkf sync-report "$bag" --params-file launch_configs/arm_default.yaml --summary-only
 echo
 echo "== replay through the DEnKF (models/denkf-pe-te), then the sensor model alone for comparison"
-$denkf replay "$bag" --params-file launch_configs/arm_default.yaml --out "$out/estimates.mcap"
+$denkf replay "$bag" --params-file launch_configs/arm_default.yaml --out "$out/estimates.mcap" --plots "$out"
 $denkf replay "$bag" --params-file launch_configs/arm_default.yaml -- --ros-args -p estimator:=sensor_only | grep accuracy
 echo
 echo "== plots"
 .venv/bin/python scripts/plot_run.py "$bag" --out "$out"
-.venv/bin/python scripts/plot_estimates.py "$out/estimates.mcap" "$bag" --out "$out"

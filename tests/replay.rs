@@ -379,3 +379,26 @@ fn a_truncated_bag_is_replayed_up_to_the_damage_then_fails() {
     assert!((600..1200).contains(&ticks), "{s}");
     assert!(s["damaged"].as_str().unwrap().contains("cut.mcap"), "{s}");
 }
+
+#[test]
+fn plots_are_written_beside_the_estimates() {
+    let dir = tempfile::tempdir().unwrap();
+    let est = dir.path().join("e.mcap");
+    let plots = dir.path().join("plots");
+    let (e, p) = (est.to_str().unwrap(), plots.to_str().unwrap());
+    let out = replay_ok(&["bags/d3_10hz.mcap", "--from-bag", "--out", e, "--plots", p]);
+    assert!(out.contains("accuracy vs"), "{out}");
+    for name in [
+        "estimate_trajectory.png",
+        "estimate_error.png",
+        "virtual_force.png",
+    ] {
+        let bytes = std::fs::read(plots.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{name} is no PNG");
+        assert!(bytes.len() > 10_000, "{name}: {} bytes", bytes.len());
+    }
+    // Without --out there is nothing to plot from: refused before replaying.
+    let refused = replay(&["bags/d3_10hz.mcap", "--plots", p]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--out"));
+}

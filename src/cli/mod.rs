@@ -8,6 +8,7 @@ pub mod latency;
 pub mod logging;
 pub mod npy;
 pub mod params_load;
+pub mod plots;
 pub mod replay;
 pub mod replay_publish;
 pub mod run_cmd;

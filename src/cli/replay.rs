@@ -76,6 +76,11 @@ pub struct ReplayArgs {
     /// Write the figures (counters, speed, accuracy) as JSON to this file.
     #[arg(long)]
     pub summary_json: Option<PathBuf>,
+    /// Write plots of the run to this directory (needs --out and the project's Python, set up
+    /// by `scripts/setup.sh`): the trajectory with the ensemble's 2-sigma band against the
+    /// ground truth, the error over time, the virtual force against the push windows.
+    #[arg(long, requires = "out")]
+    pub plots: Option<PathBuf>,
     /// Also play the replay onto DDS at the recorded rate, like `ros2 bag play --clock`: the
     /// bag's inputs and ground truth on their topics, the estimates on the node's, and
     /// `/clock` with the bag time (run beside it with `use_sim_time`).
@@ -517,6 +522,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     }
     if let Some(p) = &published {
         super::replay_publish::print_summary(p);
+    }
+    if let (Some(dir), Some(s)) = (&args.plots, &written) {
+        if damaged.is_none() {
+            super::plots::plot_estimates(&s.path, &args.bag, dir)?;
+        }
     }
     if let Some(path) = &args.summary_json {
         let summary = Summary {
