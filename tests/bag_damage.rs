@@ -189,3 +189,48 @@ fn not_a_bag() {
     assert_eq!(items.len(), 1);
     assert!(matches!(items[0], Err(BagError::Damaged { offset: _, .. })));
 }
+
+/// A fuzzing finding: an uncompressed chunk whose record runs past the chunk's stated size
+/// (mcap's reader subtracts it from the chunk's remaining bytes unchecked). Reading ends with
+/// one damage error, in every build, never a panic.
+#[test]
+fn a_record_overrunning_its_uncompressed_chunk_is_damage_not_a_panic() {
+    fn string(s: &str) -> Vec<u8> {
+        let mut r = (s.len() as u32).to_le_bytes().to_vec();
+        r.extend_from_slice(s.as_bytes());
+        r
+    }
+    fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![opcode];
+        r.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        r.extend_from_slice(body);
+        r
+    }
+    // A message record of 9 + 15 bytes in a chunk that says its records take 20.
+    let mut records = vec![0x05];
+    records.extend_from_slice(&15u64.to_le_bytes());
+    records.extend_from_slice(&[0; 15]);
+    let mut chunk = Vec::new();
+    chunk.extend_from_slice(&0u64.to_le_bytes()); // start time
+    chunk.extend_from_slice(&0u64.to_le_bytes()); // end time
+    chunk.extend_from_slice(&20u64.to_le_bytes()); // uncompressed size
+    chunk.extend_from_slice(&0u32.to_le_bytes()); // uncompressed CRC (none)
+    chunk.extend(string("")); // no compression
+    chunk.extend_from_slice(&20u64.to_le_bytes()); // records' size: 4 bytes short
+    chunk.extend_from_slice(&records);
+    let mut bytes = b"\x89MCAP0\r\n".to_vec();
+    bytes.extend(record(0x01, &[string("ros2"), string("test")].concat()));
+    bytes.extend(record(0x06, &chunk));
+    bytes.extend_from_slice(&[0; 64]);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("overrun.mcap");
+    std::fs::write(&path, &bytes).unwrap();
+    let items: Vec<_> = BagReader::open(&path).unwrap().collect();
+    let errors: Vec<_> = items.iter().filter_map(|i| i.as_ref().err()).collect();
+    assert_eq!(errors.len(), 1, "{items:?}");
+    assert!(
+        matches!(errors[0], BagError::Damaged { path: p, .. } if p == &path),
+        "{:?}",
+        errors[0]
+    );
+}

@@ -278,7 +278,31 @@ impl BagReader {
             let Some(stream) = current.as_mut() else {
                 return Ok(None);
             };
-            let event = match stream.reader.next_event() {
+            // A panic inside the third-party reader on a damaged file ends this file's reading
+            // as damage (the reader is not touched again), never the process.
+            let reader = &mut stream.reader;
+            let next = std::panic::catch_unwind(std::panic::AssertUnwindSafe(move || {
+                let reader = reader; // moved in: the closure is FnOnce, the event may borrow
+                reader.next_event()
+            }));
+            let next = match next {
+                Ok(next) => next,
+                Err(panic) => {
+                    let what = panic
+                        .downcast_ref::<&str>()
+                        .map(|s| s.to_string())
+                        .or_else(|| panic.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "a panic".to_string());
+                    let (path, offset) = (stream.path.clone(), stream.offset);
+                    *current = None;
+                    return Err(catalog.damaged(
+                        &path,
+                        offset,
+                        format!("the MCAP reader gave up on a malformed record ({what})"),
+                    ));
+                }
+            };
+            let event = match next {
                 None => return Ok(None),
                 Some(Ok(event)) => event,
                 Some(Err(e)) => {
