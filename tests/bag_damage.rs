@@ -191,8 +191,9 @@ fn not_a_bag() {
 }
 
 /// A fuzzing finding: an uncompressed chunk whose record runs past the chunk's stated size
-/// (mcap's reader subtracts it from the chunk's remaining bytes unchecked). Reading ends with
-/// one damage error, in every build, never a panic.
+/// (mcap's reader subtracts it from the chunk's remaining bytes unchecked and panics with
+/// overflow checks on). The reader is never fed that record: reading ends with one damage
+/// error naming it, never a panic.
 #[test]
 fn a_record_overrunning_its_uncompressed_chunk_is_damage_not_a_panic() {
     fn string(s: &str) -> Vec<u8> {
@@ -229,7 +230,8 @@ fn a_record_overrunning_its_uncompressed_chunk_is_damage_not_a_panic() {
     let errors: Vec<_> = items.iter().filter_map(|i| i.as_ref().err()).collect();
     assert_eq!(errors.len(), 1, "{items:?}");
     assert!(
-        matches!(errors[0], BagError::Damaged { path: p, .. } if p == &path),
+        matches!(errors[0], BagError::Damaged { path: p, reason, .. }
+            if p == &path && reason.contains("runs past the chunk's records")),
         "{:?}",
         errors[0]
     );

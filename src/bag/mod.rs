@@ -26,6 +26,7 @@
 //! assert_eq!(message.decode::<Point>().unwrap().y, 2.0);
 //! ```
 
+mod chunk_check;
 mod metadata;
 mod qos;
 mod reader;

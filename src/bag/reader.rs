@@ -1,6 +1,7 @@
 //! Reading rosbag2 MCAP bags: bare files and rosbag2 directories, chunked or not, compressed
 //! or not, with damage reported instead of panics.
 
+use super::chunk_check::{first_chunk_overrun, ChunkOverrun};
 use super::metadata::MetadataFile;
 use super::qos::{from_rosbag2_yaml, QosProfile};
 use super::BagError;
@@ -9,7 +10,7 @@ use mcap::records::{op, Record};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::HashMap;
 use std::fs::File;
-use std::io::Read;
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -181,6 +182,9 @@ struct FileStream {
     reader: LinearReader,
     /// Bytes handed to the reader so far: the file offset it has reached.
     offset: u64,
+    /// An uncompressed chunk the reader must not be fed past its bad record (see
+    /// [`super::chunk_check`]): the records before it are read, then the damage is reported.
+    overrun: Option<ChunkOverrun>,
 }
 
 /// Iterates over the messages of a bag in file order (rosbag2 writes in receive order).
@@ -252,8 +256,13 @@ impl BagReader {
 
     fn open_next_file(&mut self) -> Option<Result<(), BagError>> {
         let path = self.pending_files.next()?;
-        let opened = File::open(&path).and_then(|f| Ok((f.metadata()?.len(), f)));
-        let (file_len, file) = match opened {
+        let opened = File::open(&path).and_then(|mut f| {
+            let len = f.metadata()?.len();
+            let overrun = first_chunk_overrun(&mut f, len)?;
+            f.seek(SeekFrom::Start(0))?;
+            Ok((len, f, overrun))
+        });
+        let (file_len, file, overrun) = match opened {
             Ok(opened) => opened,
             Err(source) => return Some(Err(BagError::Io { path, source })),
         };
@@ -265,6 +274,7 @@ impl BagReader {
             file,
             reader: LinearReader::new_with_options(options),
             offset: 0,
+            overrun,
         });
         Some(Ok(()))
     }
@@ -320,7 +330,19 @@ impl BagReader {
                 LinearReadEvent::ReadRequest(need) => {
                     // The reader asks for what a record's length field claims; reading it in
                     // pieces makes the buffer grow with the bytes the file really holds.
-                    let buf = stream.reader.insert(need.min(READ_SIZE));
+                    let mut want = need.min(READ_SIZE);
+                    if let Some(o) = stream.overrun {
+                        if stream.offset >= o.record_at {
+                            let path = stream.path.clone();
+                            let reason = format!(
+                                "a record of the uncompressed chunk at byte {} runs past the chunk's records",
+                                o.chunk_at
+                            );
+                            return Err(catalog.damaged(&path, o.record_at, reason));
+                        }
+                        want = want.min((o.record_at - stream.offset) as usize);
+                    }
+                    let buf = stream.reader.insert(want);
                     match stream.file.read(buf) {
                         Ok(n) => {
                             stream.reader.notify_read(n);
