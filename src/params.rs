@@ -167,6 +167,14 @@ pub struct DenkfParams {
     /// feeds the filter.
     #[serde(default)]
     pub mocap_topic: String,
+    /// Smallest per-dimension ensemble standard deviation (model units: training-data std
+    /// devs) after a step; below, the ensemble has collapsed: it is dropped and the next set
+    /// re-initialises it. Default 1e-9.
+    #[serde(default = "default_min_spread")]
+    pub min_spread: f64,
+    /// Largest one; above, the ensemble is diverging: dropped likewise. Default 100.
+    #[serde(default = "default_max_spread")]
+    pub max_spread: f64,
 }
 
 /// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm).
@@ -208,6 +216,14 @@ impl Default for FrameParams {
             tip: crate::arm::TIP_FRAME.to_string(),
         }
     }
+}
+
+fn default_min_spread() -> f64 {
+    1e-9
+}
+
+fn default_max_spread() -> f64 {
+    100.0
 }
 
 fn default_time_jump() -> f64 {
@@ -414,6 +430,18 @@ impl DenkfParams {
         if self.frames.base == self.frames.tip {
             return bad("frames.tip", "must differ from frames.base".into());
         }
+        let spread_ok = self.min_spread >= 0.0
+            && self.min_spread < self.max_spread
+            && self.max_spread.is_finite();
+        if !spread_ok {
+            return bad(
+                "min_spread",
+                format!(
+                    "need 0 <= min_spread < max_spread (finite), got {} and {}",
+                    self.min_spread, self.max_spread
+                ),
+            );
+        }
         if let Some(why) = self.qos_overrides.problem() {
             return bad("qos_overrides", why);
         }
@@ -546,6 +574,13 @@ mod tests {
         let p =
             qos("      /arm/imu/mount_01:\n        subscription: {reliability: reliable}").unwrap();
         assert_eq!(p.qos_overrides.0.len(), 1);
+        let e = with(
+            "rate_hz: 30.0",
+            "rate_hz: 30.0\n    min_spread: 5.0\n    max_spread: 1.0",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("min_spread"), "{e}");
         let e = DenkfParams::from_params_file(ARM, "other_node")
             .unwrap_err()
             .to_string();

@@ -277,6 +277,26 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
         "{t30} vs {t10}"
     );
 
+    // A healthy band the ensemble cannot stay in: every ensemble is dropped after its first
+    // step and re-initialised from the next set; counted, never fatal.
+    let narrow = summary(&[
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        params,
+        "--",
+        "--ros-args",
+        "-p",
+        "max_spread:=1e-6",
+    ]);
+    let dropped = narrow["ensemble_dropped"].as_u64().unwrap();
+    assert!(dropped > 100, "{narrow}");
+    assert_eq!(narrow["filter_errors"].as_u64().unwrap(), dropped);
+    assert!(
+        narrow["initialised"].as_u64().unwrap() >= dropped,
+        "{narrow}"
+    );
+    assert_eq!(base["ensemble_dropped"].as_u64().unwrap(), 0, "{base}");
+
     // The baselines: the open loop never updates, the sensor alone never predicts.
     let open = summary(&[
         "bags/demo_30hz.mcap",

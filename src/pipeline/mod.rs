@@ -298,7 +298,8 @@ impl<M: PipelineModels> Pipeline<M> {
             .with_rate_hz(params.rate_hz)
             .with_virtual_force_p(vf.p)
             .with_position_scale(vf.position_scale)
-            .with_contact_threshold(vf.contact_threshold);
+            .with_contact_threshold(vf.contact_threshold)
+            .with_spread_bounds(params.min_spread, params.max_spread);
         let period_ns = 1e9 / params.rate_hz;
         let timeout_ns = (params.sensor_timeout_s() * 1e9).round() as Nanos;
         let inputs = InputStage::new(params, &units)?;
