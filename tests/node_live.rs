@@ -26,6 +26,65 @@ fn denkf(domain: u16) -> Command {
     cmd
 }
 
+/// `denkf run --params-file launch_configs/sim_demo.yaml ARGS...`, started and subscribed.
+fn start_node(domain: u16, dir: &Path, args: &[&str]) -> Logged {
+    let mut cmd = denkf(domain);
+    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"])
+        .args(args);
+    let mut node = Logged::spawn(cmd, dir, "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    node
+}
+
+/// `node_peer.py ARGS...`.
+fn node_peer(args: &[&str]) -> Command {
+    let mut cmd = Command::new(common::python());
+    cmd.arg(common::root().join("tests/interop/node_peer.py"))
+        .args(args);
+    cmd
+}
+
+/// Runs `node_peer.py ARGS...` to its end; its stdout.
+fn run_node_peer(args: &[&str]) -> String {
+    let out = node_peer(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "node_peer.py {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// `node_peer.py listen JSON --domain D ARGS...`, started and its readers up.
+fn start_listener(domain: u16, dir: &Path, json: &Path, args: &[&str]) -> Logged {
+    let mut cmd = node_peer(&["listen", json.to_str().unwrap()]);
+    cmd.args(["--domain", &domain.to_string()]).args(args);
+    let mut peer = Logged::spawn(cmd, dir, "node_peer.py-listen");
+    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
+        out.contains("ready")
+    });
+    peer
+}
+
+/// The summary line of `topic` (`  TOPIC  N msgs ...`, `  TOPIC  N sent ...`).
+fn topic_line<'a>(stdout: &'a str, topic: &str) -> &'a str {
+    stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with(topic))
+        .unwrap_or_else(|| panic!("no {topic} line in\n{stdout}"))
+}
+
+/// The count after the topic on its summary line.
+fn topic_count(stdout: &str, topic: &str) -> u64 {
+    let line = topic_line(stdout, topic);
+    line.split_whitespace()
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count in {line:?}"))
+}
+
 #[test]
 fn node_estimates_live_beside_the_simulator() {
     if !in_loopback_netns("node_estimates_live_beside_the_simulator") {
@@ -36,33 +95,22 @@ fn node_estimates_live_beside_the_simulator() {
     let dir = tempfile::tempdir().unwrap();
 
     let recording = dir.path().join("live.mcap");
-    let mut node_cmd = denkf(DOMAIN);
-    node_cmd
-        .args([
-            "run",
-            "--params-file",
-            "launch_configs/sim_demo.yaml",
+    let record = recording.to_str().unwrap();
+    let mut node = start_node(
+        DOMAIN,
+        dir.path(),
+        &[
             "--record",
-        ])
-        .arg(&recording)
-        .args(["--ros-args", "-p", "mocap_topic:=/mocap/tip_pose"]);
-    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
+            record,
+            "--ros-args",
+            "-p",
+            "mocap_topic:=/mocap/tip_pose",
+        ],
+    );
 
     let peer_json = dir.path().join("peer.json");
-    let mut peer_cmd = Command::new(common::python());
-    peer_cmd
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .arg("listen")
-        .arg(&peer_json)
-        .args(["--domain", &DOMAIN.to_string()])
-        .args(["--timeout", "30", "--idle", "1.0", "--trim", "1.0"]);
-    let mut peer = Logged::spawn(peer_cmd, dir.path(), "node_peer.py");
-    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
-        out.contains("ready")
-    });
+    let listen = ["--timeout", "30", "--idle", "1.0", "--trim", "1.0"];
+    let mut peer = start_listener(DOMAIN, dir.path(), &peer_json, &listen);
 
     let mut sim_cmd = denkf(DOMAIN);
     sim_cmd.args([
@@ -324,22 +372,9 @@ fn run_counts_and_survives_bad_inputs() {
     }
     const DOMAIN: u16 = 67;
     let dir = tempfile::tempdir().unwrap();
-    let mut cmd = denkf(DOMAIN);
-    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
-    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
-    let out = Command::new(common::python())
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .args(["bad", "--domain", &DOMAIN.to_string(), "--duration", "3"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let mut node = start_node(DOMAIN, dir.path(), &[]);
+    let domain = DOMAIN.to_string();
+    run_node_peer(&["bad", "--domain", &domain, "--duration", "3"]);
     node.signal("INT");
     let status = node.finish(Duration::from_secs(10));
     assert!(status.success(), "{status}\n{}", node.describe());
@@ -375,25 +410,17 @@ fn run_serves_its_parameters() {
         return;
     }
     use ros2_client::rcl_interfaces::{ListParametersRequest, ListParametersResponse};
-    use ros2_client::{Name, NodeOptions, ServiceMapping, ServiceTypeName};
+    use ros2_client::{Name, ServiceMapping, ServiceTypeName};
     use tensegrity_denkf::bag::QosProfile;
     use tensegrity_denkf::dds::{to_ros2_qos, RosContext, DEFAULT_WHEN_FULL};
 
     const DOMAIN: u16 = 68;
     let dir = tempfile::tempdir().unwrap();
-    let mut cmd = denkf(DOMAIN);
-    cmd.args([
-        "run",
-        "--params-file",
-        "launch_configs/sim_demo.yaml",
-        "--ros-args",
-        "-p",
-        "sync.queue_size:=7",
-    ]);
-    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
+    let mut node = start_node(
+        DOMAIN,
+        dir.path(),
+        &["--ros-args", "-p", "sync.queue_size:=7"],
+    );
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -406,15 +433,7 @@ fn run_serves_its_parameters() {
             .loopback_only(true)
             .build()
             .unwrap();
-        let mut probe = context
-            .node("param_probe")
-            .options(
-                NodeOptions::new()
-                    .enable_rosout(false)
-                    .start_parameter_services(false),
-            )
-            .build()
-            .unwrap();
+        let mut probe = context.node("param_probe").bare().build().unwrap();
         let _spinner = probe.start_spinner().unwrap();
         let qos = to_ros2_qos(&QosProfile::reliable(1), DEFAULT_WHEN_FULL);
         let client = probe
@@ -470,19 +489,11 @@ fn run_serves_reset_and_set_pose() {
     const DOMAIN: u16 = 69;
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("live.mcap");
-    let mut node_cmd = denkf(DOMAIN);
-    node_cmd
-        .args([
-            "run",
-            "--params-file",
-            "launch_configs/sim_demo.yaml",
-            "--record",
-        ])
-        .arg(&recording);
-    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
+    let mut node = start_node(
+        DOMAIN,
+        dir.path(),
+        &["--record", recording.to_str().unwrap()],
+    );
     assert!(
         node.stderr()
             .contains("services /denkf/reset, /denkf/set_pose"),
@@ -494,12 +505,8 @@ fn run_serves_reset_and_set_pose() {
     // tensegrity_denkf_msgs/SetPose, the 16-byte request header) while the simulator feeds
     // the node.
     let peer_json = dir.path().join("services.json");
-    let mut peer_cmd = Command::new(common::python());
-    peer_cmd
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .arg("services")
-        .arg(&peer_json)
-        .args(["--domain", &DOMAIN.to_string(), "--timeout", "30"]);
+    let mut peer_cmd = node_peer(&["services", peer_json.to_str().unwrap()]);
+    peer_cmd.args(["--domain", &DOMAIN.to_string(), "--timeout", "30"]);
     let mut peer = Logged::spawn(peer_cmd, dir.path(), "node_peer.py");
     peer.wait_for("ready", Duration::from_secs(30), |out, _| {
         out.contains("ready")
@@ -595,42 +602,26 @@ fn run_survives_publishers_of_another_type_or_incompatible_qos() {
     }
     const DOMAIN: u16 = 73;
     let dir = tempfile::tempdir().unwrap();
-    let mut cmd = denkf(DOMAIN);
-    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
-    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
-    let out = Command::new(common::python())
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .args([
-            "mismatched",
-            "--domain",
-            &DOMAIN.to_string(),
-            "--duration",
-            "3",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    node.signal("TERM");
-    let status = node.finish(Duration::from_secs(10));
-    assert!(status.success(), "{status}\n{}", node.describe());
+    let node = run_beside_mismatched_publishers(DOMAIN, dir.path(), &[]);
     // DDS matches neither writer: nothing reaches the pipeline, nothing is published, and the
     // summary shows the inputs as they are: no message received.
     let stdout = node.stdout();
     for topic in ["/arm/imu/mount_01", "/arm/pressure/command"] {
-        let line = stdout
-            .lines()
-            .find(|l| l.trim_start().starts_with(topic))
-            .unwrap_or_else(|| panic!("no {topic} line in\n{stdout}"));
-        assert!(line.contains(" 0 msgs"), "{line}");
+        assert_eq!(topic_count(&stdout, topic), 0, "{stdout}");
     }
     assert!(stdout.contains("published: 0"), "{stdout}");
+}
+
+/// `denkf run ARGS` while `node_peer.py mismatched` publishes for 3 s what the default
+/// readers cannot match; stopped by SIGTERM, exited 0.
+fn run_beside_mismatched_publishers(domain: u16, dir: &Path, args: &[&str]) -> Logged {
+    let mut node = start_node(domain, dir, args);
+    let d = domain.to_string();
+    run_node_peer(&["mismatched", "--domain", &d, "--duration", "3"]);
+    node.signal("TERM");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{}", node.describe());
+    node
 }
 
 #[test]
@@ -642,47 +633,19 @@ fn qos_overrides_from_the_params_set_a_subscription_s_qos() {
     let dir = tempfile::tempdir().unwrap();
     // The best-effort pressure publisher the default (reliable) reader never matches is
     // matched once the params make the subscription best effort, as rclcpp's qos_overrides.
-    let mut cmd = denkf(DOMAIN);
-    cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"])
-        .args(["--ros-args", "-p"])
-        .arg("qos_overrides./arm/pressure/command.subscription.reliability:=best_effort")
-        .args(["-p", "qos_overrides./nowhere.subscription.depth:=3"]);
-    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
-    let out = Command::new(common::python())
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .args([
-            "mismatched",
-            "--domain",
-            &DOMAIN.to_string(),
-            "--duration",
-            "3",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    node.signal("TERM");
-    let status = node.finish(Duration::from_secs(10));
-    assert!(status.success(), "{status}\n{}", node.describe());
+    let args = [
+        "--ros-args",
+        "-p",
+        "qos_overrides./arm/pressure/command.subscription.reliability:=best_effort",
+        "-p",
+        "qos_overrides./nowhere.subscription.depth:=3",
+    ];
+    let node = run_beside_mismatched_publishers(DOMAIN, dir.path(), &args);
     let stdout = node.stdout();
-    let line = stdout
-        .lines()
-        .find(|l| l.trim_start().starts_with("/arm/pressure/command"))
-        .unwrap_or_else(|| panic!("no pressure line in\n{stdout}"));
-    let received: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-    assert!(received >= 40, "{line}");
+    let received = topic_count(&stdout, "/arm/pressure/command");
+    assert!(received >= 40, "{stdout}");
     // The IMU of another type still is not matched; the unknown topic is warned about.
-    let imu = stdout
-        .lines()
-        .find(|l| l.trim_start().starts_with("/arm/imu/mount_01"))
-        .unwrap();
-    assert!(imu.contains(" 0 msgs"), "{imu}");
+    assert_eq!(topic_count(&stdout, "/arm/imu/mount_01"), 0, "{stdout}");
     assert!(
         node.stderr().contains("qos_overrides names /nowhere"),
         "{}",
@@ -722,17 +685,16 @@ fn replay_publish_plays_the_bag_with_clock_at_the_recorded_rate() {
     };
 
     let peer_json = dir.path().join("peer.json");
-    let mut peer_cmd = Command::new(common::python());
-    peer_cmd
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .arg("listen")
-        .arg(&peer_json)
-        .args(["--domain", &DOMAIN.to_string(), "--clock"])
-        .args(["--timeout", "40", "--idle", "2.0", "--trim", "1.0"]);
-    let mut peer = Logged::spawn(peer_cmd, dir.path(), "peer");
-    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
-        out.contains("ready")
-    });
+    let listen = [
+        "--clock",
+        "--timeout",
+        "40",
+        "--idle",
+        "2.0",
+        "--trim",
+        "1.0",
+    ];
+    let mut peer = start_listener(DOMAIN, dir.path(), &peer_json, &listen);
     let mut played = Logged::spawn(replay(true), dir.path(), "replay-publish");
     let status = played.finish(Duration::from_secs(60));
     assert!(status.success(), "{status}\n{}", played.describe());
@@ -753,13 +715,7 @@ fn replay_publish_plays_the_bag_with_clock_at_the_recorded_rate() {
         accuracy(&played_out),
         accuracy(&String::from_utf8_lossy(&plain.stdout))
     );
-    let sent = |topic: &str| -> u64 {
-        let line = played_out
-            .lines()
-            .find(|l| l.trim_start().starts_with(topic))
-            .unwrap_or_else(|| panic!("no {topic} line in\n{played_out}"));
-        line.split_whitespace().nth(1).unwrap().parse().unwrap()
-    };
+    let sent = |topic: &str| topic_count(&played_out, topic);
 
     let report: Value = serde_json::from_slice(&std::fs::read(&peer_json).unwrap()).unwrap();
     assert_eq!(report["errors"].as_array().unwrap().len(), 0, "{report}");
@@ -795,46 +751,26 @@ fn node_estimates_a_bag_played_by_a_cyclone_peer() {
     const RATE_HZ: f64 = 30.0;
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("live.mcap");
-    let mut node_cmd = denkf(DOMAIN);
-    node_cmd
-        .args([
-            "run",
-            "--params-file",
-            "launch_configs/sim_demo.yaml",
-            "--record",
-        ])
-        .arg(&recording);
-    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
+    let mut node = start_node(
+        DOMAIN,
+        dir.path(),
+        &["--record", recording.to_str().unwrap()],
+    );
     let peer_json = dir.path().join("peer.json");
-    let mut listen_cmd = Command::new(common::python());
-    listen_cmd
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .arg("listen")
-        .arg(&peer_json)
-        .args(["--domain", &DOMAIN.to_string()])
-        .args(["--timeout", "30", "--idle", "1.0", "--trim", "1.0"]);
-    let mut listener = Logged::spawn(listen_cmd, dir.path(), "node_peer.py-listen");
-    listener.wait_for("ready", Duration::from_secs(30), |out, _| {
-        out.contains("ready")
-    });
+    let listen = ["--timeout", "30", "--idle", "1.0", "--trim", "1.0"];
+    let mut listener = start_listener(DOMAIN, dir.path(), &peer_json, &listen);
 
     // The inputs come from the shipped bag, written by Cyclone DDS, not by this crate.
-    let play = Command::new(common::python())
-        .arg(common::root().join("tests/interop/node_peer.py"))
-        .arg("play")
-        .arg(common::root().join("bags/demo_30hz.mcap"))
-        .args(["--domain", &DOMAIN.to_string(), "--duration", "8"])
-        .output()
-        .unwrap();
-    assert!(
-        play.status.success(),
-        "{}",
-        String::from_utf8_lossy(&play.stderr)
-    );
-    let sent = String::from_utf8_lossy(&play.stdout).to_string();
+    let bag = common::root().join("bags/demo_30hz.mcap");
+    let domain = DOMAIN.to_string();
+    let sent = run_node_peer(&[
+        "play",
+        bag.to_str().unwrap(),
+        "--domain",
+        &domain,
+        "--duration",
+        "8",
+    ]);
     node.signal("TERM");
     let status = node.finish(Duration::from_secs(10));
     assert!(status.success(), "{status}\n{}", node.describe());
@@ -855,12 +791,7 @@ fn node_estimates_a_bag_played_by_a_cyclone_peer() {
     let out = node.stdout();
     assert!(out.contains("rejections: 0"), "{}", node.describe());
     for topic in ["/arm/imu/mount_01", "/arm/pressure/command"] {
-        let line = out
-            .lines()
-            .find(|l| l.trim_start().starts_with(topic))
-            .unwrap_or_else(|| panic!("no {topic} line in\n{out}"));
-        let n: u64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
-        assert!(n >= 235, "{line}");
+        assert!(topic_count(&out, topic) >= 235, "{out}");
     }
     let pose = &report["topics"]["/denkf/pose"];
     let rate = pose["rate_arrival_hz"].as_f64().unwrap();

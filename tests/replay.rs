@@ -247,6 +247,19 @@ fn summary(args: &[&str]) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap()
 }
 
+/// The summary of the demo bag replayed with `params` and `-p PARAM` after `--ros-args`.
+fn demo_with(params: &str, param: &str) -> serde_json::Value {
+    summary(&[
+        "bags/demo_30hz.mcap",
+        "--params-file",
+        params,
+        "--",
+        "--ros-args",
+        "-p",
+        param,
+    ])
+}
+
 #[test]
 fn ros_args_overrides_baselines_and_the_summary_json() {
     let params = "launch_configs/replay_test_models.yaml";
@@ -259,15 +272,7 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
     assert!(base["pos_mae_mm"].as_f64().unwrap() > 0.0);
 
     // -p after --ros-args: another rate gives as many more ticks.
-    let ten = summary(&[
-        "bags/demo_30hz.mcap",
-        "--params-file",
-        params,
-        "--",
-        "--ros-args",
-        "-p",
-        "rate_hz:=10.0",
-    ]);
+    let ten = demo_with(params, "rate_hz:=10.0");
     let (t30, t10) = (
         base["ticks"].as_u64().unwrap(),
         ten["ticks"].as_u64().unwrap(),
@@ -279,15 +284,7 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
 
     // A healthy band the ensemble cannot stay in: every ensemble is dropped after its first
     // step and re-initialised from the next set; counted, never fatal.
-    let narrow = summary(&[
-        "bags/demo_30hz.mcap",
-        "--params-file",
-        params,
-        "--",
-        "--ros-args",
-        "-p",
-        "max_spread:=1e-6",
-    ]);
+    let narrow = demo_with(params, "max_spread:=1e-6");
     let dropped = narrow["ensemble_dropped"].as_u64().unwrap();
     assert!(dropped > 100, "{narrow}");
     assert_eq!(narrow["filter_errors"].as_u64().unwrap(), dropped);
@@ -298,27 +295,11 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
     assert_eq!(base["ensemble_dropped"].as_u64().unwrap(), 0, "{base}");
 
     // The baselines: the open loop never updates, the sensor alone never predicts.
-    let open = summary(&[
-        "bags/demo_30hz.mcap",
-        "--params-file",
-        params,
-        "--",
-        "--ros-args",
-        "-p",
-        "estimator:=open_loop",
-    ]);
+    let open = demo_with(params, "estimator:=open_loop");
     assert_eq!(open["estimator"], "open_loop");
     assert_eq!(open["updated"], 0);
     assert!(open["predicted_only"].as_u64().unwrap() > 1000);
-    let sensor = summary(&[
-        "bags/demo_30hz.mcap",
-        "--params-file",
-        params,
-        "--",
-        "--ros-args",
-        "-p",
-        "estimator:=sensor_only",
-    ]);
+    let sensor = demo_with(params, "estimator:=sensor_only");
     assert!(sensor["updated"].as_u64().unwrap() > 1000);
     assert_ne!(sensor["pos_mae_mm"], base["pos_mae_mm"]);
 
