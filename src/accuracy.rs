@@ -13,6 +13,23 @@ pub struct StampedPose {
     pub q: [f64; 4],
 }
 
+impl StampedPose {
+    /// A `geometry_msgs/Pose` at `stamp_ns`.
+    pub fn from_pose(stamp_ns: i64, pose: &crate::msg::geometry_msgs::Pose) -> Self {
+        let (o, q) = (&pose.position, &pose.orientation);
+        Self {
+            stamp_ns,
+            p: [o.x, o.y, o.z],
+            q: [q.x, q.y, q.z, q.w],
+        }
+    }
+
+    /// True when every value is finite.
+    pub fn is_finite(&self) -> bool {
+        self.p.iter().chain(&self.q).all(|v| v.is_finite())
+    }
+}
+
 /// What the truth says about a stamp.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum TruthAt {

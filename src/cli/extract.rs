@@ -170,12 +170,7 @@ fn extract_one(
             }),
             Role::SetPose | Role::Reset => Ok(()),
             Role::Truth => m.decode::<PoseStamped>().map(|p| {
-                let (o, q) = (&p.pose.position, &p.pose.orientation);
-                truth.push(StampedPose {
-                    stamp_ns: p.header.stamp.as_nanos(),
-                    p: [o.x, o.y, o.z],
-                    q: [q.x, q.y, q.z, q.w],
-                });
+                truth.push(StampedPose::from_pose(p.header.stamp.as_nanos(), &p.pose));
             }),
         };
         if decoded.is_err() {

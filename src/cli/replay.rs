@@ -218,32 +218,18 @@ fn tick_all(
 impl Sinks {
     /// Scores, writes and publishes one tick's output.
     fn handle(&mut self, out: StepOutput) -> anyhow::Result<()> {
+        if let Some(m) = &out.messages {
+            let pose = StampedPose::from_pose(out.stamp_ns, &m.pose.pose.pose);
+            self.scorer.estimate(pose);
+        }
         if let Some(live) = &mut self.live {
             live.estimates(&out);
         }
-        handle(out, &mut self.writer, &mut self.scorer)
+        if let Some(w) = &mut self.writer {
+            w.write(&out)?;
+        }
+        Ok(())
     }
-}
-
-/// Scores and writes one tick's output.
-fn handle(out: StepOutput, writer: &mut Option<Writer>, scorer: &mut Scorer) -> anyhow::Result<()> {
-    if let Some(m) = &out.messages {
-        let p = &m.pose.pose.pose;
-        scorer.estimate(StampedPose {
-            stamp_ns: out.stamp_ns,
-            p: [p.position.x, p.position.y, p.position.z],
-            q: [
-                p.orientation.x,
-                p.orientation.y,
-                p.orientation.z,
-                p.orientation.w,
-            ],
-        });
-    }
-    if let Some(w) = writer {
-        w.write(&out)?;
-    }
-    Ok(())
 }
 
 /// The figures of a replay, as `--summary-json` writes them.
@@ -331,12 +317,9 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             speed: args.speed,
             delay_s: args.delay,
         };
-        let imu_topics = params.imu_topics.clone();
         Some(LivePublisher::start(
             &setup,
-            &params.qos_overrides,
-            &imu_topics,
-            &params.pressure_topic,
+            &params,
             truth_topic.as_deref(),
             options,
         )?)
@@ -405,12 +388,10 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                 if let Some(l) = live {
                     l.truth(&p);
                 }
-                let (o, q) = (&p.pose.position, &p.pose.orientation);
-                sinks.scorer.truth(StampedPose {
-                    stamp_ns: p.header.stamp.as_nanos(),
-                    p: [o.x, o.y, o.z],
-                    q: [q.x, q.y, q.z, q.w],
-                });
+                let stamp_ns = p.header.stamp.as_nanos();
+                sinks
+                    .scorer
+                    .truth(StampedPose::from_pose(stamp_ns, &p.pose));
                 Ok(())
             }),
         };

@@ -24,8 +24,9 @@ use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::tf2_msgs::TFMessage;
 use tensegrity_denkf::msg::{EnsembleState, PressureCommand, RosMessage, VirtualForce};
 use tensegrity_denkf::node::NodeSetup;
+use tensegrity_denkf::params::DenkfParams;
 use tensegrity_denkf::pipeline::StepOutput;
-use tensegrity_denkf::qos_overrides::{Endpoint, QosOverrides};
+use tensegrity_denkf::qos_overrides::Endpoint;
 
 /// `/clock` messages per second of bag time (besides the ones at estimate stamps), as
 /// `ros2 bag play --clock 100`.
@@ -78,14 +79,12 @@ pub struct PublishSummary {
 
 impl LivePublisher {
     /// Joins DDS as the node `setup` names and creates the publishers: the bag's input topics
-    /// as `imu_topics` and `pressure_topic` name them, `truth_topic` when given (their QoS as
-    /// `overrides` give it for a publisher, else sensor data for the IMUs, reliable for the
-    /// rest).
+    /// as `params` name them, `truth_topic` when given (their QoS as the params'
+    /// `qos_overrides` give it for a publisher, else sensor data for the IMUs, reliable for
+    /// the rest).
     pub fn start(
         setup: &NodeSetup,
-        overrides: &QosOverrides,
-        imu_topics: &[String],
-        pressure_topic: &str,
+        params: &DenkfParams,
         truth_topic: Option<&str>,
         options: PublishOptions,
     ) -> anyhow::Result<Self> {
@@ -111,15 +110,13 @@ impl LivePublisher {
         let mut node = context
             .node(&setup.names.name)
             .namespace(&setup.names.namespace)
-            .options(
-                ros2_client::NodeOptions::new()
-                    .enable_rosout(false)
-                    .start_parameter_services(false),
-            )
+            .bare()
             .build()?;
         let spinner = node.start_spinner()?;
-        let qos = |t: &str, d| overrides.profile(&[t], Endpoint::Publisher, d);
-        let imus = imu_topics
+        let qos = |t: &str, d| params.qos_overrides.profile(&[t], Endpoint::Publisher, d);
+        let pressure_topic = params.pressure_topic.as_str();
+        let imus = params
+            .imu_topics
             .iter()
             .map(|t| node.publisher(t, &qos(t, QosProfile::sensor_data(5))))
             .collect::<Result<Vec<_>, DdsError>>()?;

@@ -184,14 +184,7 @@ async fn publish(sim: Simulator, options: PublishOptions) -> anyhow::Result<Publ
     });
 
     let context = RosContext::builder().build().context("joining DDS")?;
-    let mut node = context
-        .node(NODE_NAME)
-        .options(
-            ros2_client::NodeOptions::new()
-                .enable_rosout(false)
-                .start_parameter_services(false),
-        )
-        .build()?;
+    let mut node = context.node(NODE_NAME).bare().build()?;
     let spinner = node.start_spinner()?;
     let labels = sim.labels().to_vec();
     let publishers = Publishers::create(&mut node, &labels, options.ground_truth)?;

@@ -138,6 +138,16 @@ impl RosNodeBuilder<'_> {
         self
     }
 
+    /// A bare node: no `/rosout`, no parameter services (for tools that only play or probe
+    /// traffic: `denkf sim --publish`, `denkf replay --publish`, test clients).
+    pub fn bare(self) -> Self {
+        self.options(
+            NodeOptions::new()
+                .enable_rosout(false)
+                .start_parameter_services(false),
+        )
+    }
+
     /// Creates the node.
     pub fn build(self) -> Result<RosNode, DdsError> {
         let node_name =

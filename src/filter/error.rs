@@ -187,3 +187,14 @@ pub enum FilterError {
         reason: String,
     },
 }
+
+impl FilterError {
+    /// True when the filter dropped its ensemble as unhealthy (a non-finite member, or a
+    /// spread out of bounds): it is uninitialised and the next observation re-initialises it.
+    pub fn dropped_the_ensemble(&self) -> bool {
+        matches!(
+            self,
+            FilterError::SpreadOutOfBounds { .. } | FilterError::NonFiniteEnsemble { .. }
+        )
+    }
+}

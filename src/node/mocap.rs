@@ -12,6 +12,19 @@ use crate::msg::geometry_msgs::PoseStamped;
 use crate::pipeline::StepOutput;
 use crate::sync::Nanos;
 
+/// The live error figures of a run against the MoCap.
+#[derive(Debug, Clone, Copy)]
+pub struct MocapSummary {
+    /// Position and orientation errors of the scored estimates.
+    pub accuracy: Accuracy,
+    /// Estimates with no MoCap around their stamp.
+    pub unmatched: u64,
+    /// MoCap samples received.
+    pub received: u64,
+    /// Of those, stamped by arrival (their stamp was off the node's clock).
+    pub restamped: u64,
+}
+
 /// The running scores.
 #[derive(Debug)]
 pub struct LiveAccuracy {
@@ -47,16 +60,9 @@ impl LiveAccuracy {
             self.restamped += 1;
             arrival_ns
         };
-        let (p, q) = (&msg.pose.position, &msg.pose.orientation);
-        let finite = [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
-            .iter()
-            .all(|v| v.is_finite());
-        if finite {
-            self.scorer.truth(StampedPose {
-                stamp_ns,
-                p: [p.x, p.y, p.z],
-                q: [q.x, q.y, q.z, q.w],
-            });
+        let truth = StampedPose::from_pose(stamp_ns, &msg.pose);
+        if truth.is_finite() {
+            self.scorer.truth(truth);
         }
     }
 
@@ -65,23 +71,18 @@ impl LiveAccuracy {
         let Some(m) = &out.messages else {
             return;
         };
-        let pose = &m.pose.pose.pose;
-        let (p, q) = (&pose.position, &pose.orientation);
-        self.scorer.estimate(StampedPose {
-            stamp_ns: out.stamp_ns,
-            p: [p.x, p.y, p.z],
-            q: [q.x, q.y, q.z, q.w],
-        });
+        self.scorer
+            .estimate(StampedPose::from_pose(out.stamp_ns, &m.pose.pose.pose));
     }
 
-    /// Since the start.
-    pub fn total(&self) -> Accuracy {
-        self.scorer.accuracy
-    }
-
-    /// Estimates with no MoCap around them.
-    pub fn unmatched(&self) -> u64 {
-        self.scorer.unmatched
+    /// The figures since the start.
+    pub fn summary(&self) -> MocapSummary {
+        MocapSummary {
+            accuracy: self.scorer.accuracy,
+            unmatched: self.scorer.unmatched,
+            received: self.received,
+            restamped: self.restamped,
+        }
     }
 
     /// The `/diagnostics` values (`mocap.*`), the window restarting after each call.
@@ -89,20 +90,15 @@ impl LiveAccuracy {
         let total = self.scorer.accuracy;
         let window = total.since(&self.window_start);
         self.window_start = total;
-        let f = |v: f64| {
+        // "-" while nothing is matched (the means are NaN).
+        let num = |v: f64, digits: usize| {
             if v.is_finite() {
-                format!("{v:.2}")
+                format!("{v:.digits$}")
             } else {
                 "-".to_string()
             }
         };
-        let fr = |v: f64| {
-            if v.is_finite() {
-                format!("{v:.4}")
-            } else {
-                "-".to_string()
-            }
-        };
+        let (f, fr) = (|v| num(v, 2), |v| num(v, 4));
         let kv = |key: &str, value: String| KeyValue {
             key: key.to_string(),
             value,

@@ -79,7 +79,7 @@
 pub mod diagnostics;
 pub mod mocap;
 
-use mocap::LiveAccuracy;
+use mocap::{LiveAccuracy, MocapSummary};
 pub mod ros_args;
 
 pub use diagnostics::{diagnostics_message, DiagnosticsInput, NodeStats};
@@ -395,19 +395,6 @@ pub struct NodeSummary {
     pub mocap: Option<MocapSummary>,
 }
 
-/// The live error figures of a run against the MoCap.
-#[derive(Debug, Clone, Copy)]
-pub struct MocapSummary {
-    /// Position and orientation errors of the scored estimates.
-    pub accuracy: crate::accuracy::Accuracy,
-    /// Estimates with no MoCap around their stamp.
-    pub unmatched: u64,
-    /// MoCap samples received.
-    pub received: u64,
-    /// Of those, stamped by arrival (their stamp was off the node's clock).
-    pub restamped: u64,
-}
-
 /// A service's answer: `Ok(what was done)` or `Err(why not)`.
 type Reply = oneshot::Sender<Result<String, String>>;
 
@@ -494,19 +481,22 @@ struct Outputs {
 
 impl Outputs {
     fn create(node: &mut RosNode, setup: &NodeSetup) -> Result<Self, DdsError> {
-        let s = setup;
         Ok(Self {
-            pose: node.publisher_with(&s.pose_topic, &s.pose_qos, OUTPUT_WHEN_FULL)?,
-            ensemble: node.publisher_with(&s.ensemble_topic, &s.ensemble_qos, OUTPUT_WHEN_FULL)?,
-            virtual_force: node.publisher_with(
-                &s.virtual_force_topic,
-                &s.virtual_force_qos,
+            pose: node.publisher_with(&setup.pose_topic, &setup.pose_qos, OUTPUT_WHEN_FULL)?,
+            ensemble: node.publisher_with(
+                &setup.ensemble_topic,
+                &setup.ensemble_qos,
                 OUTPUT_WHEN_FULL,
             )?,
-            tf: s
+            virtual_force: node.publisher_with(
+                &setup.virtual_force_topic,
+                &setup.virtual_force_qos,
+                OUTPUT_WHEN_FULL,
+            )?,
+            tf: setup
                 .tf_topic
                 .as_deref()
-                .map(|t| node.publisher_with(t, &s.tf_qos, OUTPUT_WHEN_FULL))
+                .map(|t| node.publisher_with(t, &setup.tf_qos, OUTPUT_WHEN_FULL))
                 .transpose()?,
             diagnostics: node.publisher_with(
                 &setup.diagnostics_topic,
@@ -871,12 +861,7 @@ where
     }
     drop(context);
     Ok(NodeSummary {
-        mocap: state.mocap.as_ref().map(|m| MocapSummary {
-            accuracy: m.total(),
-            unmatched: m.unmatched(),
-            received: m.received,
-            restamped: m.restamped,
-        }),
+        mocap: state.mocap.as_ref().map(LiveAccuracy::summary),
         counters: *state.pipeline.counters(),
         stats,
         published: state.published,

@@ -600,10 +600,7 @@ impl<M: PipelineModels> Pipeline<M> {
         let (outcome, messages) = match result {
             None | Some(Err(FilterError::NotInitialised)) => (TickOutcome::Waiting, None),
             Some(Err(e)) => {
-                if matches!(
-                    e,
-                    FilterError::SpreadOutOfBounds { .. } | FilterError::NonFiniteEnsemble { .. }
-                ) {
+                if e.dropped_the_ensemble() {
                     self.inputs.counters_mut().ensemble_dropped += 1;
                 }
                 self.last_filter_error = Some(e);
