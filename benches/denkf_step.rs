@@ -1,5 +1,7 @@
 //! Per-step time of the DEnKF core on the ONNX models: `models/test-paper-sized/` (the paper's
-//! layer sizes), one intra-op thread, E = 8, 32, 128, 512. A step is a full one: predict all
+//! layer sizes; `$DENKF_BENCH_MODELS` names another model directory, e.g. the shipped
+//! `models/denkf-pe-te`, and `$DENKF_BENCH_SIZES` the ensemble sizes), one intra-op thread,
+//! E = 8, 32, 128, 512. A step is a full one: predict all
 //! members, then observation, sensor and noise models and the EnKF update (5 IMUs, 10 Hz).
 //!
 //! `cargo bench --bench denkf_step` runs the criterion benchmarks (group `denkf_step`), then its
@@ -38,15 +40,31 @@ fn inputs() -> ([f64; 40], [f64; 30]) {
     ([100.0; 40], imu)
 }
 
+/// The model directory benchmarked: `$DENKF_BENCH_MODELS`, default `models/test-paper-sized`.
+fn models_dir() -> PathBuf {
+    std::env::var_os("DENKF_BENCH_MODELS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("models/test-paper-sized"))
+}
+
+/// The ensemble sizes: `$DENKF_BENCH_SIZES` (comma-separated), default [`SIZES`].
+fn sizes() -> Vec<usize> {
+    std::env::var("DENKF_BENCH_SIZES")
+        .ok()
+        .map(|s| s.split(',').filter_map(|v| v.trim().parse().ok()).collect())
+        .filter(|v: &Vec<usize>| !v.is_empty())
+        .unwrap_or_else(|| SIZES.to_vec())
+}
+
 fn filter(e: usize) -> DenkfFilter<OnnxModels> {
     let models = OnnxModels::open(
-        root().join("models/test-paper-sized"),
+        models_dir(),
         OnnxOptions::default()
             .with_ensemble_size(e)
             .with_intra_threads(1)
             .with_seed(1),
     )
-    .expect("loading models/test-paper-sized");
+    .expect("loading the benchmarked models");
     let mut f = DenkfFilter::new(models.filter_config(), models).expect("filter");
     f.initialise_at_pose([0.0, 0.0, -0.55], [0.0, 0.0, 0.0, 1.0])
         .expect("initialisation");
@@ -66,7 +84,7 @@ fn step(f: &mut DenkfFilter<OnnxModels>, action: &[f64; 40], imu: &[f64; 30]) {
 fn criterion_benches(c: &mut Criterion) {
     let (action, imu) = inputs();
     let mut group = c.benchmark_group("denkf_step");
-    for e in SIZES {
+    for e in sizes() {
         let mut f = filter(e);
         for _ in 0..20 {
             step(&mut f, &action, &imu);
@@ -167,7 +185,7 @@ fn main() {
     let us = |d: Duration| d.as_secs_f64() * 1e6;
     let mut matmul = MatMul::open();
     let mut results = Vec::new();
-    for e in SIZES {
+    for e in sizes() {
         let gflops = matmul.as_mut().map(|m| m.best_gflops(10));
         let (steps, reps) = if e >= 512 { (20, 15) } else { (50, 21) };
         let [(med, med_ort), (best, best_ort)] = timed(e, steps, reps);
@@ -208,7 +226,7 @@ fn main() {
     }
     let summary = serde_json::json!({
         "core": "tensegrity_denkf (Rust, ort 2.0.0-rc.15)",
-        "models": "models/test-paper-sized",
+        "models": models_dir().display().to_string(),
         "intra_threads": 1,
         "results": results,
     });

@@ -24,10 +24,12 @@ denkf:
       inter_message_lower_bound: []   # s per input (IMUs, then pressure); empty: none
     # Models: a directory with manifest.json and the four ONNX files. Relative paths are taken
     # from the params file's directory's parent (the repository root here), then the cwd.
-    # models/denkf-pe-te: trained on the simulated arm's ten placements at 5, 10, 30 and 50 Hz.
+    # models/denkf-pe-te: trained on every one-per-layer placement of the simulated arm but the
+    # held-out ones (models/training/protocol.py), at 5-50 Hz; see models/ABLATION.md.
     model_dir: models/denkf-pe-te
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
+    inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
     # What steps the filter: `timer` (every 1 / rate_hz, with the newest set since the last
     # step) or `set` (as soon as a synchronised set completes; with no set for sensor_timeout,
@@ -41,7 +43,8 @@ denkf:
     virtual_force:
       p: 10.0                    # Minkowski exponent (paper: 10)
       position_scale: 1000.0     # m -> mm before the norm
-      contact_threshold: 50.0    # contact when delta exceeds this
+      contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated threshold
+      contact_window: 0.0        # s, the contact score's smoothing window; 0: the model's
     frames:
       base: base
       tip: tip

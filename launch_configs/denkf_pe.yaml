@@ -1,6 +1,6 @@
 # The shipped DEnKF-PE model (models/denkf-pe): positional embedding of the IMU labels, no
-# temporal embedding; trained on the paper's ten placements D1..D10 at 30 Hz only, so keep
-# rate_hz at 30. `denkf run --params-file launch_configs/denkf_pe.yaml`
+# temporal embedding; trained on every one-per-layer placement but the held-out ones, at 30 Hz
+# only, so keep rate_hz at 30. `denkf run --params-file launch_configs/denkf_pe.yaml`
 denkf:
   ros__parameters:
     # sensor_msgs/Imu topics in the order of the observation vector, and their mount labels.
@@ -27,12 +27,14 @@ denkf:
     model_dir: models/denkf-pe
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
+    inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
     intra_op_threads: 1          # ONNX Runtime threads per session
     virtual_force:
       p: 10.0                    # Minkowski exponent (paper: 10)
       position_scale: 1000.0     # m -> mm before the norm
-      contact_threshold: 50.0    # contact when delta exceeds this
+      contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated threshold
+      contact_window: 0.0        # s, the contact score's smoothing window; 0: the model's
     frames:
       base: base
       tip: tip

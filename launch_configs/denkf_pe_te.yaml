@@ -1,7 +1,8 @@
 # The shipped DEnKF-PE+TE model (models/denkf-pe-te): positional embedding of the IMU labels and
-# temporal embedding of the rate, trained on the paper's ten placements D1..D10 at 5, 10, 30 and
-# 50 Hz of the simulated arm. Any placement of mounts 1..20 and any rate (the nearest trained
-# rate's embedding is used). `denkf run --params-file launch_configs/denkf_pe_te.yaml`
+# the continuous temporal embedding of the rate, trained on every one-per-layer placement of the
+# simulated arm but the held-out ones, at 5-50 Hz (models/training/protocol.py). Any one-per-layer
+# placement of mounts 1..20 (an IMU may be missing) and any rate in 5-50 Hz.
+# `denkf run --params-file launch_configs/denkf_pe_te.yaml`
 denkf:
   ros__parameters:
     # sensor_msgs/Imu topics in the order of the observation vector, and their mount labels.
@@ -28,12 +29,14 @@ denkf:
     model_dir: models/denkf-pe-te
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
+    inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
     intra_op_threads: 1          # ONNX Runtime threads per session
     virtual_force:
       p: 10.0                    # Minkowski exponent (paper: 10)
       position_scale: 1000.0     # m -> mm before the norm
-      contact_threshold: 50.0    # contact when delta exceeds this
+      contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated threshold
+      contact_window: 0.0        # s, the contact score's smoothing window; 0: the model's
     frames:
       base: base
       tip: tip

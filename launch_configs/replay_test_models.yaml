@@ -27,7 +27,7 @@ denkf:
     virtual_force:
       p: 10.0
       position_scale: 1000.0
-      contact_threshold: 50.0
+      contact_threshold: 3.0
     frames:
       base: base
       tip: tip

@@ -26,12 +26,14 @@ denkf:
     model_dir: models/denkf-pe-te
     ensemble_size: 32
     seed: 0
+    inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
     sensor_timeout: 0.0
     intra_op_threads: 1
     virtual_force:
       p: 10.0
       position_scale: 1000.0
-      contact_threshold: 50.0
+      contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated threshold
+      contact_window: 0.0        # s, the contact score's smoothing window; 0: the model's
     frames:
       base: base
       tip: tip

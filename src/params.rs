@@ -175,9 +175,15 @@ pub struct DenkfParams {
     /// Largest one; above, the ensemble is diverging: dropped likewise. Default 100.
     #[serde(default = "default_max_spread")]
     pub max_spread: f64,
+    /// Multiplicative inflation of the predicted ensemble's anomalies, per second (>= 1; the
+    /// factor per step is `inflation^(1 / rate_hz)`). 0 (the default): the model's calibrated
+    /// one (its manifest's `filter.inflation_per_s`), else none.
+    #[serde(default)]
+    pub inflation: f64,
 }
 
-/// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm).
+/// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm), and the
+/// contact flag from the contact score.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct VirtualForceParams {
@@ -185,8 +191,12 @@ pub struct VirtualForceParams {
     pub p: f64,
     /// Factor on the position residual before the norm (1000: metres to mm).
     pub position_scale: f64,
-    /// Contact is flagged when delta exceeds this (scaled units).
+    /// Contact is flagged when the contact score exceeds this; 0 (the default): the model's
+    /// calibrated threshold (manifest `contact.threshold`).
     pub contact_threshold: f64,
+    /// Time constant (s) of the contact score's window; 0 (the default): the model's
+    /// (manifest `contact.window_s`).
+    pub contact_window: f64,
 }
 
 impl Default for VirtualForceParams {
@@ -194,7 +204,8 @@ impl Default for VirtualForceParams {
         Self {
             p: 10.0,
             position_scale: 1000.0,
-            contact_threshold: 50.0,
+            contact_threshold: 0.0,
+            contact_window: 0.0,
         }
     }
 }
@@ -401,6 +412,12 @@ impl DenkfParams {
                 format!("{} is not a non-negative number", vf.contact_threshold),
             );
         }
+        if !(vf.contact_window >= 0.0 && vf.contact_window.is_finite()) {
+            return bad(
+                "virtual_force.contact_window",
+                format!("{} is not a non-negative number", vf.contact_window),
+            );
+        }
         for (key, v) in [
             ("time_jump", self.time_jump),
             ("max_stamp_lead", self.max_stamp_lead),
@@ -439,6 +456,15 @@ impl DenkfParams {
                 format!(
                     "need 0 <= min_spread < max_spread (finite), got {} and {}",
                     self.min_spread, self.max_spread
+                ),
+            );
+        }
+        if !(self.inflation == 0.0 || (self.inflation >= 1.0 && self.inflation.is_finite())) {
+            return bad(
+                "inflation",
+                format!(
+                    "{} is neither 0 (the model's) nor a finite factor >= 1",
+                    self.inflation
                 ),
             );
         }

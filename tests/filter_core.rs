@@ -499,6 +499,56 @@ fn missing_observations_grow_then_shrink_the_spread() {
     }
 }
 
+/// Inflation scales the predicted anomalies by inflation_per_s^(1 / f_s) per predict and leaves
+/// the mean where the transition put it: the spread grows by that factor per step, and the update
+/// that follows trusts the observation more.
+#[test]
+fn inflation_widens_the_predicted_ensemble_and_pulls_the_update_to_the_observation() {
+    let run = |inflation: f64| {
+        let config = FilterConfig::default()
+            .with_seed(3)
+            .with_rate_hz(10.0)
+            .with_inflation(inflation);
+        let mut f = DenkfFilter::new(config, Linear::new(7, 0.0, 0.01, 1e-2)).unwrap();
+        let still = [0.0; 7];
+        f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
+        let before = position_trace(&f.estimate().unwrap().covariance);
+        let mean_before = f.estimate().unwrap().position();
+        let e = f.step(&still, None).unwrap();
+        let (after, mean_after) = (position_trace(&e.covariance), e.position());
+        let moved = [
+            IDENTITY_POSE[0] + 0.05,
+            IDENTITY_POSE[1],
+            IDENTITY_POSE[2],
+            0.0,
+            0.0,
+            0.0,
+            1.0,
+        ];
+        let updated = f.step(&still, Some(obs(&moved))).unwrap().position()[0];
+        (
+            after / before,
+            (mean_after - mean_before).norm(),
+            updated - IDENTITY_POSE[0],
+        )
+    };
+    let (grow_1, shift_1, pulled_1) = run(1.0);
+    let (grow_100, shift_100, pulled_100) = run(100.0);
+    // The transition of `Linear` with no process noise keeps the spread: 1 without inflation.
+    assert!((grow_1 - 1.0).abs() < 1e-9, "{grow_1}");
+    // With 100/s at 10 Hz, lambda = 100^(1/10) and the variance grows by lambda^2.
+    let lambda = 100f64.powf(0.1);
+    assert!(
+        (grow_100 / (lambda * lambda) - 1.0).abs() < 1e-9,
+        "{grow_100}"
+    );
+    assert!(
+        shift_1 < 1e-12 && shift_100 < 1e-12,
+        "{shift_1} {shift_100}"
+    );
+    assert!(pulled_100 > pulled_1, "{pulled_100} vs {pulled_1}");
+}
+
 fn run_sequence(f: &mut DenkfFilter<Linear>, steps: usize) -> Vec<(Vec<u64>, Vec<u64>)> {
     let mut out = Vec::new();
     let mut pose = IDENTITY_POSE;
@@ -698,16 +748,17 @@ fn virtual_force_of_a_known_residual() {
 fn virtual_force_and_contact_in_the_filter() {
     let config = FilterConfig::default()
         .with_seed(2)
-        .with_contact_threshold(50.0);
+        .with_contact_threshold(3.0);
     let mut f = DenkfFilter::new(config, Linear::new(2, 0.002, 0.002, 1e-5)).unwrap();
     let still = [0.0; 7];
     f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
     for _ in 0..10 {
         f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
     }
-    // At rest: the correction is small, no contact.
+    // At rest: the correction is small, the innovation as the filter expects it: no contact.
     let e = f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
     assert!(e.virtual_force < 50.0, "{}", e.virtual_force);
+    assert!(e.contact_score < 3.0, "{}", e.contact_score);
     assert!(!e.contact);
     // A push: the sensor sees the tip 0.2 m away while the prediction stays put.
     let mut pushed = IDENTITY_POSE;
@@ -722,7 +773,13 @@ fn virtual_force_and_contact_in_the_filter() {
     assert_eq!(e.virtual_force, d);
     // The gain K ~ P / (P + R) moves the mean part of the way: tens of mm.
     assert!(e.virtual_force > 50.0, "{}", e.virtual_force);
+    // The innovation is many of its standard deviations: the contact score flags it.
+    assert!(e.contact_score > 3.0, "{}", e.contact_score);
     assert!(e.contact);
+    // A step without an observation holds the score.
+    let held = e.contact_score;
+    let e = f.step(&still, None).unwrap();
+    assert_eq!(e.contact_score, held);
 }
 
 #[test]
@@ -855,6 +912,10 @@ fn config_is_validated() {
     assert_eq!(
         field(bad(FilterConfig::default().with_rate_hz(0.0))),
         "rate_hz"
+    );
+    assert_eq!(
+        field(bad(FilterConfig::default().with_inflation(0.9))),
+        "inflation_per_s"
     );
     assert_eq!(
         field(bad(FilterConfig::default().with_virtual_force_p(0.5))),

@@ -900,3 +900,99 @@ fn matches_the_python_reference() {
         assert!(result[key].as_f64().unwrap() <= 1e-5, "{key}: {result}");
     }
 }
+
+/// The shipped models' sensor sees a window of the last W observations: each call moves it by
+/// one entry (the newest last, normalised), entries before the first call after a reset are
+/// absent, and a reset clears it. Beside the window it reads the step's pressure command
+/// (normalised) and the rate the filter predicts at.
+#[test]
+fn the_sensor_sees_a_window_of_the_last_observations() {
+    let dir = common::root().join("models/denkf-pe-te");
+    let manifest = tensegrity_denkf::onnx::Manifest::load(&dir).unwrap();
+    let d = manifest.dims;
+    let w = d.obs_window;
+    assert!(w > 2, "the shipped sensor takes a window (obs_window {w})");
+    let e = 3;
+    let mut m = OnnxModels::open(
+        &dir,
+        OnnxOptions::default()
+            .with_ensemble_size(e)
+            .with_stochastic(false)
+            .with_rate_hz(12.5),
+    )
+    .unwrap();
+    let (mut y, mut f) = (
+        DMatrix::zeros(d.obs_latent, e),
+        DMatrix::zeros(d.features, e),
+    );
+    let labels = PLACEMENTS[0];
+    let stats = &manifest.normalisation.obs;
+    let normalised = |t: usize| -> Vec<f32> {
+        let v = imu_at(t);
+        (0..30)
+            .map(|i| ((v[i] - stats.mean[i]) / stats.std[i]) as f32)
+            .collect()
+    };
+    let mut sense = |m: &mut OnnxModels, t: usize, rate_hz: f32| {
+        let action = action_at(t);
+        let obs = Observation::new(&imu_at(t), &labels, &[true; 5]).with_action(&action);
+        m.sensor(&obs, &mut y, &mut f).unwrap();
+        let a = &manifest.normalisation.action;
+        let want: Vec<f32> = (0..40)
+            .map(|i| ((action[i] - a.mean[i]) / a.std[i]) as f32)
+            .collect();
+        let fed = m.last_input(ModelStage::Sensor, "action").unwrap();
+        assert_eq!(&fed[..40], &want[..], "the step's action, normalised");
+        let rate = m.last_input(ModelStage::Sensor, "rate_hz").unwrap();
+        assert!(rate.iter().all(|r| *r == rate_hz), "{rate:?}");
+        let obs = m.last_input(ModelStage::Sensor, "obs").unwrap().to_vec();
+        let present = m
+            .last_input(ModelStage::Sensor, "imu_present")
+            .unwrap()
+            .to_vec();
+        (obs, present)
+    };
+    for t in 0..2 {
+        sense(&mut m, t, 12.5);
+    }
+    let (obs, present) = sense(&mut m, 2, 12.5);
+    let row = &obs[..w * 30];
+    assert_eq!(
+        &row[(w - 1) * 30..],
+        &normalised(2)[..],
+        "newest entry last"
+    );
+    assert_eq!(&row[(w - 2) * 30..(w - 1) * 30], &normalised(1)[..]);
+    assert_eq!(&row[(w - 3) * 30..(w - 2) * 30], &normalised(0)[..]);
+    assert!(
+        row[..(w - 3) * 30].iter().all(|v| *v == 0.0),
+        "not yet seen: zero"
+    );
+    let p = &present[..w * 5];
+    assert!(
+        p[..(w - 3) * 5].iter().all(|v| *v == 0.0),
+        "not yet seen: absent"
+    );
+    assert!(p[(w - 3) * 5..].iter().all(|v| *v == 1.0));
+    // Every member sees the same window.
+    assert_eq!(&obs[..w * 30], &obs[(e - 1) * w * 30..]);
+    // A reset clears it: one call later only the newest entry is present.
+    m.reset();
+    let (_, present) = sense(&mut m, 5, 12.5);
+    assert!(present[..(w - 1) * 5].iter().all(|v| *v == 0.0));
+    assert!(present[(w - 1) * 5..w * 5].iter().all(|v| *v == 1.0));
+    // After a predict the sensor reads the rate the filter predicted at.
+    let x = DMatrix::zeros(d.state, e);
+    let mut x_next = x.clone();
+    m.transition(&x, &action_at(6), 20.0, &mut x_next).unwrap();
+    sense(&mut m, 6, 20.0);
+    // Without the step's action the shipped sensor refuses the observation.
+    let err = m
+        .sensor(
+            &Observation::new(&imu_at(6), &labels, &[true; 5]),
+            &mut y,
+            &mut f,
+        )
+        .unwrap_err();
+    assert!(err.to_string().contains("action"), "{err}");
+}

@@ -130,8 +130,12 @@ pub struct FilterConfig {
     /// Factor applied to the position residual before the virtual-force norm; 1000 turns metres
     /// into mm, the units of the paper's delta. Default 1000.
     pub position_scale: f64,
-    /// Contact is flagged when the virtual force exceeds this (in the scaled units). Default 50.
+    /// Contact is flagged when the contact score (see [`crate::filter::ContactScore`]) exceeds
+    /// this. Default 3 (the shipped models carry a calibrated one in their manifest).
     pub contact_threshold: f64,
+    /// Time constant (s) of the contact score's exponential window; 0: no smoothing.
+    /// Default 0.3.
+    pub contact_window_s: f64,
     /// Whether `step` with an observation initialises an uninitialised filter from the sensor
     /// output (needs O == S). If false, only `initialise_at_pose`/`initialise_at_state` do.
     /// Default true.
@@ -144,6 +148,11 @@ pub struct FilterConfig {
     /// Largest per-dimension ensemble std (model units) after a step; above, the ensemble
     /// is diverging and is dropped. Default 100 (a hundred training-data std devs).
     pub max_spread: f64,
+    /// Multiplicative inflation of the predicted ensemble per second (>= 1): after each predict
+    /// the anomalies are scaled, `X <- xbar + lambda (X - xbar)` with
+    /// `lambda = inflation_per_s^(1 / rate_hz)`, so the spread the update sees covers the
+    /// transition's error that its process noise misses. Default 1 (none).
+    pub inflation_per_s: f64,
 }
 
 impl Default for FilterConfig {
@@ -158,11 +167,13 @@ impl Default for FilterConfig {
             rate_hz: 10.0,
             virtual_force_p: 10.0,
             position_scale: 1000.0,
-            contact_threshold: 50.0,
+            contact_threshold: 3.0,
+            contact_window_s: 0.3,
             init_from_observation: true,
             mode: FilterMode::Denkf,
             min_spread: 1e-9,
             max_spread: 100.0,
+            inflation_per_s: 1.0,
         }
     }
 }
@@ -224,7 +235,13 @@ impl FilterConfig {
         self
     }
 
-    /// Set the contact threshold on the virtual force.
+    /// Set the time constant (s) of the contact score's window.
+    pub fn with_contact_window(mut self, seconds: f64) -> Self {
+        self.contact_window_s = seconds;
+        self
+    }
+
+    /// Set the contact threshold on the contact score.
     pub fn with_contact_threshold(mut self, threshold: f64) -> Self {
         self.contact_threshold = threshold;
         self
@@ -234,6 +251,17 @@ impl FilterConfig {
     pub fn with_init_from_observation(mut self, on: bool) -> Self {
         self.init_from_observation = on;
         self
+    }
+
+    /// Set the per-second inflation of the predicted ensemble (>= 1).
+    pub fn with_inflation(mut self, per_s: f64) -> Self {
+        self.inflation_per_s = per_s;
+        self
+    }
+
+    /// The factor the anomalies are scaled by after each predict.
+    pub fn inflation_per_step(&self) -> f64 {
+        self.inflation_per_s.powf(1.0 / self.rate_hz)
     }
 
     /// Set the healthy band of the per-dimension ensemble std (model units).
@@ -314,6 +342,18 @@ impl FilterConfig {
             return Err(invalid(
                 "position_scale",
                 format!("{} is not > 0", self.position_scale),
+            ));
+        }
+        if !(self.contact_window_s.is_finite() && self.contact_window_s >= 0.0) {
+            return Err(invalid(
+                "contact_window_s",
+                format!("{} is not finite and >= 0", self.contact_window_s),
+            ));
+        }
+        if !(self.inflation_per_s.is_finite() && self.inflation_per_s >= 1.0) {
+            return Err(invalid(
+                "inflation_per_s",
+                format!("{} is not a finite factor >= 1", self.inflation_per_s),
             ));
         }
         if self.contact_threshold.is_nan() {

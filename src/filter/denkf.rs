@@ -1,11 +1,12 @@
 //! The DEnKF driver: owns the ensemble, calls the models, runs the update, fills the estimate.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 use crate::filter::config::{FilterConfig, FilterMode, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
+use crate::filter::contact::ContactScore;
 use crate::filter::ensemble::{check_spread, draw_members};
 use crate::filter::error::{FilterError, ModelError, ModelStage};
 use crate::filter::estimate::{Estimate, StepKind};
@@ -55,6 +56,9 @@ pub struct DenkfFilter<M: Models> {
     ws: UpdateWorkspace,
     est: Estimate,
     last_rejection: Option<FilterError>,
+    contact: ContactScore,
+    /// lambda, the per-step inflation of the predicted anomalies (1: none).
+    inflation: f64,
 }
 
 impl<M: Models> DenkfFilter<M> {
@@ -78,6 +82,8 @@ impl<M: Models> DenkfFilter<M> {
             ws: UpdateWorkspace::new(s, o, e)?,
             est: Estimate::new(s, e),
             last_rejection: None,
+            contact: ContactScore::new(config.rate_hz, config.contact_window_s),
+            inflation: config.inflation_per_step(),
             config,
         })
     }
@@ -135,6 +141,7 @@ impl<M: Models> DenkfFilter<M> {
             });
         }
         self.config.rate_hz = rate_hz;
+        self.inflation = self.config.inflation_per_step();
         Ok(())
     }
 
@@ -297,6 +304,14 @@ impl<M: Models> DenkfFilter<M> {
         action: &[f64],
         obs: Option<Observation<'_>>,
     ) -> Result<&Estimate, FilterError> {
+        // The sensor sees the step's action unless the caller gave it another.
+        let obs = obs.map(|o| {
+            if o.action.is_empty() {
+                o.with_action(action)
+            } else {
+                o
+            }
+        });
         if self.state == FilterState::Uninitialised {
             return match obs {
                 Some(o) if self.config.init_from_observation => {
@@ -322,6 +337,7 @@ impl<M: Models> DenkfFilter<M> {
             self.state = FilterState::Uninitialised;
             return Err(FilterError::NonFiniteEnsemble { after: "predict" });
         }
+        inflate(&mut self.x, self.inflation);
         self.est.step += 1;
 
         // Prior statistics xhat_{t|t-1}.
@@ -372,11 +388,12 @@ impl<M: Models> DenkfFilter<M> {
         }
         if kind == StepKind::Updated {
             self.fill_virtual_force();
+            self.fill_contact_score();
         } else {
             self.est.residual.fill(0.0);
             self.est.virtual_force = 0.0;
-            self.est.contact = false;
         }
+        self.est.contact = self.est.contact_score > self.config.contact_threshold;
         Ok(&self.est)
     }
 
@@ -489,6 +506,8 @@ impl<M: Models> DenkfFilter<M> {
         self.est.update = None;
         self.est.residual.fill(0.0);
         self.est.virtual_force = 0.0;
+        self.contact.reset();
+        self.est.contact_score = 0.0;
         self.est.contact = false;
         self.last_rejection = None;
         self.state = FilterState::Running;
@@ -549,11 +568,39 @@ impl<M: Models> DenkfFilter<M> {
             self.config.position_scale,
             self.config.virtual_force_p,
         );
-        est.contact = est.virtual_force > self.config.contact_threshold;
+    }
+
+    /// The contact score from the last update's mean position innovation and S's position block.
+    fn fill_contact_score(&mut self) {
+        if self.config.obs_dim < 3 {
+            return;
+        }
+        let innovations = self.ws.innovations();
+        let s = self.ws.innovation_covariance();
+        let e = innovations.ncols() as f64;
+        // nu = mean_j (Y~ - HX)[0..3, j]
+        let nu = Vector3::from_fn(|i, _| innovations.row(i).sum() / e);
+        let s_pp = Matrix3::from_fn(|i, j| s[(i, j)]);
+        self.est.contact_score = self.contact.update(&nu, &s_pp);
     }
 }
 
 const _: () = assert!(POSE_DIM == QUATERNION_ROW + 4);
+
+/// Multiplicative inflation in place: X <- xbar + lambda (X - xbar), row by row (S x E, no
+/// allocation).
+fn inflate(x: &mut DMatrix<f64>, lambda: f64) {
+    if lambda == 1.0 {
+        return;
+    }
+    let e = x.ncols() as f64;
+    for mut row in x.row_iter_mut() {
+        let xbar = row.sum() / e; // the row's ensemble mean
+        for v in row.iter_mut() {
+            *v = xbar + lambda * (*v - xbar);
+        }
+    }
+}
 
 fn model_err(stage: ModelStage, source: ModelError) -> FilterError {
     FilterError::Model { stage, source }

@@ -59,7 +59,10 @@ pub struct Estimate {
     pub residual: DVector<f64>,
     /// Virtual force delta = || residual ||_p with the position rows scaled (default: mm).
     pub virtual_force: f64,
-    /// `virtual_force > contact_threshold`.
+    /// The contact score: the smoothed normalised position innovation (about 1 without
+    /// contact; held through steps without an update).
+    pub contact_score: f64,
+    /// `contact_score > contact_threshold`.
     pub contact: bool,
     /// Jitter used by the update (`None` unless `kind == Updated`).
     pub update: Option<UpdateInfo>,
@@ -81,6 +84,7 @@ impl Estimate {
             prior_mean: DVector::zeros(state_dim),
             residual: DVector::zeros(state_dim),
             virtual_force: 0.0,
+            contact_score: 0.0,
             contact: false,
             update: None,
             model_spread: DVector::zeros(state_dim),

@@ -80,6 +80,7 @@
 //! ```
 
 mod config;
+mod contact;
 mod denkf;
 mod ensemble;
 mod error;
@@ -92,6 +93,7 @@ mod virtual_force;
 pub use config::{
     FilterConfig, FilterMode, Normalisation, POSE_DIM, POSITION_ROWS, QUATERNION_ROW,
 };
+pub use contact::ContactScore;
 pub use denkf::{DenkfFilter, FilterState};
 pub use ensemble::{check_spread, draw_members, SpreadStatus};
 pub use error::{FilterError, ModelError, ModelStage};

@@ -13,6 +13,10 @@ pub struct Observation<'a> {
     pub imu_labels: &'a [u8],
     /// Whether each IMU slot delivered data; a missing IMU is masked at the model's input.
     pub imu_present: &'a [bool],
+    /// The pressure command of the step (the action the transition predicts with), for sensor
+    /// models that read it; empty when not given ([`crate::filter::DenkfFilter::step`] fills in
+    /// its own action).
+    pub action: &'a [f64],
 }
 
 impl<'a> Observation<'a> {
@@ -22,7 +26,13 @@ impl<'a> Observation<'a> {
             values,
             imu_labels,
             imu_present,
+            action: &[],
         }
+    }
+
+    /// The same observation with the step's pressure command.
+    pub fn with_action(self, action: &'a [f64]) -> Self {
+        Self { action, ..self }
     }
 }
 

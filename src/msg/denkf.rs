@@ -55,6 +55,7 @@ pub struct VirtualForce {
     pub position_scale: f64,
     /// Corrected minus predicted state mean (unscaled).
     pub residual: Vec<f64>,
+    pub contact_score: f64,
     pub contact_threshold: f64,
     pub contact: bool,
 }

@@ -130,6 +130,39 @@ pub struct Manifest {
     pub trained: Trained,
     /// Where the weights came from.
     pub training: Training,
+    /// The contact score's calibration for this model; absent: the filter's defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub contact: Option<ContactCalibration>,
+    /// The filter's calibration for this model; absent: the filter's defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub filter: Option<FilterCalibration>,
+}
+
+/// Filter settings set for this model on training-side data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FilterCalibration {
+    /// Per-second multiplicative inflation of the predicted ensemble (>= 1).
+    pub inflation_per_s: f64,
+    /// The data it was set on (free text).
+    #[serde(default)]
+    pub calibration: String,
+}
+
+/// How the contact flag is decided for this model: a threshold on the contact score (see
+/// `filter::ContactScore`) set on training data for a stated false-alarm rate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ContactCalibration {
+    /// Threshold on the contact score (> 0).
+    pub threshold: f64,
+    /// Time constant (s) of the score's window (>= 0).
+    pub window_s: f64,
+    /// Share of free-motion steps above the threshold on the calibration data.
+    pub false_alarm_rate: f64,
+    /// The data the threshold was set on (free text).
+    #[serde(default)]
+    pub calibration: String,
 }
 
 /// Dimensions of the state, observations, action and features.
@@ -148,6 +181,22 @@ pub struct Dims {
     pub action: usize,
     /// Sensor feature dimension F (the noise model's input).
     pub features: usize,
+    /// Observation window W: the sensor sees the last W observations it was given (the newest
+    /// last), `obs [E, W * obs_raw]` and `imu_present [E, W * imu_slots]`; entries before the
+    /// first observation after a reset are absent (values 0, present 0). Default 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub obs_window: usize,
+}
+
+/// The largest observation window a manifest may ask for.
+pub const MAX_OBS_WINDOW: usize = 256;
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(v: &usize) -> bool {
+    *v == 1
 }
 
 /// The four modules.
@@ -293,7 +342,8 @@ pub struct Embeddings {
     pub temporal: TemporalEmbedding,
 }
 
-/// PE: row `label - 1` of a `positions x d_model` table is added to each IMU's values.
+/// PE: row `label - 1` of a `positions x d_model` sinusoidal table, combined with each IMU's
+/// values inside the sensor graph.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PositionalEmbedding {
@@ -301,6 +351,10 @@ pub struct PositionalEmbedding {
     pub d_model: usize,
     /// Number of mount labels (20): valid labels are `1..=positions`.
     pub positions: usize,
+    /// How the row meets the IMU's values: `"add"` (the paper's, the default when absent) or
+    /// `"concat"` (beside them, into an encoder shared by every IMU).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub combine: Option<String>,
 }
 
 /// TE: a row chosen by the rate is added to the merged state+action feature.
@@ -309,11 +363,17 @@ pub struct PositionalEmbedding {
 pub struct TemporalEmbedding {
     /// Width of a row (128).
     pub d_model: usize,
-    /// The table's rates, row order (e.g. `[50, 30, 10, 5]`).
+    /// `"nearest"`: the table's rates, row order (e.g. `[50, 30, 10, 5]`); `"continuous"`: the
+    /// rates the embedding's scale spans (e.g. `[50, 5]`).
     pub rates_hz: Vec<f64>,
-    /// How a rate picks its row; `"nearest"`: the row of the nearest table rate, ties to the
-    /// earlier row.
+    /// How the rate becomes the embedding: `"nearest"`, the row of the nearest table rate (ties
+    /// to the earlier row); `"continuous"`, a learned linear map of smooth functions of the
+    /// log-rate (`u = ln(f / f_low) / ln(f_high / f_low)`, then `u, sin(k pi u), cos(k pi u)`
+    /// for `k = 1..=harmonics`), so every rate has its own embedding.
     pub lookup: String,
+    /// With `"continuous"`: the number of harmonics K.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub harmonics: Option<usize>,
 }
 
 /// What the weights were trained on.
@@ -395,6 +455,8 @@ struct Contract {
     required_inputs: Vec<(&'static str, usize)>,
     /// Alternative inputs of which exactly one must be present (the noise model's source).
     one_of_inputs: Vec<(&'static str, usize)>,
+    /// (name, width) of inputs a graph may have or not (the sensor's `rate_hz`).
+    optional_inputs: Vec<(&'static str, usize)>,
     /// (name, width) of the outputs, all required.
     outputs: Vec<(&'static str, usize)>,
 }
@@ -409,25 +471,31 @@ impl Dims {
                     ("rate_hz", 1),
                 ],
                 one_of_inputs: vec![],
+                optional_inputs: vec![],
                 outputs: vec![("state_next", self.state)],
             },
             ModelStage::Sensor => Contract {
                 required_inputs: vec![
-                    ("obs", self.obs_raw),
+                    ("obs", self.obs_raw * self.obs_window),
                     ("imu_location", self.imu_slots),
-                    ("imu_present", self.imu_slots),
+                    ("imu_present", self.imu_slots * self.obs_window),
                 ],
                 one_of_inputs: vec![],
+                // The rate the window's entries come at (a window of W entries spans W / f_s),
+                // and the step's pressure command.
+                optional_inputs: vec![("rate_hz", 1), ("action", self.action)],
                 outputs: vec![("obs_latent", self.obs_latent), ("features", self.features)],
             },
             ModelStage::Observation => Contract {
                 required_inputs: vec![("state", self.state)],
                 one_of_inputs: vec![],
+                optional_inputs: vec![],
                 outputs: vec![("obs_pred", self.obs_latent)],
             },
             ModelStage::Noise => Contract {
                 required_inputs: vec![],
                 one_of_inputs: vec![("features", self.features), ("obs_latent", self.obs_latent)],
+                optional_inputs: vec![],
                 outputs: vec![("r_diag", self.obs_latent)],
             },
         }
@@ -519,6 +587,7 @@ impl Manifest {
             ("dims.obs_latent", d.obs_latent),
             ("dims.action", d.action),
             ("dims.features", d.features),
+            ("dims.obs_window", d.obs_window),
         ] {
             if v == 0 {
                 return Err(bad(field, "is 0".into()));
@@ -541,6 +610,13 @@ impl Manifest {
                     "is {}, expected {VALUES_PER_IMU} values per IMU slot x {} slots = {expected}",
                     d.obs_raw, d.imu_slots,
                 ),
+            ));
+        }
+        // The window's widths must fit too (a huge window is refused, not overflowed).
+        if d.obs_window > MAX_OBS_WINDOW {
+            return Err(bad(
+                "dims.obs_window",
+                format!("is {}, expected 1..={MAX_OBS_WINDOW}", d.obs_window),
             ));
         }
         for stage in STAGES {
@@ -606,10 +682,63 @@ impl Manifest {
                 "must be a non-empty list of rates > 0".into(),
             ));
         }
-        if te.lookup != "nearest" {
+        if let Some(f) = &self.filter {
+            if !(f.inflation_per_s.is_finite() && f.inflation_per_s >= 1.0) {
+                return Err(bad(
+                    "filter.inflation_per_s",
+                    format!("is {}, expected a finite factor >= 1", f.inflation_per_s),
+                ));
+            }
+        }
+        if let Some(c) = &self.contact {
+            if !(c.threshold.is_finite() && c.threshold > 0.0) {
+                return Err(bad(
+                    "contact.threshold",
+                    format!("is {}, expected > 0", c.threshold),
+                ));
+            }
+            if !(c.window_s.is_finite() && c.window_s >= 0.0) {
+                return Err(bad(
+                    "contact.window_s",
+                    format!("is {}, expected >= 0", c.window_s),
+                ));
+            }
+            if !(0.0..=1.0).contains(&c.false_alarm_rate) {
+                return Err(bad(
+                    "contact.false_alarm_rate",
+                    format!("is {}, expected 0..=1", c.false_alarm_rate),
+                ));
+            }
+        }
+        match (te.lookup.as_str(), te.harmonics) {
+            ("nearest", None) | ("continuous", Some(1..)) => {}
+            ("nearest", Some(_)) => {
+                return Err(bad(
+                    "embeddings.temporal.harmonics",
+                    "is only defined with lookup \"continuous\"".into(),
+                ))
+            }
+            ("continuous", _) => {
+                return Err(bad(
+                    "embeddings.temporal.harmonics",
+                    "must be >= 1 with lookup \"continuous\"".into(),
+                ))
+            }
+            (other, _) => {
+                return Err(bad(
+                    "embeddings.temporal.lookup",
+                    format!("is \"{other}\", expected \"nearest\" or \"continuous\""),
+                ))
+            }
+        }
+        if let Some(c) = pe
+            .combine
+            .as_deref()
+            .filter(|c| !matches!(*c, "add" | "concat"))
+        {
             return Err(bad(
-                "embeddings.temporal.lookup",
-                format!("is \"{}\", only \"nearest\" is defined", te.lookup),
+                "embeddings.positional.combine",
+                format!("is \"{c}\", expected \"add\" or \"concat\""),
             ));
         }
         if !self
@@ -684,6 +813,7 @@ impl Manifest {
                 .required_inputs
                 .iter()
                 .chain(&contract.one_of_inputs)
+                .chain(&contract.optional_inputs)
                 .any(|(n, _)| *n == m.name);
             if known {
                 return Err(bad(
@@ -719,6 +849,7 @@ impl Manifest {
                 .required_inputs
                 .iter()
                 .chain(&contract.one_of_inputs)
+                .chain(&contract.optional_inputs)
                 .find(|(n, _)| *n == t.name)
                 .map(|(_, w)| *w);
             let Some(width) = width else {
@@ -726,6 +857,7 @@ impl Manifest {
                     .required_inputs
                     .iter()
                     .chain(&contract.one_of_inputs)
+                    .chain(&contract.optional_inputs)
                     .map(|(n, _)| *n)
                     .collect();
                 known.extend(mask_names.iter().copied());
@@ -936,5 +1068,22 @@ mod tests {
         })
         .unwrap();
         assert!(m.modules.noise.input("obs_latent").is_some());
+    }
+
+    #[test]
+    fn sensor_may_read_the_rate_at_width_one_only() {
+        let with_rate = |width: usize| {
+            edited(move |v| {
+                v["modules"]["sensor"]["inputs"]
+                    .as_array_mut()
+                    .unwrap()
+                    .push(serde_json::json!({"name": "rate_hz", "shape": ["E", width]}))
+            })
+        };
+        let m = with_rate(1).unwrap();
+        assert!(m.modules.sensor.input("rate_hz").is_some());
+        let (field, reason) = invalid_field(with_rate(2));
+        assert_eq!(field, "modules.sensor.inputs.rate_hz");
+        assert!(reason.contains("expected [E, 1]"), "{reason}");
     }
 }

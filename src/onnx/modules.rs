@@ -48,6 +48,10 @@ pub struct OnnxOptions {
     /// Draw dropout masks (true) or feed all-ones masks, the deterministic networks (false).
     /// Default true.
     pub stochastic: bool,
+    /// The rate the sensor's observation window comes at, for sensor graphs that read `rate_hz`
+    /// (before the first transition call; each transition call then sets it to its own rate).
+    /// Default 30 Hz; the pipeline sets the node's `rate_hz`.
+    pub rate_hz: f64,
 }
 
 impl Default for OnnxOptions {
@@ -58,6 +62,7 @@ impl Default for OnnxOptions {
             seed: 0,
             optimization: Optimization::All,
             stochastic: true,
+            rate_hz: 30.0,
         }
     }
 }
@@ -90,6 +95,12 @@ impl OnnxOptions {
     /// Draw masks (true) or use all-ones masks (false).
     pub fn with_stochastic(mut self, on: bool) -> Self {
         self.stochastic = on;
+        self
+    }
+
+    /// Set the sensor window's rate until the first transition call.
+    pub fn with_rate_hz(mut self, rate_hz: f64) -> Self {
+        self.rate_hz = rate_hz;
         self
     }
 }
@@ -196,6 +207,9 @@ struct Wiring {
     s_obs: usize,
     s_loc: usize,
     s_present: usize,
+    /// The sensor's optional `rate_hz` and `action` inputs.
+    s_rate: Option<usize>,
+    s_action: Option<usize>,
     s_latent: usize,
     s_features: usize,
     o_state: usize,
@@ -218,13 +232,14 @@ pub struct OnnxModels {
     noise: Module,
     wiring: Wiring,
     sampler: MaskSampler,
-    /// The normalised observation, `(value - mean) / std` in f64 then rounded to f32.
+    /// The normalised observation window, `(value - mean) / std` in f64 then rounded to f32:
+    /// W entries of `obs_raw` values, the newest last (one row of `obs`).
     obs_norm: Vec<f32>,
     /// The normalised action, likewise.
     action_norm: Vec<f32>,
     /// IMU labels as f32 (one row of `imu_location`).
     labels: Vec<f32>,
-    /// IMU presence 0/1 (one row of `imu_present`).
+    /// IMU presence 0/1 of the window's entries, the newest last (one row of `imu_present`).
     present: Vec<f32>,
 }
 
@@ -247,6 +262,12 @@ impl OnnxModels {
             return Err(LoadError::InvalidOptions {
                 field: "ensemble_size",
                 reason: format!("{} < 2", options.ensemble_size),
+            });
+        }
+        if !(options.rate_hz.is_finite() && options.rate_hz > 0.0) {
+            return Err(LoadError::InvalidOptions {
+                field: "rate_hz",
+                reason: format!("{} is not a rate > 0", options.rate_hz),
             });
         }
         if options.intra_threads == 0 {
@@ -294,6 +315,8 @@ impl OnnxModels {
             s_obs: sensor.input("obs")?,
             s_loc: sensor.input("imu_location")?,
             s_present: sensor.input("imu_present")?,
+            s_rate: sensor.session.input_index("rate_hz"),
+            s_action: sensor.session.input_index("action"),
             s_latent: sensor.output("obs_latent")?,
             s_features: sensor.output("features")?,
             o_state: observation.input("state")?,
@@ -315,10 +338,10 @@ impl OnnxModels {
             .unwrap_or(0);
         let mut models = OnnxModels {
             sampler: MaskSampler::with_capacity(options.seed, largest_mask),
-            obs_norm: vec![0.0; d.obs_raw],
+            obs_norm: vec![0.0; d.obs_raw * d.obs_window],
             action_norm: vec![0.0; d.action],
             labels: vec![0.0; d.imu_slots],
-            present: vec![0.0; d.imu_slots],
+            present: vec![0.0; d.imu_slots * d.obs_window],
             dir,
             manifest,
             options,
@@ -367,11 +390,27 @@ impl OnnxModels {
     /// the seed. The other fields keep their defaults.
     pub fn filter_config(&self) -> FilterConfig {
         let d = &self.manifest.dims;
-        FilterConfig::default()
+        let config = FilterConfig::default()
             .with_ensemble_size(self.options.ensemble_size)
             .with_dims(d.state, d.obs_latent)
             .with_normalisation(self.manifest.state_normalisation())
-            .with_seed(self.options.seed)
+            .with_seed(self.options.seed);
+        let config = match &self.manifest.filter {
+            Some(f) => config.with_inflation(f.inflation_per_s),
+            None => config,
+        };
+        match &self.manifest.contact {
+            Some(c) => config
+                .with_contact_threshold(c.threshold)
+                .with_contact_window(c.window_s),
+            None => config,
+        }
+    }
+
+    /// Forget the observation window: its entries are absent until the next observations.
+    pub fn clear_window(&mut self) {
+        self.obs_norm.fill(0.0);
+        self.present.fill(0.0);
     }
 
     /// Switch between drawn masks (true) and all-ones masks (false).
@@ -565,6 +604,30 @@ fn widen_any(dst: &mut [f64], src: &[f32]) {
     }
 }
 
+impl OnnxModels {
+    /// `action_norm <- (action - mean) / std`, checked for length and finiteness.
+    fn normalise_action(&mut self, action: &[f64]) -> Result<(), ModelError> {
+        if action.len() != self.manifest.dims.action {
+            return Err(ModelError::InputLength {
+                what: "action",
+                expected: self.manifest.dims.action,
+                got: action.len(),
+            });
+        }
+        let stats = &self.manifest.normalisation.action;
+        for (i, a) in action.iter().enumerate() {
+            self.action_norm[i] = ((a - stats.mean[i]) / stats.std[i]) as f32;
+        }
+        if !self.action_norm.iter().all(|v| v.is_finite()) {
+            return Err(ModelError::InvalidInput {
+                what: "action",
+                reason: "not finite after normalisation".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
 impl Models for OnnxModels {
     fn feature_dim(&self) -> usize {
         self.manifest.dims.features
@@ -581,29 +644,13 @@ impl Models for OnnxModels {
         let d = self.manifest.dims;
         self.check_ensemble("state rows", x, d.state)?;
         self.check_ensemble("transition output rows", out, d.state)?;
-        if action.len() != d.action {
-            return Err(ModelError::InputLength {
-                what: "action",
-                expected: d.action,
-                got: action.len(),
-            });
-        }
         if !(rate_hz.is_finite() && rate_hz > 0.0) {
             return Err(ModelError::InvalidInput {
                 what: "rate_hz",
                 reason: format!("{rate_hz} is not a rate > 0"),
             });
         }
-        let stats = &self.manifest.normalisation.action;
-        for (i, a) in action.iter().enumerate() {
-            self.action_norm[i] = ((a - stats.mean[i]) / stats.std[i]) as f32;
-        }
-        if !self.action_norm.iter().all(|v| v.is_finite()) {
-            return Err(ModelError::InvalidInput {
-                what: "action",
-                reason: "not finite after normalisation".into(),
-            });
-        }
+        self.normalise_action(action)?;
         let w = self.wiring;
         let s = &mut self.transition.session;
         cast_into(
@@ -617,6 +664,8 @@ impl Models for OnnxModels {
         s.input_mut(w.t_rate)
             .map_err(|e| backend(stage, e))?
             .fill(rate_hz as f32);
+        // The sensor's window comes at the rate the filter predicts at.
+        self.options.rate_hz = rate_hz;
         if self.options.stochastic {
             self.fill_masks(stage).map_err(|e| backend(stage, e))?;
         }
@@ -667,22 +716,38 @@ impl Models for OnnxModels {
                     reason: format!("slot {k} has label {l}, expected 1..={positions}"),
                 });
             }
-            self.labels[k] = l as f32;
-            self.present[k] = if obs.imu_present.get(k).copied().unwrap_or(true) {
-                1.0
-            } else {
-                0.0
-            };
+        }
+        if self.wiring.s_action.is_some() {
+            self.normalise_action(obs.action)?;
         }
         let stats = &self.manifest.normalisation.obs;
-        for (i, v) in obs.values.iter().enumerate() {
-            self.obs_norm[i] = ((v - stats.mean[i]) / stats.std[i]) as f32;
-        }
-        if !self.obs_norm.iter().all(|v| v.is_finite()) {
+        let finite = obs
+            .values
+            .iter()
+            .enumerate()
+            .all(|(i, v)| ((v - stats.mean[i]) / stats.std[i]).is_finite());
+        if !finite {
             return Err(ModelError::InvalidInput {
                 what: "observation values",
                 reason: "not finite after normalisation".into(),
             });
+        }
+        // The window moves by one entry, the newest last.
+        let (n, slots) = (d.obs_raw, d.imu_slots);
+        self.obs_norm.copy_within(n.., 0);
+        self.present.copy_within(slots.., 0);
+        let newest = self.obs_norm.len() - n;
+        for (i, v) in obs.values.iter().enumerate() {
+            self.obs_norm[newest + i] = ((v - stats.mean[i]) / stats.std[i]) as f32;
+        }
+        let newest = self.present.len() - slots;
+        for (k, &l) in obs.imu_labels.iter().enumerate() {
+            self.labels[k] = l as f32;
+            self.present[newest + k] = if obs.imu_present.get(k).copied().unwrap_or(true) {
+                1.0
+            } else {
+                0.0
+            };
         }
         let w = self.wiring;
         let s = &mut self.sensor.session;
@@ -698,6 +763,17 @@ impl Models for OnnxModels {
             s.input_mut(w.s_present).map_err(|e| backend(stage, e))?,
             &self.present,
         );
+        if let Some(index) = w.s_rate {
+            s.input_mut(index)
+                .map_err(|e| backend(stage, e))?
+                .fill(self.options.rate_hz as f32);
+        }
+        if let Some(index) = w.s_action {
+            broadcast_rows(
+                s.input_mut(index).map_err(|e| backend(stage, e))?,
+                &self.action_norm,
+            );
+        }
         if self.options.stochastic {
             self.fill_masks(stage).map_err(|e| backend(stage, e))?;
         }
@@ -783,6 +859,7 @@ impl Models for OnnxModels {
 
     fn reset(&mut self) {
         self.sampler.reset();
+        self.clear_window();
     }
 }
 

@@ -155,6 +155,7 @@ pub fn onnx_options(params: &DenkfParams) -> OnnxOptions {
         .with_ensemble_size(params.ensemble_size)
         .with_seed(params.seed)
         .with_intra_threads(params.intra_op_threads)
+        .with_rate_hz(params.rate_hz)
 }
 
 /// Factor from pascals to `unit`.
@@ -253,6 +254,8 @@ pub struct Pipeline<M: PipelineModels> {
     last_tick_timeout: bool,
     pending_pose: Option<PendingPose>,
     last_filter_error: Option<FilterError>,
+    /// The contact score's threshold in use (the params' or the model's).
+    contact_threshold: f64,
 }
 
 impl<M: PipelineModels> std::fmt::Debug for Pipeline<M> {
@@ -292,19 +295,30 @@ impl<M: PipelineModels> Pipeline<M> {
             });
         }
         let vf = &params.virtual_force;
-        let config = base
+        let mut config = base
             .with_seed(params.seed)
             .with_mode(params.estimator)
             .with_rate_hz(params.rate_hz)
             .with_virtual_force_p(vf.p)
             .with_position_scale(vf.position_scale)
-            .with_contact_threshold(vf.contact_threshold)
             .with_spread_bounds(params.min_spread, params.max_spread);
+        // 0: the model's calibration (or the filter's default).
+        if vf.contact_threshold > 0.0 {
+            config = config.with_contact_threshold(vf.contact_threshold);
+        }
+        if vf.contact_window > 0.0 {
+            config = config.with_contact_window(vf.contact_window);
+        }
+        if params.inflation > 0.0 {
+            config = config.with_inflation(params.inflation);
+        }
         let period_ns = 1e9 / params.rate_hz;
         let timeout_ns = (params.sensor_timeout_s() * 1e9).round() as Nanos;
         let inputs = InputStage::new(params, &units)?;
+        let contact_threshold = config.contact_threshold;
         let filter = DenkfFilter::new(config, models)?;
         Ok(Self {
+            contact_threshold,
             inputs,
             filter,
             period_ns,
@@ -573,7 +587,12 @@ impl<M: PipelineModels> Pipeline<M> {
         ) {
             Ok(est) => (
                 TickOutcome::PoseSet,
-                Some(build_messages(self.inputs.params(), stamp_ns, est)),
+                Some(build_messages(
+                    self.inputs.params(),
+                    self.contact_threshold,
+                    stamp_ns,
+                    est,
+                )),
             ),
             Err(e) => {
                 self.last_filter_error = Some(e);
@@ -615,7 +634,12 @@ impl<M: PipelineModels> Pipeline<M> {
                 };
                 (
                     outcome,
-                    Some(build_messages(self.inputs.params(), stamp_ns, est)),
+                    Some(build_messages(
+                        self.inputs.params(),
+                        self.contact_threshold,
+                        stamp_ns,
+                        est,
+                    )),
                 )
             }
         };
@@ -624,7 +648,12 @@ impl<M: PipelineModels> Pipeline<M> {
 }
 
 /// The messages of one estimate, stamped `stamp_ns`.
-fn build_messages(params: &DenkfParams, stamp_ns: Nanos, est: &Estimate) -> OutputMessages {
+fn build_messages(
+    params: &DenkfParams,
+    contact_threshold: f64,
+    stamp_ns: Nanos,
+    est: &Estimate,
+) -> OutputMessages {
     let header = Header {
         stamp: Time::from_nanos(stamp_ns),
         frame_id: params.frames.base.clone(),
@@ -684,7 +713,8 @@ fn build_messages(params: &DenkfParams, stamp_ns: Nanos, est: &Estimate) -> Outp
             p: params.virtual_force.p,
             position_scale: params.virtual_force.position_scale,
             residual: est.residual.as_slice().to_vec(),
-            contact_threshold: params.virtual_force.contact_threshold,
+            contact_score: est.contact_score,
+            contact_threshold,
             contact: est.contact,
         },
         tf,

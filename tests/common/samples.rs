@@ -119,6 +119,7 @@ pub fn samples(n: usize, t0_ns: i64) -> Vec<(&'static str, u64, Sample)> {
                         p: 10.0,
                         position_scale: 1000.0,
                         residual: vec![1e-3, 0.0, -2e-3, 0.0, 0.0, 0.0, 0.0],
+                        contact_score: 0.75 + f,
                         contact_threshold: 100.0,
                         contact: false,
                     }),

@@ -10,9 +10,16 @@ float64 delta
 float64 p
 # Factor applied to the position part of the residual before the norm (1000 = metres to mm).
 float64 position_scale
-# Corrected minus predicted state mean, unscaled: [dx, dy, dz] in metres, then [dqx, dqy, dqz, dqw].
+# Corrected minus predicted state mean, unscaled: [dx, dy, dz] in metres, then [dqx, dqy, dqz, dqw]
+# (then any further state rows, e.g. the tip velocity in m/s).
 float64[] residual
-# The configured contact threshold on delta.
+# Contact score: the mean position innovation (learned observation minus predicted observation)
+# normalised by its covariance (ensemble spread plus the learned observation noise),
+# d2 = nu^T S_pp^-1 nu, smoothed over a short exponential window, as sqrt(mean d2 / 3).
+# About 1 while the arm moves as the pressures predict; large while something pushes it.
+# Held through steps without an observation.
+float64 contact_score
+# The threshold on contact_score (the model's calibrated one unless the params set another).
 float64 contact_threshold
-# True when delta > contact_threshold.
+# True when contact_score > contact_threshold.
 bool contact
