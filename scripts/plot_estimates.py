@@ -6,8 +6,8 @@
 ESTIMATES.mcap is what `denkf replay RUN.mcap --out ESTIMATES.mcap` wrote; RUN.mcap holds the ground
 truth (/sim/tip_pose_true, else /mocap/tip_pose) and, for simulated runs, /sim/push_wrench.
 Writes DIR/estimate_trajectory.png (x, y, z over time with the ensemble's 2-sigma band),
-DIR/estimate_error.png (position error in mm over time) and DIR/virtual_force.png (delta with the
-contact threshold, push windows shaded).
+DIR/estimate_error.png (position error in mm over time) and DIR/virtual_force.png (delta, and
+contact_score with the contact threshold and the flagged steps, push windows shaded).
 """
 import argparse
 from pathlib import Path
@@ -100,20 +100,31 @@ def main():
     forces = est['/denkf/virtual_force']
     if forces:
         t_f = np.array([stamp(m.header) for m in forces])
-        fig, ax = plt.subplots(figsize=(11, 3.5))
-        ax.plot(t_f - t0, [m.delta for m in forces], lw=0.8, label='virtual force δ')
-        ax.axhline(forces[0].contact_threshold, color='tab:orange', ls='--', lw=0.8, label='contact threshold')
+        fig, (ax, ax_s) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+        ax.plot(t_f - t0, [m.delta for m in forces], lw=0.8, label='virtual force δ (paper)')
+        ax_s.plot(t_f - t0, [m.contact_score for m in forces], lw=0.8, color='tab:green',
+                  label='contact_score')
+        ax_s.axhline(forces[0].contact_threshold, color='tab:orange', ls='--', lw=0.8,
+                     label='contact threshold')
+        flagged = np.array([m.contact for m in forces])
+        for a, b in windows(t_f - t0, flagged):
+            ax_s.axvspan(a, b, ymin=0.0, ymax=0.04, color='k', lw=0)
         push = run['/sim/push_wrench']
         if push:
             t_p = np.array([stamp(m.header) for m in push])
             active = [abs(m.wrench.force.x) + abs(m.wrench.force.y) + abs(m.wrench.force.z) > 1e-9 for m in push]
             for a, b in windows(t_p - t0, active):
                 ax.axvspan(a, b, color='tab:red', alpha=0.15, lw=0)
+                ax_s.axvspan(a, b, color='tab:red', alpha=0.15, lw=0)
         ax.set_yscale('symlog')
         ax.set_ylim(bottom=0)
         ax.set_ylabel('δ (mm, p-norm)')
-        ax.set_xlabel('time (s); pushes shaded')
         ax.legend(loc='upper right', fontsize=8)
+        ax_s.set_yscale('symlog')
+        ax_s.set_ylim(bottom=0)
+        ax_s.set_ylabel('contact_score')
+        ax_s.set_xlabel('time (s); pushes shaded, contact flagged: black bars')
+        ax_s.legend(loc='upper right', fontsize=8)
         fig.tight_layout()
         fig.savefig(args.out / 'virtual_force.png', dpi=110)
         plt.close(fig)

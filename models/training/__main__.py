@@ -1,16 +1,18 @@
-"""Command line of the training pipeline: prepare | train | export | ablation | smoke.
+"""Command line of the training pipeline: prepare | train | export | calibrate | all | evaluate.
 
-    .venv/bin/python -m models.training prepare [--out out]
+    .venv/bin/python -m models.training prepare [--out out]   # the protocol's bags and arrays
     .venv/bin/python -m models.training train --config models/training/configs/denkf-pe-te.json
     .venv/bin/python -m models.training export --checkpoint out/train/denkf-pe-te/checkpoint.pt \\
         --out models/denkf-pe-te
-    .venv/bin/python -m models.training all      # the three shipped models, trained and exported
-    .venv/bin/python -m models.training ablation # the results table, by the node in replay
+    .venv/bin/python -m models.training calibrate --model models/denkf-pe-te  # contact threshold
+    .venv/bin/python -m models.training all       # the three shipped models: train, export, calibrate
+    .venv/bin/python -m models.training evaluate  # models/ABLATION.md, measured by the node in replay
 """
 import argparse
 import subprocess
 import sys
 from pathlib import Path
+
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ('denkf-fix', 'denkf-pe', 'denkf-pe-te')
@@ -23,26 +25,16 @@ def denkf_binary():
     return exe
 
 
-def prepare(out: Path, train_seconds: float, test_seconds: float):
-    """Simulated data sets (training and held-out) and their per-tick arrays."""
-    exe = denkf_binary()
-    sets = (('train', train_seconds, 1000), ('test', test_seconds, 5000))
-    for split, seconds, seed_base in sets:
-        bags = out / 'data' / split
-        subprocess.run([str(exe), 'datasets', '--out', str(bags), '--duration', str(seconds),
-                        '--seed-base', str(seed_base)], check=True)
-        subprocess.run([str(exe), 'extract', *map(str, sorted(bags.glob('*.mcap'))),
-                        '--from-bag', '--out', str(out / 'arrays' / split)], check=True)
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m models.training', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest='command', required=True)
     p = sub.add_parser('prepare', help='simulate the data sets and extract their arrays')
     p.add_argument('--out', type=Path, default=ROOT / 'out')
-    p.add_argument('--train-seconds', type=float, default=600)
+    p.add_argument('--train-bags', type=int, default=64)
+    p.add_argument('--train-seconds', type=float, default=120)
     p.add_argument('--test-seconds', type=float, default=120)
+    p.add_argument('--jobs', type=int, default=2)
     p = sub.add_parser('train', help='train one model from a config')
     p.add_argument('--config', type=Path, required=True)
     p.add_argument('--data', type=Path, default=ROOT / 'out' / 'arrays' / 'train',
@@ -61,31 +53,44 @@ def main(argv=None):
     p.add_argument('--resume', action='store_true')
     p.add_argument('--threads', type=int, default=1,
                    help='torch threads (1 is fastest on a loaded 2-core machine)')
-    p = sub.add_parser('ablation', help='the results table, measured by `denkf replay`')
-    p.add_argument('--test', type=Path, default=ROOT / 'out' / 'data' / 'test')
-    p.add_argument('--models', type=Path, default=ROOT / 'models')
-    p.add_argument('--out', type=Path, default=ROOT / 'models' / 'ABLATION.md')
-    p.add_argument('--jobs', type=int, default=2)
+    p = sub.add_parser('calibrate', help="set a model's contact threshold on the calibration bags")
+    p.add_argument('--model', type=Path, required=True)
+    p.add_argument('--calibration', type=Path, default=ROOT / 'out' / 'data' / 'calibration')
+    for name in ('evaluate', 'ablation'):
+        p = sub.add_parser(name, help='the evaluation table and plot on the held-out bags, '
+                           'measured by `denkf replay`' + (' (alias of evaluate)' if name == 'ablation' else ''))
+        p.add_argument('--test', type=Path, default=ROOT / 'out' / 'data' / 'test')
+        p.add_argument('--models', type=Path, default=ROOT / 'models')
+        p.add_argument('--out', type=Path, default=ROOT / 'models' / 'ABLATION.md')
+        p.add_argument('--jobs', type=int, default=2)
+        p.add_argument('--keep', type=Path, default=ROOT / 'out' / 'evaluation',
+                       help='where the replays write their summaries')
     args = ap.parse_args(argv)
 
     if args.command == 'prepare':
-        prepare(args.out, args.train_seconds, args.test_seconds)
+        from .prepare import prepare
+        prepare(denkf_binary(), args.out, args.train_bags, args.train_seconds, args.test_seconds, args.jobs)
     elif args.command == 'train':
         from .train import train
         train(args.config, args.data, args.out, args.resume, args.threads)
     elif args.command == 'export':
         from .export import export
         export(args.checkpoint, args.out)
+    elif args.command == 'calibrate':
+        from .calibrate import calibrate
+        calibrate(denkf_binary(), args.model, args.calibration)
     elif args.command == 'all':
+        from .calibrate import calibrate
         from .export import export
         from .train import train
         for name in SHIPPED:
             config = ROOT / 'models' / 'training' / 'configs' / f'{name}.json'
             train(config, args.data, args.out, args.resume, args.threads)
             export(args.out / name / 'checkpoint.pt', args.models / name)
-    elif args.command == 'ablation':
-        from .ablation import ablation
-        ablation(args.test, args.models, args.out, denkf_binary(), args.jobs)
+            calibrate(denkf_binary(), args.models / name, args.data.parents[1] / 'data' / 'calibration')
+    elif args.command in ('evaluate', 'ablation'):
+        from .evaluate import evaluate
+        evaluate(args.test, args.models, args.out, denkf_binary(), args.jobs, args.keep)
     return 0
 
 

@@ -1,11 +1,17 @@
 """Training data: the per-tick arrays `denkf extract` writes from bags, their normalisation,
-and fixed-length windows for training through the filter.
+and batches of ticks and windows with an IMU placement drawn per sample.
 
 A run is one bag's arrays (see `denkf extract --help`): at each tick of the node's schedule,
 the synchronised IMU set (if a new one arrived), the newest pressure command and the ground
-truth interpolated at the tick. A window is L+1 consecutive ticks that all have a new set, a
-command and the truth: x_0..x_L, with y_1..y_L and a_1..a_L (the step into tick k is driven by the newest command at
-tick k and corrected with tick k's set, as the node does).
+truth interpolated at the tick. Bags recorded with all 20 mounts (`denkf sim --all-mounts`)
+let every sample take its own one-per-layer placement (never a held-out one, see
+protocol.py); a bag with five IMUs gives its own placement. A window is L+1 consecutive ticks
+that all have a new set, a command and the truth: x_0..x_L, with y_1..y_L and a_1..a_L (the
+step into tick k is driven by the newest command at tick k and corrected with tick k's set, as
+the node does).
+
+The state target is the pose (7) and, with the velocity state, the tip's mean velocity over
+the last period, (p_k - p_{k-1}) * f_s from consecutive ticks' truth.
 """
 import json
 from dataclasses import dataclass
@@ -14,7 +20,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .protocol import HELD_OUT, LAYERS, layer_of
+
 STD_FLOOR = 1e-4
+SLOTS = 5
 
 
 @dataclass
@@ -22,41 +31,58 @@ class Run:
     name: str
     rate_hz: float
     labels: np.ndarray      # [N] mount labels
-    obs: np.ndarray         # [T, 6N] float32
+    obs: np.ndarray         # [T, N, 6] float32
     present: np.ndarray     # [T, N] float32 0/1
     action: np.ndarray      # [T, A] float32 (action unit)
-    state: np.ndarray       # [T, 7] float64 (NaN where no truth)
+    state: np.ndarray       # [T, S] float64 (NaN where no truth)
     valid: np.ndarray       # [T] bool: new set, command and truth
     meta: dict
+    has_obs: np.ndarray     # [T] bool: a new set at the tick
 
 
-def load_run(directory: Path) -> Run:
+def with_velocity(pose: np.ndarray, stamp_ns: np.ndarray) -> np.ndarray:
+    """[T,7] pose -> [T,10]: the mean velocity over the last period (NaN at the first tick and
+    after a tick without truth)."""
+    v = np.full((len(pose), 3), np.nan)
+    dt = np.diff(stamp_ns.astype(np.float64)) * 1e-9
+    v[1:] = (pose[1:, :3] - pose[:-1, :3]) / dt[:, None]
+    return np.concatenate([pose, v], axis=1)
+
+
+def load_run(directory: Path, velocity_state: bool = True) -> Run:
     d = Path(directory)
     meta = json.loads((d / 'meta.json').read_text())
     has_obs = np.load(d / 'has_obs.npy').astype(bool)
     has_action = np.load(d / 'has_action.npy').astype(bool)
     state = np.load(d / 'state.npy')
+    if velocity_state:
+        state = with_velocity(state, np.load(d / 'stamp_ns.npy'))
     valid = has_obs & has_action & np.isfinite(state).all(axis=1)
+    labels = np.asarray(meta['imu_labels'], dtype=np.int64)
+    obs = np.load(d / 'obs.npy').reshape(len(valid), len(labels), 6)
     return Run(
         name=d.name,
         rate_hz=float(meta['rate_hz']),
-        labels=np.asarray(meta['imu_labels'], dtype=np.float32),
-        obs=np.load(d / 'obs.npy'),
+        labels=labels,
+        obs=obs,
         present=np.load(d / 'present.npy').astype(np.float32),
         action=np.load(d / 'action.npy'),
         state=state,
         valid=valid,
         meta=meta,
+        has_obs=has_obs,
     )
 
 
-def load_runs(directories):
-    return [load_run(Path(p)) for p in directories]
+def load_runs(directories, velocity_state: bool = True):
+    return [load_run(Path(p), velocity_state) for p in directories]
 
 
 @dataclass
 class Normalisation:
-    """Per-dimension z-scores in physical units: model = (physical - mean) / std."""
+    """Per-dimension z-scores in physical units: model = (physical - mean) / std. The IMU
+    statistics are pooled over every mount (6 values, repeated for the 5 slots), so a slot's
+    normalisation does not depend on which mount it holds."""
     state_mean: np.ndarray
     state_std: np.ndarray
     obs_mean: np.ndarray
@@ -71,9 +97,10 @@ class Normalisation:
             std = np.maximum(x.std(axis=0), STD_FLOOR)
             return mean.astype(np.float64), std.astype(np.float64)
         s = np.concatenate([r.state[r.valid] for r in runs])
-        o = np.concatenate([r.obs[r.valid] for r in runs]).astype(np.float64)
+        o = np.concatenate([r.obs[r.valid].reshape(-1, 6) for r in runs]).astype(np.float64)
         a = np.concatenate([r.action[r.valid] for r in runs]).astype(np.float64)
-        return Normalisation(*stats(s), *stats(o), *stats(a))
+        om, osd = stats(o)
+        return Normalisation(*stats(s), np.tile(om, SLOTS), np.tile(osd, SLOTS), *stats(a))
 
     def to_json(self):
         return {k: getattr(self, k).tolist() for k in self.__dataclass_fields__}
@@ -88,51 +115,186 @@ def split_run(run: Run, validation_share: float):
     cut = int(len(run.valid) * (1.0 - validation_share))
     def part(sl):
         return Run(run.name, run.rate_hz, run.labels, run.obs[sl], run.present[sl],
-                   run.action[sl], run.state[sl], run.valid[sl], run.meta)
+                   run.action[sl], run.state[sl], run.valid[sl], run.meta, run.has_obs[sl])
     return part(slice(0, cut)), part(slice(cut, None))
 
 
-class Windows:
-    """The windows of L+1 valid ticks of some runs, gathered on demand from the runs' normalised
-    arrays (memory stays that of the runs, whatever L and the number of windows)."""
+class PlacementSampler:
+    """Per run, the column indices of a placement: a one-per-layer placement not held out
+    drawn from the run's mounts, or the run's own five IMUs, or one fixed placement."""
 
-    def __init__(self, runs, norm: Normalisation, length: int, stride: int = 1):
+    def __init__(self, runs, fixed=None):
+        self.choices = []
+        for r in runs:
+            labels = [int(z) for z in r.labels]
+            if fixed is not None:
+                missing = [z for z in fixed if z not in labels]
+                if missing:
+                    raise ValueError(f'{r.name}: no IMU at mounts {missing} for the fixed placement')
+                self.choices.append([np.array([labels.index(z) for z in fixed])])
+            elif len(labels) == SLOTS:
+                self.choices.append([np.arange(SLOTS)])
+            else:
+                by_layer = [[i for i, z in enumerate(labels) if layer_of(z) == l]
+                            for l in range(LAYERS)]
+                if any(not b for b in by_layer):
+                    raise ValueError(f'{r.name}: a layer without an IMU in {labels}')
+                self.choices.append(by_layer)
+
+
+def history(has_obs: np.ndarray, window: int) -> np.ndarray:
+    """[T, W] tick indices of the W most recent observations at or before each tick, the newest
+    last (-1: none yet): the window the node's sensor model sees at that tick."""
+    obs_ticks = np.nonzero(has_obs)[0]
+    newest = np.searchsorted(obs_ticks, np.arange(len(has_obs)), side='right') - 1
+    k = newest[:, None] - np.arange(window - 1, -1, -1)[None, :]
+    out = np.where(k >= 0, obs_ticks[np.clip(k, 0, None)] if len(obs_ticks) else -1, -1)
+    return out.astype(np.int64)
+
+
+class Samples:
+    """The valid ticks and windows of some runs as normalised tensors, gathered on demand with a
+    placement drawn per sample (memory stays that of the runs). Each tick's observation is the
+    window of the last `obs_window` observations (W entries of 5 IMUs, the newest last)."""
+
+    def __init__(self, runs, norm: Normalisation, length: int, fixed_placement=None,
+                 obs_window: int = 1):
         self.length = length
-        states, obs, present, action, labels, rates, starts = [], [], [], [], [], [], []
+        self.window = obs_window
+        self.runs = runs
+        self.sampler = PlacementSampler(runs, fixed_placement)
+        self.starts, self.ticks = [], []
+        obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
+        state, obs, present, action, hist = [], [], [], [], []
         offset = 0
         for r in runs:
             t = len(r.valid)
             v = r.valid.astype(np.int64)
             c = np.concatenate([[0], np.cumsum(v)])
             n = t - length
-            if n > 0:
-                ok = np.nonzero(c[length + 1:length + 1 + n] - c[:n] == length + 1)[0][::stride]
-                starts.append(ok + offset)
-            states.append(((np.nan_to_num(r.state) - norm.state_mean) / norm.state_std)
-                          .astype(np.float32))
-            obs.append(((r.obs - norm.obs_mean) / norm.obs_std).astype(np.float32))
+            ok = np.nonzero(c[length + 1:length + 1 + n] - c[:n] == length + 1)[0] if n > 0 \
+                else np.zeros(0, dtype=np.int64)
+            self.starts.append(ok + offset)
+            self.ticks.append(np.nonzero(r.valid)[0] + offset)
+            state.append(((np.nan_to_num(r.state) - norm.state_mean) / norm.state_std)
+                         .astype(np.float32))
+            obs.append(((r.obs - obs_mean) / obs_std).astype(np.float32))
             present.append(r.present.astype(np.float32))
             action.append(((r.action - norm.action_mean) / norm.action_std).astype(np.float32))
-            labels.append(np.broadcast_to(r.labels, (t, len(r.labels))).astype(np.float32))
-            rates.append(np.full((t, 1), r.rate_hz, dtype=np.float32))
+            h = history(r.has_obs, obs_window)
+            hist.append(np.where(h >= 0, h + offset, -1))
             offset += t
-        self.starts = torch.from_numpy(np.concatenate(starts)) if starts else torch.zeros(0)
-        if len(self.starts) == 0:
+        # Runs end to end; one extra zero row that the absent window entries (-1) point at.
+        n_labels = {len(r.labels) for r in runs}
+        if len(n_labels) != 1:
+            raise ValueError(f'runs with different IMU counts {sorted(n_labels)}')
+        self.state = np.concatenate(state)
+        self.obs = np.concatenate(obs + [np.zeros((1,) + obs[0].shape[1:], np.float32)])
+        self.present = np.concatenate(present + [np.zeros((1, present[0].shape[1]), np.float32)])
+        self.action = np.concatenate(action)
+        self.hist = np.concatenate(hist)
+        self.labels = np.stack([r.labels for r in runs])
+        self.run_of = np.concatenate([np.full(len(s), i) for i, s in enumerate(state)])
+        self.all_ticks = np.concatenate(self.ticks)
+        self.all_starts = np.concatenate(self.starts)
+        self.window_weights = np.array([len(s) for s in self.starts], dtype=np.float64)
+        # Runs are drawn by their duration, not their tick count, so that every rate weighs
+        # the same per second of data (a 5 Hz run has a tenth of a 50 Hz run's ticks).
+        seconds = np.array([len(r.valid) / r.rate_hz for r in runs])
+        self._tick_index = self._by_duration([len(t) for t in self.ticks], seconds)
+        self._start_index = self._by_duration([len(s) for s in self.starts], seconds)
+        if self.window_weights.sum() == 0:
             raise ValueError(f'no window of {length + 1} valid ticks in the runs')
-        self.state = torch.from_numpy(np.concatenate(states))
-        self.obs = torch.from_numpy(np.concatenate(obs))
-        self.present = torch.from_numpy(np.concatenate(present))
-        self.action = torch.from_numpy(np.concatenate(action))
-        self.labels = torch.from_numpy(np.concatenate(labels))
-        self.rate = torch.from_numpy(np.concatenate(rates))
 
-    def __len__(self):
-        return len(self.starts)
+    @staticmethod
+    def _by_duration(counts, seconds):
+        counts = np.asarray(counts, dtype=np.int64)
+        p = np.where(counts > 0, seconds, 0.0)
+        return np.concatenate([[0], np.cumsum(counts)[:-1]]), counts, p / p.sum()
 
-    def batch(self, idx):
-        """(state [B,L+1,S], obs [B,L,30], present [B,L,5], action [B,L,A], labels [B,5],
-        rate [B,1]) of windows `idx`."""
-        s = self.starts[idx]
-        k = s[:, None] + torch.arange(self.length + 1)[None, :]
-        return (self.state[k], self.obs[k[:, 1:]], self.present[k[:, 1:]],
-                self.action[k[:, 1:]], self.labels[s], self.rate[s])
+    def _draw(self, rng, index, size):
+        first, counts, p = index
+        runs = rng.choice(len(counts), size=size, p=p)
+        return first[runs] + (rng.random(size) * counts[runs]).astype(np.int64)
+
+    def window_count(self):
+        return int(self.window_weights.sum())
+
+    def _draw_columns(self, rng, runs):
+        """[B,5] placement columns for samples of `runs`, vectorised over samples."""
+        out = np.zeros((len(runs), SLOTS), dtype=np.int64)
+        for i in np.unique(runs):
+            rows = np.nonzero(runs == i)[0]
+            c = self.sampler.choices[i]
+            if len(c) == 1:
+                out[rows] = c[0]
+                continue
+            labels = self.runs[i].labels
+            todo = rows
+            while len(todo):
+                cols = np.stack([np.asarray(b)[rng.integers(len(b), size=len(todo))] for b in c],
+                                axis=1)
+                held = np.array([tuple(int(z) for z in labels[k]) in HELD_OUT for k in cols])
+                out[todo[~held]] = cols[~held]
+                todo = todo[held]
+        return out
+
+    def _observe(self, rng, ticks, cols, drop_window, drop_tick, truncate):
+        """Windows at `ticks` [B, n] for placements `cols` [B, 5]: obs [B, n, W*30] and
+        present [B, n, W*5], with the augmentations: one IMU missing throughout a sample
+        (`drop_window`), single entries missing (`drop_tick`), and, for a share `truncate` of
+        the samples, a window cut short (the first updates after a reset)."""
+        b, n = ticks.shape
+        w = self.window
+        h = self.hist[ticks]                                            # [B, n, W]
+        rows = h[..., None]                                             # [B, n, W, 1]
+        c = cols[:, None, None, :]                                      # [B, 1, 1, 5]
+        obs = self.obs[rows, c]                                         # [B, n, W, 5, 6]
+        present = self.present[rows, c] * (h >= 0)[..., None]          # [B, n, W, 5]
+        if drop_window > 0:
+            hit = np.nonzero(rng.random(b) < drop_window)[0]
+            present[hit, :, :, rng.integers(SLOTS, size=len(hit))] = 0.0
+        if drop_tick > 0:
+            present *= rng.random(present.shape) >= drop_tick
+        if truncate > 0 and w > 1:
+            cut = np.nonzero(rng.random(b) < truncate)[0]
+            keep = rng.integers(1, w, size=len(cut))
+            for j, k in zip(cut, keep):
+                present[j, :, : w - k, :] = 0.0
+        obs = obs * present[..., None]
+        return (obs.reshape(b, n, w * SLOTS * 6).astype(np.float32),
+                present.reshape(b, n, w * SLOTS).astype(np.float32))
+
+    def windows(self, rng, size, drop_window=0.0, drop_tick=0.0, fixed=None):
+        """(state [B,L+1,S], obs [B,L,W*30], present [B,L,W*5], action [B,L,A], labels [B,5],
+        rate [B,1]); `fixed`: (run, start) pairs instead of random windows."""
+        if fixed is not None:
+            starts = np.array([s for _, s in fixed], dtype=np.int64)
+        else:
+            starts = self.all_starts[self._draw(rng, self._start_index, size)]
+        runs = self.run_of[starts]
+        k = starts[:, None] + np.arange(self.length + 1)[None, :]
+        cols = self._draw_columns(rng, runs)
+        obs, present = self._observe(rng, k[:, 1:], cols, drop_window, drop_tick, 0.0)
+        labels = self.labels[runs[:, None], cols].astype(np.float32)
+        rate = np.array([[self.runs[i].rate_hz] for i in runs], dtype=np.float32)
+        return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (
+            self.state[k], obs, present, self.action[k[:, 1:]], labels, rate))
+
+    def fixed_windows(self, count, stride):
+        """Evenly spread windows for validation: (run, start) pairs."""
+        pairs = [(i, s) for i, st in enumerate(self.starts) for s in st[::stride]]
+        step = max(1, len(pairs) // count)
+        return pairs[::step][:count]
+
+    def ticks_batch(self, rng, size, drop_window=0.0, drop_tick=0.0, truncate=0.05):
+        """(x [B,S], y [B,W*30], present [B,W*5], labels [B,5], rate [B,1], action [B,A]) of
+        random valid ticks (the action: the newest pressure command at the tick)."""
+        pick = self.all_ticks[self._draw(rng, self._tick_index, size)]
+        runs = self.run_of[pick]
+        cols = self._draw_columns(rng, runs)
+        obs, present = self._observe(rng, pick[:, None], cols, drop_window, drop_tick, truncate)
+        labels = self.labels[runs[:, None], cols].astype(np.float32)
+        rate = np.array([[self.runs[i].rate_hz] for i in runs], dtype=np.float32)
+        return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (
+            self.state[pick], obs[:, 0], present[:, 0], labels, rate, self.action[pick]))

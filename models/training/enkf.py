@@ -55,7 +55,7 @@ def filter_window(nets, batch, ensemble, p, initial_spread=0.1, stochastic=True)
         y_k = obs[:, k:k + 1, :].expand(b, e, -1)
         loc = labels[:, None, :].expand(b, e, -1)
         pres = present[:, k:k + 1, :].expand(b, e, -1)
-        y_tilde, features = run_members(nets.sensor, p, b, e, y_k, loc, pres,
+        y_tilde, features = run_members(nets.sensor, p, b, e, y_k, loc, pres, r_k, a_k,
                                         stochastic=stochastic)
         r_diag = run_members(nets.noise, p, b, e, features).mean(dim=1)
         outs['f_mean'].append(x.mean(dim=1))

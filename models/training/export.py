@@ -6,6 +6,7 @@ in ONNX Runtime against torch on the same inputs and masks.
 """
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,8 @@ import onnxruntime as ort
 import torch
 
 from .data import Normalisation
-from .nets import DenkfNets, PE_D_MODEL, PE_POSITIONS, TE_D_MODEL, TE_RATES_HZ, draw_masks
+from .nets import (DenkfNets, PE_D_MODEL, PE_POSITIONS, TE_D_MODEL, TE_HARMONICS, TE_RATE_HIGH_HZ,
+                   TE_RATE_LOW_HZ, draw_masks)
 
 OPSET = 17
 PARITY_TOLERANCE = 1e-5
@@ -22,9 +24,7 @@ PARITY_TOLERANCE = 1e-5
 def load_checkpoint(path: Path):
     ck = torch.load(path, weights_only=False)
     c = ck['config']
-    nets = DenkfNets(use_pe=c['use_pe'], use_te=c['use_te'],
-                     sensor_hidden=c.get('sensor_hidden', (256, 512, 256)),
-                     features=c.get('features', 64))
+    nets = DenkfNets.from_config(c)
     nets.load_state_dict(ck['nets'])
     nets.eval()
     return ck, nets
@@ -33,15 +33,17 @@ def load_checkpoint(path: Path):
 def module_specs(nets: DenkfNets, p: float):
     """(module name, torch module, [(input, width)], [(output, width)], [(mask, size)])."""
     t, s = nets.transition, nets.sensor
-    f = s.l4.out_features
+    f = s.l3.out_features
+    n = nets.state_dim
     return [
-        ('transition', t, [('state', 7), ('action', 40), ('rate_hz', 1)], [('state_next', 7)],
-         [(f'mask_{i}', n, q) for i, (n, q) in enumerate(zip(t.mask_sizes, t.mask_ps(p)))]),
-        ('sensor', s, [('obs', 30), ('imu_location', 5), ('imu_present', 5)],
-         [('obs_latent', 7), ('features', f)],
-         [(f'mask_{i}', n, q) for i, (n, q) in enumerate(zip(s.mask_sizes, s.mask_ps(p)))]),
-        ('observation', nets.observation, [('state', 7)], [('obs_pred', 7)], []),
-        ('noise', nets.noise, [('features', f)], [('r_diag', 7)], []),
+        ('transition', t, [('state', n), ('action', 40), ('rate_hz', 1)], [('state_next', n)],
+         [(f'mask_{i}', m, q) for i, (m, q) in enumerate(zip(t.mask_sizes, t.mask_ps(p)))]),
+        ('sensor', s, [('obs', 30 * s.window), ('imu_location', 5),
+                       ('imu_present', 5 * s.window), ('rate_hz', 1), ('action', s.action_dim)],
+         [('obs_latent', n), ('features', f)],
+         [(f'mask_{i}', m, q) for i, (m, q) in enumerate(zip(s.mask_sizes, s.mask_ps(p)))]),
+        ('observation', nets.observation, [('state', n)], [('obs_pred', n)], []),
+        ('noise', nets.noise, [('features', f)], [('r_diag', n)], []),
     ]
 
 
@@ -54,8 +56,7 @@ def example_inputs(name, inputs, masks, e, p, rng):
         elif n == 'imu_present':
             xs.append(torch.tensor(rng.random((e, w)) > 0.2, dtype=torch.float32))
         elif n == 'rate_hz':
-            xs.append(torch.tensor(rng.choice([5.0, 10.0, 20.0, 30.0, 40.0, 50.0], (e, 1)),
-                                   dtype=torch.float32))
+            xs.append(torch.tensor(rng.uniform(4.0, 60.0, (e, 1)), dtype=torch.float32))
         elif n == 'features':
             xs.append(torch.tensor(np.abs(rng.standard_normal((e, w))), dtype=torch.float32))
         else:
@@ -95,28 +96,36 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
     metrics['positional_embedding'] = bool(c['use_pe'])
     metrics['temporal_embedding'] = bool(c['use_te'])
     metrics['runs'] = runs
+    metrics['learning_curves'] = ck.get('curves', {})
+    metrics['velocity_state'] = nets.state_dim > 7
     e2e_samples = c['steps']['end_to_end'] * c['batch']['end_to_end']
     windows = max(1, int(metrics.get('training_windows', 1)))
     manifest = {
         'format_version': 1,
         'name': c['name'],
         'description': c['description'],
-        'dims': {'state': 7, 'obs_raw': 30, 'imu_slots': 5, 'obs_latent': 7, 'action': 40,
-                 'features': nets.sensor.l4.out_features},
+        'dims': {'state': nets.state_dim, 'obs_raw': 30, 'imu_slots': 5,
+                 'obs_latent': nets.state_dim, 'action': 40,
+                 'features': nets.sensor.l3.out_features,
+                 **({'obs_window': nets.sensor.window} if nets.sensor.window > 1 else {})},
         'modules': modules,
         'normalisation': {
             'state': {'mean': norm.state_mean.tolist(), 'std': norm.state_std.tolist()},
             'obs': {'mean': norm.obs_mean.tolist(), 'std': norm.obs_std.tolist()},
             'action': {'mean': norm.action_mean.tolist(), 'std': norm.action_std.tolist()},
         },
-        'units': {'state': ['m', 'm', 'm', '1', '1', '1', '1'],
+        'units': {'state': ['m', 'm', 'm', '1', '1', '1', '1']
+                  + ['m/s'] * (nets.state_dim - 7),
                   'obs': ['m/s^2'] * 3 + ['rad/s'] * 3 + ['m/s^2'] * 3 + ['rad/s'] * 3
                   + ['m/s^2'] * 3 + ['rad/s'] * 3 + ['m/s^2'] * 3 + ['rad/s'] * 3
                   + ['m/s^2'] * 3 + ['rad/s'] * 3,
                   'action': [c.get('action_unit', 'kPa')] * 40},
         'embeddings': {
-            'positional': {'d_model': PE_D_MODEL, 'positions': PE_POSITIONS},
-            'temporal': {'d_model': TE_D_MODEL, 'rates_hz': list(TE_RATES_HZ), 'lookup': 'nearest'},
+            'positional': {'d_model': PE_D_MODEL, 'positions': PE_POSITIONS,
+                           'combine': 'concat'},
+            'temporal': {'d_model': TE_D_MODEL,
+                         'rates_hz': [TE_RATE_HIGH_HZ, TE_RATE_LOW_HZ],
+                         'lookup': 'continuous', 'harmonics': TE_HARMONICS},
         },
         'trained': {'rates_hz': ck['trained']['rates_hz'],
                     'imu_labels': [list(z) for z in ck['trained']['imu_labels']]},
@@ -128,6 +137,9 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
         },
     }
     (out_dir / 'manifest.json').write_text(json.dumps(manifest, indent=2) + '\n')
+    curves = Path(checkpoint).parent / 'learning_curves.png'
+    if curves.is_file():
+        shutil.copyfile(curves, out_dir / curves.name)
     worst = parity(nets, out_dir, p)
     print(f'exported {c["name"]} to {out_dir}; torch vs ONNX Runtime max |diff| {worst:.2e}')
     return worst

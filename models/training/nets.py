@@ -5,12 +5,24 @@ Every stochastic layer multiplies its output by a mask input ([B, width], values
 node drives them through ONNX Runtime (models/README.md): it draws the masks from its own
 seeded stream, so torch and ONNX Runtime compute the same function for the same masks.
 
-- Transition f_theta(x, a, f_s): state branch 7->64->128->64 and action branch 40->64->128->64,
-  concatenated (128), plus the temporal embedding of the rate (TE), then 128->128->64->32->S;
-  it predicts an increment, x' = x + u.
-- Sensor s_xi(y, Z): the 5 IMUs' 6 normalised values plus the positional embedding (PE) of
-  their mount labels, zeroed for absent IMUs, flattened (30) -> hidden -> features (F) -> O.
-- Observation h_psi(x): S -> 64 -> 128 -> 64 -> O.
+The state is the tip pose (x, y, z, qx, qy, qz, qw) and, with `velocity_state`, the tip's
+linear velocity (vx, vy, vz: the mean over the last sampling period) beside it: S = 10. The
+sensor observes the whole state (O = S), so the node initialises the ensemble from it.
+
+- Transition f_theta(x, a, f_s): state branch S->64->128->64 and action branch 40->64->128->64,
+  concatenated (128), plus the temporal embedding of the rate (TE), then 128->128->64->32->S.
+  TE is continuous in the rate: a linear map of [u, sin(k pi u), cos(k pi u)], k = 1..3, with
+  u = ln(f_s / 5 Hz) / ln(10), so 7 or 20 Hz get their own embedding between the trained ones.
+  Without velocity it predicts an increment, x' = x + u. With it, v' = v + u_v and the position
+  integrates the new velocity over the period, p' = p + v' / f_s + u_p, q' = q + u_q.
+- Sensor s_xi(y, Z): the window of the last W observations; one shared per-IMU encoder over
+  [W x 6 normalised values, W presence flags, PE(label), the rate's features] (PE: the
+  sinusoidal table row of the mount label, concatenated, not added), ->128->256, zero for an IMU
+  absent from the window; the five encodings concatenated slot by slot (slot k is layer k in a
+  one-per-layer placement; averaging them instead cost a factor of two in the sensor's error)
+  with the newest pressure command (40: the IMUs tell the layers' tilts, the pressures what
+  gravity cannot), then 1320->512->256->features (F)->O.
+- Observation h_psi(x): S -> 64 -> 128 -> 64 -> O, as an increment on x (O = S).
 - Noise r_zeta(features): F -> 32 -> O; diag R = (d + 1e-3)^2 + sqrt(r^2 - 1e-3), r = 0.05.
 """
 import math
@@ -19,14 +31,16 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-# Rates of the temporal embedding's rows (the paper's), nearest-row lookup.
-TE_RATES_HZ = (50.0, 30.0, 10.0, 5.0)
 PE_D_MODEL = 6
 PE_POSITIONS = 20
 TE_D_MODEL = 128
+TE_HARMONICS = 3
+# The rate range the continuous TE is scaled to (u = 0 at 5 Hz, 1 at 50 Hz).
+TE_RATE_LOW_HZ, TE_RATE_HIGH_HZ = 5.0, 50.0
 NOISE_R = 0.05
 # The process-noise mask's p: mask - 1 is then +1 or -1 with equal odds (variance 1).
 PROCESS_NOISE_P = 0.5
+POSE_DIM = 7
 
 
 def sinusoidal_table(rows: int, d_model: int) -> torch.Tensor:
@@ -40,77 +54,112 @@ def sinusoidal_table(rows: int, d_model: int) -> torch.Tensor:
     return t.float()
 
 
+def rate_features(rate_hz):
+    """[B,1] rate -> [B, 1 + 2K] smooth features of the log-rate (the continuous TE's input)."""
+    u = torch.log(rate_hz / TE_RATE_LOW_HZ) / math.log(TE_RATE_HIGH_HZ / TE_RATE_LOW_HZ)
+    k = torch.arange(1, TE_HARMONICS + 1, dtype=rate_hz.dtype)[None, :] * math.pi
+    return torch.cat([u, torch.sin(k * u), torch.cos(k * u)], dim=1)
+
+
 def act(x):
     return F.leaky_relu(x, 0.01)
 
 
 class Transition(nn.Module):
-    """x' = x + u(x, a, TE(f_s)) + sigma * (mask_2 - 1); masks mask_0 [B,128], mask_1 [B,64]
+    """x' = f(x, a, TE(f_s)) + sigma * (mask_2 - 1); masks mask_0 [B,128], mask_1 [B,64]
     (dropout, p) and mask_2 [B,S] (p = 0.5: mask_2 - 1 is +-1, the process noise, whose scale
     sigma is calibrated to the one-step error after the transition stage)."""
 
-    mask_sizes = (128, 64, 7)
-
     def __init__(self, state_dim=7, action_dim=40, use_te=True):
         super().__init__()
+        self.state_dim = state_dim
         self.use_te = use_te
+        self.velocity = state_dim > POSE_DIM
+        self.mask_sizes = (128, 64, state_dim)
         self.s1, self.s2, self.s3 = nn.Linear(state_dim, 64), nn.Linear(64, 128), nn.Linear(128, 64)
         self.a1, self.a2, self.a3 = nn.Linear(action_dim, 64), nn.Linear(64, 128), nn.Linear(128, 64)
+        self.te = nn.Linear(1 + 2 * TE_HARMONICS, TE_D_MODEL)
         self.m1, self.m2 = nn.Linear(128, 128), nn.Linear(128, 64)
         self.m3, self.out = nn.Linear(64, 32), nn.Linear(32, state_dim)
-        self.register_buffer('te_table', sinusoidal_table(len(TE_RATES_HZ), TE_D_MODEL))
-        self.register_buffer('te_rates', torch.tensor(TE_RATES_HZ))
         self.register_buffer('sigma', torch.zeros(state_dim))
+        # Model-unit velocity -> model-unit position rate: p_n' += (v_n * vel_scale + vel_bias) / f_s.
+        self.register_buffer('vel_scale', torch.zeros(3))
+        self.register_buffer('vel_bias', torch.zeros(3))
 
     def mask_ps(self, p):
         return (p, p, PROCESS_NOISE_P)
+
+    def set_normalisation(self, state_mean, state_std):
+        """vel_scale = std_v / std_p, vel_bias = mean_v / std_p (per axis)."""
+        if self.velocity:
+            m = torch.as_tensor(state_mean, dtype=torch.float64)
+            s = torch.as_tensor(state_std, dtype=torch.float64)
+            self.vel_scale.copy_((s[7:10] / s[0:3]).float())
+            self.vel_bias.copy_((m[7:10] / s[0:3]).float())
 
     def forward(self, state, action, rate_hz, mask_0, mask_1, mask_2):
         s = act(self.s3(act(self.s2(act(self.s1(state))))))
         a = act(self.a3(act(self.a2(act(self.a1(action))))))
         m = torch.cat([s, a], dim=1)
-        # TE row of the nearest table rate (ties to the earlier row, as ArgMin does).
-        row = torch.argmin(torch.abs(rate_hz - self.te_rates[None, :]), dim=1)
-        te = self.te_table[row]
-        m = m + (te if self.use_te else 0.0 * te)
+        if self.use_te:
+            m = m + self.te(rate_features(rate_hz))
         h = act(self.m1(m)) * mask_0
         h = act(self.m2(h)) * mask_1
-        h = act(self.m3(h))
-        return state + self.out(h) + self.sigma * (mask_2 - 1.0)
+        u = self.out(act(self.m3(h)))
+        noise = self.sigma * (mask_2 - 1.0)
+        if not self.velocity:
+            return state + u + noise
+        v_next = state[:, 7:10] + u[:, 7:10]
+        p_next = state[:, 0:3] + u[:, 0:3] + (v_next * self.vel_scale + self.vel_bias) / rate_hz
+        q_next = state[:, 3:7] + u[:, 3:7]
+        return torch.cat([p_next, q_next, v_next, state[:, 10:] + u[:, 10:]], dim=1) + noise
 
 
 class Sensor(nn.Module):
-    """(obs [B,30], imu_location [B,5], imu_present [B,5]) -> (obs_latent [B,O], features [B,F])."""
+    """(obs [B,W*30], imu_location [B,5], imu_present [B,W*5], rate_hz [B,1], action [B,A]) ->
+    (obs_latent [B,O], features [B,F]); W entries of the observation window, the newest last,
+    `rate_hz` the rate they come at (the window spans W / f_s seconds), `action` the newest
+    pressure command (the IMUs tell the layers' tilts, the pressures what gravity cannot: the
+    twist about the vertical)."""
 
-    def __init__(self, imu_slots=5, obs_dim=7, features=64, hidden=(256, 512, 256), use_pe=True):
+    def __init__(self, imu_slots=5, obs_dim=7, features=64, encoder=(128, 256),
+                 hidden=(512, 256), use_pe=True, window=1, action_dim=40):
         super().__init__()
+        self.action_dim = action_dim
         self.use_pe = use_pe
         self.imu_slots = imu_slots
-        self.mask_sizes = (hidden[1], hidden[2])
+        self.window = window
+        self.mask_sizes = tuple(hidden)
         self.mask_ps = lambda p: (p, p)
-        self.l1 = nn.Linear(6 * imu_slots, hidden[0])
+        # Per IMU: W x 6 values, W presence flags, the PE row, the rate's features.
+        self.e1 = nn.Linear(7 * window + PE_D_MODEL + 1 + 2 * TE_HARMONICS, encoder[0])
+        self.e2 = nn.Linear(encoder[0], encoder[1])
+        self.l1 = nn.Linear(imu_slots * encoder[1] + action_dim, hidden[0])
         self.l2 = nn.Linear(hidden[0], hidden[1])
-        self.l3 = nn.Linear(hidden[1], hidden[2])
-        self.l4 = nn.Linear(hidden[2], features)
+        self.l3 = nn.Linear(hidden[1], features)
         self.out = nn.Linear(features, obs_dim)
         self.register_buffer('pe_table', sinusoidal_table(PE_POSITIONS, PE_D_MODEL))
 
-    def forward(self, obs, imu_location, imu_present, mask_0, mask_1):
-        b = obs.shape[0]
-        y = obs.reshape(b, self.imu_slots, 6)
+    def forward(self, obs, imu_location, imu_present, rate_hz, action, mask_0, mask_1):
+        b, w, n = obs.shape[0], self.window, self.imu_slots
+        present = imu_present.reshape(b, w, n).transpose(1, 2)          # [B,5,W]
+        y = obs.reshape(b, w, n, 6).transpose(1, 2) * present[..., None]  # [B,5,W,6]
         idx = torch.clamp(imu_location - 1.0, 0.0, PE_POSITIONS - 1.0).long()
         pe = self.pe_table[idx]
-        y = y + (pe if self.use_pe else 0.0 * pe)
-        y = (y * imu_present[:, :, None]).reshape(b, 6 * self.imu_slots)
-        h = act(self.l1(y))
-        h = act(self.l2(h)) * mask_0
-        h = act(self.l3(h)) * mask_1
-        features = act(self.l4(h))
+        pe = pe if self.use_pe else 0.0 * pe
+        imu = torch.clamp(present.sum(dim=2, keepdim=True), max=1.0)    # [B,5,1] in the window
+        rate = rate_features(rate_hz)[:, None, :].expand(b, n, 1 + 2 * TE_HARMONICS)
+        z = torch.cat([y.reshape(b, n, w * 6), present, pe, rate], dim=2) * imu
+        enc = act(self.e2(act(self.e1(z)))) * imu                        # [B,5,H] per IMU
+        h = torch.cat([enc.reshape(b, n * enc.shape[2]), action], dim=1)  # slot by slot
+        h = act(self.l1(h)) * mask_0
+        h = act(self.l2(h)) * mask_1
+        features = act(self.l3(h))
         return self.out(features), features
 
 
 class Observation(nn.Module):
-    """h(x): state [B,S] -> obs_pred [B,O]."""
+    """h(x): state [B,S] -> obs_pred [B,O], an increment on the state (O = S)."""
 
     def __init__(self, state_dim=7, obs_dim=7):
         super().__init__()
@@ -136,12 +185,27 @@ class Noise(nn.Module):
 class DenkfNets(nn.Module):
     """The four networks of one model."""
 
-    def __init__(self, use_pe=True, use_te=True, sensor_hidden=(256, 512, 256), features=64):
+    def __init__(self, use_pe=True, use_te=True, velocity_state=True, features=64,
+                 encoder=(128, 256), sensor_hidden=(512, 256), obs_window=1):
         super().__init__()
-        self.transition = Transition(use_te=use_te)
-        self.sensor = Sensor(use_pe=use_pe, hidden=tuple(sensor_hidden), features=features)
-        self.observation = Observation()
-        self.noise = Noise(features=features)
+        s = POSE_DIM + (3 if velocity_state else 0)
+        self.state_dim = s
+        self.transition = Transition(state_dim=s, use_te=use_te)
+        self.sensor = Sensor(obs_dim=s, use_pe=use_pe, features=features,
+                             encoder=tuple(encoder), hidden=tuple(sensor_hidden),
+                             window=obs_window)
+        self.obs_window = obs_window
+        self.observation = Observation(state_dim=s, obs_dim=s)
+        self.noise = Noise(features=features, obs_dim=s)
+
+    @staticmethod
+    def from_config(c):
+        return DenkfNets(use_pe=c['use_pe'], use_te=c['use_te'],
+                         velocity_state=c.get('velocity_state', True),
+                         features=c.get('features', 64),
+                         encoder=c.get('sensor_encoder', (128, 256)),
+                         sensor_hidden=c.get('sensor_hidden', (512, 256)),
+                         obs_window=c.get('obs_window', 1))
 
 
 def draw_masks(sizes, batch, p, generator=None, ones=False):

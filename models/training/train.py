@@ -2,13 +2,16 @@
 the differentiable filter with the paper's intermediate losses.
 
 Stages, in order (each resumable from the checkpoint):
-  sensor       s(y, Z) -> x, MSE, with random IMU drop-outs (missing modalities)
+  sensor       s(y, Z) -> x, MSE, a placement drawn per sample, random IMU drop-outs
   transition   open-loop rollouts of f over windows from the true x_0, MSE at every step
   noise        r(features) as the variance of the sensor's error (Gaussian NLL)
   end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
-All in normalised units, AdamW. One seed makes a run reproducible (CPU, fixed thread count).
+All in normalised units, AdamW with a cosine learning-rate decay per stage. One seed makes a
+run reproducible (CPU, fixed thread count). The learning curves (training loss, and the
+validation loss every `validate_every` steps) go into the checkpoint and the manifest.
 """
 import json
+import math
 import time
 from pathlib import Path
 
@@ -16,7 +19,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import Normalisation, Windows, load_runs, split_run
+from .data import Normalisation, Samples, load_runs, split_run
 from .enkf import filter_window
 from .nets import DenkfNets, draw_masks
 
@@ -61,35 +64,67 @@ class Trainer:
         torch.manual_seed(self.seed)
         np.random.seed(self.seed % (2 ** 32))
         self.rng = np.random.default_rng(self.seed)
+        velocity = bool(config.get('velocity_state', True))
         dirs = resolve_runs(config['train_runs'], data_root)
-        runs = load_runs(dirs)
+        runs = load_runs(dirs, velocity)
         self.run_names = [d.name for d in dirs]
-        self.trained = {
-            'rates_hz': sorted({r.rate_hz for r in runs}, reverse=True),
-            'imu_labels': sorted({tuple(int(v) for v in r.labels) for r in runs}),
-        }
+        fixed = config.get('fixed_placement')
+        self.fixed = tuple(fixed) if fixed else None
         split = [split_run(r, config.get('validation_share', 0.1)) for r in runs]
         self.train_runs = [t for t, _ in split]
         self.val_runs = [v for _, v in split]
         self.norm = Normalisation.fit(self.train_runs)
         length = int(config['window'])
-        self.train = Windows(self.train_runs, self.norm, length)
-        self.val = Windows(self.val_runs, self.norm, length, stride=length)
         long = int(config.get('end_to_end_window', length))
-        self.train_long = Windows(self.train_runs, self.norm, long)
-        self.val_long = Windows(self.val_runs, self.norm, long, stride=long)
-        self.nets = DenkfNets(use_pe=config['use_pe'], use_te=config['use_te'],
-                              sensor_hidden=config.get('sensor_hidden', (256, 512, 256)),
-                              features=config.get('features', 64))
+        w = int(config.get('obs_window', 1))
+        self.train = Samples(self.train_runs, self.norm, length, self.fixed, w)
+        self.train_long = Samples(self.train_runs, self.norm, long, self.fixed, w)
+        self.val = Samples(self.val_runs, self.norm, length, self.fixed, w)
+        self.val_long = Samples(self.val_runs, self.norm, long, self.fixed, w)
+        self.trained = {
+            'rates_hz': sorted({r.rate_hz for r in runs}, reverse=True),
+            'imu_labels': self.trained_placements(runs),
+        }
+        self.nets = DenkfNets.from_config(config)
+        self.nets.transition.set_normalisation(self.norm.state_mean, self.norm.state_std)
         self.p = float(config['mask_p'])
         self.stage, self.step = 0, 0
-        self.metrics = {'training_windows': len(self.train), 'validation_windows': len(self.val)}
+        self.metrics = {'training_windows': self.train.window_count(),
+                        'validation_windows': self.val.window_count()}
+        self.curves = {name: {'step': [], 'train': [], 'val_step': [], 'val': []}
+                       for name in STAGES}
         self.seconds = 0.0
         self.opt = self.make_optimiser()
+        # Validation batches drawn once with their own seed: the same every time.
+        vrng = np.random.default_rng(self.seed + 7)
+        self.val_windows = self.val.windows(vrng, 0, fixed=self.val.fixed_windows(256, length))
+        self.val_long_windows = self.val_long.windows(
+            vrng, 0, fixed=self.val_long.fixed_windows(48, long))
+        self.val_ticks = self.val.ticks_batch(vrng, 2048)
+
+    def trained_placements(self, runs):
+        """Every placement training can draw."""
+        from .protocol import trainable_placements
+        if self.fixed:
+            return [list(self.fixed)]
+        out = set()
+        for r in runs:
+            labels = tuple(int(z) for z in r.labels)
+            if len(labels) == 5:
+                out.add(labels)
+            else:
+                out.update(z for z in trainable_placements() if set(z) <= set(labels))
+        return [list(z) for z in sorted(out)]
+
+    def stage_lr(self):
+        name = STAGES[self.stage] if self.stage < len(STAGES) else 'end_to_end'
+        base = self.config['lr'][name]
+        total = max(1, int(self.config['steps'][name]))
+        # Cosine decay to 5% of the base rate over the stage.
+        return base * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(self.step, total) / total)))
 
     def make_optimiser(self):
-        lr = self.config['lr'][STAGES[self.stage]] if self.stage < len(STAGES) else 1e-4
-        return torch.optim.AdamW(self.nets.parameters(), lr=lr, weight_decay=1e-4)
+        return torch.optim.AdamW(self.nets.parameters(), lr=self.stage_lr(), weight_decay=1e-4)
 
     # -- checkpoints -----------------------------------------------------------------------
     def checkpoint_path(self):
@@ -101,8 +136,8 @@ class Trainer:
         torch.save({
             'config': self.config, 'nets': self.nets.state_dict(), 'opt': self.opt.state_dict(),
             'stage': self.stage, 'step': self.step, 'norm': self.norm.to_json(),
-            'metrics': self.metrics, 'seconds': self.seconds, 'runs': self.run_names,
-            'trained': self.trained,
+            'metrics': self.metrics, 'curves': self.curves, 'seconds': self.seconds,
+            'runs': self.run_names, 'trained': self.trained,
             'torch_rng': torch.get_rng_state(), 'np_rng': self.rng.bit_generator.state,
         }, tmp)
         tmp.replace(self.checkpoint_path())
@@ -116,37 +151,26 @@ class Trainer:
             self.opt.load_state_dict(ck['opt'])
         self.norm = Normalisation.from_json(ck['norm'])
         self.metrics, self.seconds = ck['metrics'], ck['seconds']
+        self.curves = ck.get('curves', self.curves)
         torch.set_rng_state(ck['torch_rng'])
         self.rng.bit_generator.state = ck['np_rng']
 
-    # -- batches ---------------------------------------------------------------------------
-    def window_batch(self, size, windows=None):
-        w = self.train if windows is None else windows
-        idx = torch.from_numpy(self.rng.integers(0, len(w), size))
-        return w.batch(idx)
-
-    def tick_batch(self, size):
-        """Single ticks: (x [B,S], y [B,30], present [B,5], labels [B,5])."""
-        state, obs, present, _, labels, _ = self.window_batch(size)
-        k = torch.from_numpy(self.rng.integers(0, obs.shape[1], size))
-        rows = torch.arange(size)
-        return state[rows, k + 1], obs[rows, k], present[rows, k], labels
-
     # -- stage losses ----------------------------------------------------------------------
-    def sensor_loss(self):
+    def sensor_loss(self, batch=None):
         c = self.config
-        x, y, present, labels = self.tick_batch(c['batch']['sensor'])
-        drop = torch.from_numpy(self.rng.random(present.shape) < c.get('imu_drop', 0.05))
-        present = present * (~drop).float()
-        masks = draw_masks(self.nets.sensor.mask_sizes, x.shape[0], self.p)
-        s, _ = self.nets.sensor(y, labels, present, *masks)
+        x, y, present, labels, rate, action = batch if batch is not None else \
+            self.train.ticks_batch(self.rng, c['batch']['sensor'], c.get('imu_drop_window', 0.15),
+                                   c.get('imu_drop', 0.03))
+        masks = draw_masks(self.nets.sensor.mask_sizes, x.shape[0], self.p,
+                           ones=batch is not None)
+        s, _ = self.nets.sensor(y, labels, present, rate, action, *masks)
         return torch.mean((s - x) ** 2)
 
     @torch.no_grad()
-    def calibrate_process_noise(self, windows=64):
+    def calibrate_process_noise(self, windows=512):
         """sigma = RMS one-step error of the deterministic transition on training windows."""
         t = self.nets.transition
-        state, _, _, action, _, rate = self.window_batch(windows * 8)
+        state, _, _, action, _, rate = self.train.windows(self.rng, windows)
         ones = draw_masks(t.mask_sizes, state.shape[0], self.p, ones=True)
         err = []
         for k in range(action.shape[1]):
@@ -154,45 +178,66 @@ class Trainer:
         t.sigma.copy_(torch.cat(err).pow(2).mean(0).sqrt())
         return t.sigma.tolist()
 
-    def transition_loss(self):
-        state, _, _, action, _, rate = self.window_batch(self.config['batch']['transition'])
+    def transition_loss(self, batch=None):
+        stochastic = batch is None
+        state, _, _, action, _, rate = batch if batch is not None else self.train.windows(
+            self.rng, self.config['batch']['transition'])
         x = state[:, 0]
         loss = 0.0
         t = self.nets.transition
         for k in range(action.shape[1]):
-            masks = draw_masks(t.mask_sizes, x.shape[0], t.mask_ps(self.p))
+            masks = draw_masks(t.mask_sizes, x.shape[0], t.mask_ps(self.p),
+                               ones=not stochastic)
+            if stochastic:
+                masks[2] = torch.ones_like(masks[2])   # process noise off while fitting f
             x = t(x, action[:, k], rate, *masks)
             loss = loss + torch.mean((x - state[:, k + 1]) ** 2)
         return loss / action.shape[1]
 
-    def noise_loss(self):
-        x, y, present, labels = self.tick_batch(self.config['batch']['noise'])
+    def noise_loss(self, batch=None):
+        c = self.config
+        x, y, present, labels, rate, action = batch if batch is not None else \
+            self.train.ticks_batch(self.rng, c['batch']['noise'], c.get('imu_drop_window', 0.15),
+                                   c.get('imu_drop', 0.03))
         with torch.no_grad():
             masks = draw_masks(self.nets.sensor.mask_sizes, x.shape[0], self.p)
-            s, features = self.nets.sensor(y, labels, present, *masks)
+            s, features = self.nets.sensor(y, labels, present, rate, action, *masks)
         r = self.nets.noise(features)
         return torch.mean(torch.log(r) + (s - x) ** 2 / r)
 
-    def end_to_end_loss(self):
+    def end_to_end_loss(self, batch=None):
         c = self.config
-        batch = self.window_batch(c['batch']['end_to_end'], self.train_long)
+        if batch is None:
+            batch = self.train_long.windows(self.rng, c['batch']['end_to_end'],
+                                            c.get('imu_drop_window', 0.15),
+                                            c.get('imu_drop', 0.03))
         out = filter_window(self.nets, batch, c['ensemble'], self.p)
         gt = batch[0][:, 1:]
         return sum(torch.mean((out[k] - gt) ** 2) for k in ('xhat', 'f_mean', 's_mean', 'hf_mean'))
+
+    @torch.no_grad()
+    def validation_loss(self, name):
+        self.nets.eval()
+        torch.manual_seed(self.seed + 1)
+        batch = {'sensor': self.val_ticks, 'noise': self.val_ticks,
+                 'transition': self.val_windows, 'end_to_end': self.val_long_windows}[name]
+        loss = {'sensor': self.sensor_loss, 'transition': self.transition_loss,
+                'noise': self.noise_loss, 'end_to_end': self.end_to_end_loss}[name](batch)
+        self.nets.train()
+        return float(loss)
 
     # -- validation ------------------------------------------------------------------------
     @torch.no_grad()
     def validate(self):
         self.nets.eval()
-        v = self.val
-        n = min(len(v), 256)
-        idx = torch.arange(n)
-        state, obs, present, action, labels, rate = v.batch(idx)
+        state, obs, present, action, labels, rate = self.val_windows
         b, length, _ = obs.shape
         gt = state[:, 1:]
         ones = lambda m, rows: draw_masks(m.mask_sizes, rows, self.p, ones=True)  # noqa: E731
         s, _ = self.nets.sensor(obs.reshape(b * length, -1), labels.repeat_interleave(length, 0),
-                                present.reshape(b * length, -1), *ones(self.nets.sensor, b * length))
+                                present.reshape(b * length, -1), rate.repeat_interleave(length, 0),
+                                action.reshape(b * length, -1),
+                                *ones(self.nets.sensor, b * length))
         s = s.reshape(b, length, -1)
         x, rollout = state[:, 0], []
         for k in range(length):
@@ -200,21 +245,19 @@ class Trainer:
             rollout.append(x)
         rollout = torch.stack(rollout, 1)
         torch.manual_seed(self.seed + 1)
-        out = filter_window(self.nets, (state, obs, present, action, labels, rate),
-                            self.config['ensemble'], self.p)
-        lv = self.val_long
-        long_batch = lv.batch(torch.arange(min(len(lv), 64)))
+        out = filter_window(self.nets, self.val_windows, self.config['ensemble'], self.p)
+        long_batch = self.val_long_windows
         long_out = filter_window(self.nets, long_batch, self.config['ensemble'], self.p)
         long_gt = long_batch[0][:, 1:]
         self.nets.train()
         return {
-            'validation_windows': n, 'window': length,
+            'validation_windows': b, 'window': length,
             'sensor_position_mae_mm': position_mae_mm(s, gt, self.norm),
             'sensor_orientation_error_rad': orientation_error(s, gt, self.norm),
             'open_loop_position_mae_mm': position_mae_mm(rollout, gt, self.norm),
             'filter_position_mae_mm': position_mae_mm(out['xhat'], gt, self.norm),
             'filter_orientation_error_rad': orientation_error(out['xhat'], gt, self.norm),
-            'long_window': lv.length,
+            'long_window': long_batch[0].shape[1] - 1,
             'long_filter_position_mae_mm': position_mae_mm(long_out['xhat'], long_gt, self.norm),
             'long_sensor_position_mae_mm': position_mae_mm(long_out['s_mean'], long_gt, self.norm),
         }
@@ -223,13 +266,18 @@ class Trainer:
     def run(self, checkpoint_every=200):
         losses = {'sensor': self.sensor_loss, 'transition': self.transition_loss,
                   'noise': self.noise_loss, 'end_to_end': self.end_to_end_loss}
+        every = int(self.config.get('validate_every', 100))
         while self.stage < len(STAGES):
             name = STAGES[self.stage]
             total = int(self.config['steps'][name])
+            curve = self.curves[name]
             bar = tqdm(total=total, initial=self.step, desc=f'{self.config["name"]} {name}',
                        unit='step', dynamic_ncols=True)
+            smoothed = None
             while self.step < total:
                 t = time.perf_counter()
+                for group in self.opt.param_groups:
+                    group['lr'] = self.stage_lr()
                 loss = losses[name]()
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -237,9 +285,16 @@ class Trainer:
                 self.opt.step()
                 self.step += 1
                 self.seconds += time.perf_counter() - t
+                value = float(loss)
+                smoothed = value if smoothed is None else 0.95 * smoothed + 0.05 * value
                 bar.update(1)
                 if self.step % 20 == 0:
-                    bar.set_postfix(loss=f'{loss.item():.4f}')
+                    curve['step'].append(self.step)
+                    curve['train'].append(smoothed)
+                    bar.set_postfix(loss=f'{smoothed:.4f}')
+                if self.step % every == 0 or self.step == total:
+                    curve['val_step'].append(self.step)
+                    curve['val'].append(self.validation_loss(name))
                 if self.step % checkpoint_every == 0:
                     self.save()
             bar.close()
@@ -262,9 +317,11 @@ def train(config_path: Path, data_root: Path, out_root: Path, resume: bool, thre
     if resume and trainer.checkpoint_path().is_file():
         trainer.load(trainer.checkpoint_path())
         print(f'resumed {trainer.checkpoint_path()} at stage {trainer.stage} step {trainer.step}')
-    print(f'{config["name"]}: {len(trainer.train)} training windows from '
-          f'{len(trainer.train_runs)} runs, {len(trainer.val)} validation windows')
+    print(f'{config["name"]}: {trainer.train.window_count()} training windows from '
+          f'{len(trainer.train_runs)} runs, {trainer.val.window_count()} validation windows')
     trainer.run()
     print(f'{config["name"]}: trained in {trainer.seconds:.0f} s of compute; '
           f'checkpoint {trainer.checkpoint_path()}')
+    from .curves import plot_curves
+    plot_curves(trainer.curves, out_dir / 'learning_curves.png', config['name'])
     return trainer

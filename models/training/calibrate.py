@@ -1,0 +1,95 @@
+"""The filter's inflation and the contact threshold of a model, set on training-side data.
+
+The calibration bags (protocol.py: trainable placements, training rates, pushes, run seeds
+3000..) go through `denkf replay --from-bag` with the model: first for each candidate per-second
+inflation of the predicted ensemble, keeping the one with the lowest position MAE pooled over
+the bags (manifest `filter`); then, with it, for each candidate window of the contact score,
+keeping the window with the best median ROC AUC (push steps vs free-motion steps), and the
+threshold is the (1 - rate) quantile of the score over the free-motion steps (manifest
+`contact`). The node reads both from the manifest. The test bags are never used here.
+"""
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .evaluate import AFTER_PUSH_S, bag_truth, read_topics, replay, roc_auc
+
+WINDOWS_S = (0.1, 0.3, 0.6)
+INFLATIONS_PER_S = (1.0, 10.0, 100.0, 1000.0)
+FALSE_ALARM_RATE = 0.01
+
+
+def scores(est: Path, pushes):
+    forces = read_topics(est, ['/denkf/virtual_force'])['/denkf/virtual_force']
+    stamps = np.array([s for s, _ in forces], dtype=np.int64)
+    score = np.array([m.contact_score for _, m in forces])
+    active = np.zeros(len(stamps), bool)
+    after = np.zeros(len(stamps), bool)
+    for a, b in pushes:
+        active |= (stamps >= a) & (stamps < b)
+        after |= (stamps >= b) & (stamps < b + int(AFTER_PUSH_S * 1e9))
+    return score[active], score[~active & ~after]
+
+
+def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE):
+    bags = sorted(calibration_dir.glob('C*_*hz.mcap'))
+    if not bags:
+        raise SystemExit(f'no calibration bags in {calibration_dir} (python -m models.training prepare)')
+    truths = {b: bag_truth(b)[1] for b in bags}
+    manifest_path = model_dir / 'manifest.json'
+    manifest = json.loads(manifest_path.read_text())
+    manifest.pop('filter', None)
+    manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
+    best = None
+    with tempfile.TemporaryDirectory() as tmp:
+        maes = {}
+        for inflation in INFLATIONS_PER_S:
+            rows = [replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=(
+                '-p', f'inflation:={inflation}'))[0] for bag in bags]
+            n = sum(r['matched'] for r in rows)
+            maes[inflation] = sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n
+            print(f'{model_dir.name}: inflation {inflation:g}/s: position MAE {maes[inflation]:.2f} mm')
+        inflation = min(maes, key=maes.get)
+        for window in WINDOWS_S:
+            pos, neg, aucs = [], [], []
+            for bag in bags:
+                _, est = replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=(
+                    '-p', f'virtual_force.contact_window:={window}',
+                    '-p', f'inflation:={inflation}'))
+                p, n = scores(est, truths[bag])
+                est.unlink()
+                pos.append(p)
+                neg.append(n)
+                auc = roc_auc(p, n)
+                if auc is not None:
+                    aucs.append(auc)
+            median = float(np.median(aucs)) if aucs else 0.0
+            print(f'{model_dir.name}: window {window} s: ROC AUC median {median:.3f} '
+                  f'(min {min(aucs) if aucs else float("nan"):.3f}) over {len(aucs)} bags')
+            if best is None or median > best[1]:
+                best = (window, median, np.concatenate(pos), np.concatenate(neg))
+    window, median, pos, neg = best
+    threshold = float(np.quantile(neg, 1.0 - rate))
+    manifest['filter'] = {
+        'inflation_per_s': inflation,
+        'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap (trainable placements, '
+                        f'pushes, run seeds 3000..): the lowest pooled position MAE of '
+                        + ', '.join(f'{k:g}/s: {v:.2f} mm' for k, v in maes.items())),
+    }
+    manifest['contact'] = {
+        'threshold': threshold,
+        'window_s': window,
+        'false_alarm_rate': rate,
+        'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap (trainable placements, '
+                        f'pushes, run seeds 3000..): window with the best median ROC AUC '
+                        f'({median:.3f}) of {list(WINDOWS_S)} s; threshold the '
+                        f'{100 * (1 - rate):.0f}th percentile of the score on {len(neg)} '
+                        f'free-motion steps; {100 * float((pos > threshold).mean()):.1f}% of '
+                        f'{len(pos)} push steps above it'),
+    }
+    manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
+    print(f'{model_dir.name}: inflation {inflation:g}/s, contact threshold {threshold:.3f} '
+          f'(window {window} s)')
+    return manifest['filter'], manifest['contact']

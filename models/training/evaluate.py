@@ -1,0 +1,329 @@
+"""The evaluation of the protocol (protocol.py), measured by the node: every held-out test bag
+goes through `denkf replay BAG --from-bag` with each estimator, and the figures come from the
+node's summaries and its estimates bag, never from the training code.
+
+Per bag: position MAE (mm, against /sim/tip_pose_true, from the replay summary) and as a share
+of the tip's RMS spread (the RMS distance of the true tip positions from their mean over the
+bag), orientation MAE (rad); for the DEnKF models the contact figures against the pushes'
+ground truth (/sim/push_wrench): ROC AUC of `contact_score` (and of the paper's delta, and of
+the smoothed correction norm, for comparison) with push steps as positives and free-motion
+steps (not within 0.5 s after a push) as negatives, the share of pushes flagged while they act,
+the detection delay, and the share of free-motion steps flagged.
+"""
+import json
+import math
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from . import protocol
+
+ROOT = Path(__file__).resolve().parents[2]
+SEED = 0
+AFTER_PUSH_S = 0.5
+# (label, model directory name, estimator)
+ESTIMATORS = (
+    ('DEnKF-PE+TE', 'denkf-pe-te', 'denkf'),
+    ('DEnKF-PE', 'denkf-pe', 'denkf'),
+    ('DEnKF-Fix', 'denkf-fix', 'denkf'),
+    ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only'),
+    ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop'),
+)
+
+
+def read_topics(path: Path, topics):
+    """{topic: [(header stamp ns, msg)]} of a bag, decoded by the official MCAP reader."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = {t: [] for t in topics}
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=list(topics)):
+            st = msg.header.stamp
+            out[channel.topic].append((st.sec * 1_000_000_000 + st.nanosec, msg))
+    return out
+
+
+def bag_truth(bag: Path):
+    """(tip RMS spread in mm, push intervals [(start_ns, end_ns)]) of a simulated bag."""
+    t = read_topics(bag, ['/sim/tip_pose_true', '/sim/push_wrench'])
+    p = np.array([[m.pose.position.x, m.pose.position.y, m.pose.position.z]
+                  for _, m in t['/sim/tip_pose_true']])
+    spread_mm = float(np.sqrt(((p - p.mean(axis=0)) ** 2).sum(axis=1).mean()) * 1000.0)
+    pushes, start, last = [], None, None
+    for stamp, m in t['/sim/push_wrench']:
+        f = m.wrench.force
+        on = (f.x * f.x + f.y * f.y + f.z * f.z) > 0.0
+        if on and start is None:
+            start = stamp
+        if not on and start is not None:
+            pushes.append((start, stamp))
+            start = None
+        last = stamp
+    if start is not None:
+        pushes.append((start, last))
+    return spread_mm, pushes
+
+
+def roc_auc(positive, negative):
+    """P(score of a positive > score of a negative), ties counted half (Mann-Whitney)."""
+    pos, neg = np.asarray(positive, float), np.asarray(negative, float)
+    if len(pos) == 0 or len(neg) == 0:
+        return None
+    allv = np.concatenate([pos, neg])
+    order = allv.argsort(kind='mergesort')
+    ranks = np.empty(len(allv))
+    sorted_v = allv[order]
+    i = 0
+    while i < len(allv):
+        j = i
+        while j + 1 < len(allv) and sorted_v[j + 1] == sorted_v[i]:
+            j += 1
+        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    return float((ranks[:len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
+
+
+def smoothed(values, rate_hz, tau_s):
+    """Exponential window of time constant tau (the contact score's smoothing)."""
+    a = 1.0 - math.exp(-1.0 / (rate_hz * tau_s))
+    out, m = np.empty(len(values)), None
+    for k, v in enumerate(values):
+        m = v if m is None else m + a * (v - m)
+        out[k] = m
+    return out
+
+
+def contact_figures(estimates: Path, pushes, rate_hz):
+    forces = read_topics(estimates, ['/denkf/virtual_force'])['/denkf/virtual_force']
+    stamps = np.array([s for s, _ in forces], dtype=np.int64)
+    score = np.array([m.contact_score for _, m in forces])
+    delta = np.array([m.delta for _, m in forces])
+    flag = np.array([m.contact for _, m in forces])
+    correction = smoothed([1000.0 * math.sqrt(sum(r * r for r in m.residual[:3]))
+                           for _, m in forces], rate_hz, 0.3)
+    active = np.zeros(len(stamps), bool)
+    after = np.zeros(len(stamps), bool)
+    flagged, delays = 0, []
+    for a, b in pushes:
+        inside = (stamps >= a) & (stamps < b)
+        active |= inside
+        after |= (stamps >= b) & (stamps < b + int(AFTER_PUSH_S * 1e9))
+        hits = np.nonzero(inside & flag)[0]
+        if len(hits):
+            flagged += 1
+            delays.append((stamps[hits[0]] - a) * 1e-9)
+    free = ~active & ~after
+    return {
+        'steps': int(len(stamps)), 'push_steps': int(active.sum()), 'free_steps': int(free.sum()),
+        'pushes': len(pushes), 'pushes_flagged': flagged,
+        'auc_contact_score': roc_auc(score[active], score[free]),
+        'auc_delta': roc_auc(delta[active], delta[free]),
+        'auc_correction': roc_auc(correction[active], correction[free]),
+        'false_alarm_share': float(flag[free].mean()) if free.any() else None,
+        'detection_delay_s': delays,
+        'threshold': float(forces[0][1].contact_threshold) if forces else None,
+    }
+
+
+def replay(exe: Path, bag: Path, model_dir: Path, estimator: str, tmp: Path, extra=()):
+    stem = f'{bag.stem}-{model_dir.name}-{estimator}'
+    summary, est = tmp / f'{stem}.json', tmp / f'{stem}.mcap'
+    cmd = [str(exe), 'replay', str(bag), '--from-bag', '--params-file',
+           str(ROOT / 'launch_configs' / 'arm_default.yaml'), '--seed', str(SEED),
+           '--summary-json', str(summary)]
+    if estimator == 'denkf':
+        cmd += ['--out', str(est)]
+    cmd += ['--', '--ros-args', '-p', f'model_dir:={model_dir}', '-p', f'estimator:={estimator}',
+            *extra]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f'{" ".join(cmd)} failed:\n{r.stderr[-2000:]}')
+    return json.loads(summary.read_text()), (est if estimator == 'denkf' else None)
+
+
+def test_bags(test_dir: Path):
+    bags = []
+    for name, z in protocol.HELD_OUT_PLACEMENTS.items():
+        for rate in protocol.TEST_RATES_HZ:
+            bag = test_dir / f'{name}_{rate}hz.mcap'
+            if not bag.is_file():
+                raise SystemExit(f'{bag}: missing (python -m models.training prepare)')
+            bags.append((bag, name, rate))
+    return bags
+
+
+def pooled(rows):
+    n = sum(r['matched'] for r in rows)
+    if not n:
+        return None
+    mean = lambda k: sum(r[k] * r['matched'] for r in rows) / n  # noqa: E731
+    return {'bags': len(rows), 'matched': n, 'pos_mae_mm': mean('pos_mae_mm'),
+            'pos_pct_spread': mean('pos_pct_spread'), 'rot_mae_rad': mean('rot_mae_rad')}
+
+
+CONDITIONS = (
+    ('20-50 Hz', lambda r: r['rate_hz'] >= 20),
+    ('5-10 Hz', lambda r: r['rate_hz'] <= 10),
+    ('unseen rates (7, 20, 40 Hz)', lambda r: r['rate_hz'] in protocol.UNSEEN_RATES_HZ),
+    ('30 Hz', lambda r: r['rate_hz'] == 30),
+    ('all', lambda r: True),
+)
+
+
+def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, keep: Path):
+    bags = test_bags(test_dir)
+    for _, model, _ in ESTIMATORS:
+        if not (models_dir / model / 'manifest.json').is_file():
+            raise SystemExit(f'{models_dir / model}: no model (python -m models.training all)')
+    keep.mkdir(parents=True, exist_ok=True)
+    with ThreadPoolExecutor(jobs) as pool:
+        truths = dict(zip([b for b, _, _ in bags],
+                          pool.map(lambda b: bag_truth(b[0]), bags)))
+        work = [(label, model, est, bag, name, rate) for label, model, est in ESTIMATORS
+                for bag, name, rate in bags]
+        futures = [pool.submit(replay, exe, bag, models_dir / model, est, keep)
+                   for _, model, est, bag, _, _ in work]
+        results = []
+        for (label, model, est, bag, name, rate), f in tqdm(zip(work, futures), total=len(work),
+                                                             desc='replays', unit='bag'):
+            s, est_bag = f.result()
+            spread, pushes = truths[bag]
+            row = {'estimator': label, 'model': model, 'mode': est, 'bag': bag.name,
+                   'placement': name, 'labels': list(protocol.HELD_OUT_PLACEMENTS[name]),
+                   'rate_hz': rate, 'spread_mm': spread,
+                   'pos_pct_spread': 100.0 * s['pos_mae_mm'] / spread,
+                   **{k: s[k] for k in ('matched', 'pos_mae_mm', 'pos_rmse_mm', 'rot_mae_rad',
+                                        'steps', 'filter_errors', 'ensemble_dropped')}}
+            if est_bag is not None:
+                row['contact'] = contact_figures(est_bag, pushes, rate)
+                est_bag.unlink()
+            results.append(row)
+    table = {label: {name: pooled([r for r in results if r['estimator'] == label and keep_(r)])
+                     for name, keep_ in CONDITIONS} for label, _, _ in ESTIMATORS}
+    report = {'protocol': {
+        'held_out_placements': {k: list(v) for k, v in protocol.HELD_OUT_PLACEMENTS.items()},
+        'test_rates_hz': list(protocol.TEST_RATES_HZ),
+        'unseen_rates_hz': list(protocol.UNSEEN_RATES_HZ),
+        'train_rates_hz': list(protocol.TRAIN_RATES_HZ),
+        'test_seeds': [protocol.TEST_SEED_BASE, protocol.TEST_SEED_BASE + len(bags) - 1],
+        'ensemble': 32, 'replay_seed': SEED}, 'table': table, 'runs': results}
+    out.with_suffix('.json').write_text(json.dumps(report, indent=1) + '\n')
+    out.write_text(render(report, test_dir))
+    plot(report, out.with_name('evaluation.png'))
+    print(out.read_text())
+    return report
+
+
+def contact_summary(rows):
+    c = [r['contact'] for r in rows if 'contact' in r]
+    pushes = sum(x['pushes'] for x in c)
+    flagged = sum(x['pushes_flagged'] for x in c)
+    free = sum(x['free_steps'] for x in c)
+    fa = sum(x['false_alarm_share'] * x['free_steps'] for x in c if x['free_steps'])
+    delays = [d for x in c for d in x['detection_delay_s']]
+    aucs = lambda k: [x[k] for x in c if x[k] is not None]  # noqa: E731
+    return {
+        'bags': len(c), 'pushes': pushes, 'flagged': flagged,
+        'flagged_share': flagged / pushes if pushes else None,
+        'false_alarm_share': fa / free if free else None,
+        'auc_min': {k: min(aucs(k)) for k in ('auc_contact_score', 'auc_delta', 'auc_correction')
+                    if aucs(k)},
+        'auc_median': {k: float(np.median(aucs(k))) for k in
+                       ('auc_contact_score', 'auc_delta', 'auc_correction') if aucs(k)},
+        'delay_median_s': float(np.median(delays)) if delays else None,
+        'delay_p90_s': float(np.percentile(delays, 90)) if delays else None,
+    }
+
+
+def render(report, test_dir):
+    p = report['protocol']
+    t = report['table']
+    runs = report['runs']
+    rel = test_dir.relative_to(ROOT) if test_dir.is_relative_to(ROOT) else test_dir
+    lines = [
+        '# Evaluation on held-out placements, rates and run seeds, measured by the node',
+        '',
+        'Regenerate: `.venv/bin/python -m models.training prepare` (data, once), then',
+        '`.venv/bin/python -m models.training evaluate`. Every figure is `denkf replay BAG',
+        f'--from-bag` (E = {p["ensemble"]}, seed {p["replay_seed"]}) pooled over bags weighted by '
+        'their matched estimates, against the simulator\'s true tip pose.',
+        '',
+        f'Test bags (`{rel}`): every held-out placement at every test rate, 120 s each, with',
+        f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (training uses '
+        f'1000-1159, contact calibration 3000-3007), the default simulated robot.',
+        'Held-out placements (never drawn in training): ' + ', '.join(
+            f'{k} = {v}' for k, v in p['held_out_placements'].items()) + '.',
+        f'Test rates: {p["test_rates_hz"]} Hz; never trained: {p["unseen_rates_hz"]} Hz '
+        f'(training rates {p["train_rates_hz"]} Hz).',
+        'Error as a share of the arm\'s motion: position MAE / the tip\'s RMS spread about its '
+        'mean position in that bag.',
+        '',
+        'Position MAE mm (% of the tip\'s RMS spread) / orientation MAE rad:',
+        '',
+        '| estimator | ' + ' | '.join(name for name, _ in CONDITIONS) + ' |',
+        '|---|' + '---|' * len(CONDITIONS),
+    ]
+    for label, row in t.items():
+        cells = [f'{c["pos_mae_mm"]:.1f} ({c["pos_pct_spread"]:.2f}%) / {c["rot_mae_rad"]:.3f}'
+                 if c else 'n/a' for c in row.values()]
+        lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+    best = ESTIMATORS[0][0]
+    lines += ['', f'{best} by bag (position MAE mm, % of spread; rows: placement, columns: rate):',
+              '', '| placement | ' + ' | '.join(f'{r} Hz' for r in p['test_rates_hz']) + ' |',
+              '|---|' + '---|' * len(p['test_rates_hz'])]
+    for name, z in p['held_out_placements'].items():
+        cells = []
+        for rate in p['test_rates_hz']:
+            r = [x for x in runs if x['estimator'] == best and x['placement'] == name
+                 and x['rate_hz'] == rate]
+            cells.append(f'{r[0]["pos_mae_mm"]:.1f} ({r[0]["pos_pct_spread"]:.1f}%)' if r else '')
+        lines.append(f'| {name} {z} | ' + ' | '.join(cells) + ' |')
+    lines += ['', 'Contact (pushes of the simulator, ground truth /sim/push_wrench; free motion: no '
+              f'push and not within {AFTER_PUSH_S} s after one):', '',
+              '| model | pushes flagged while they act | free-motion steps flagged | '
+              'ROC AUC contact_score, min / median over bags | delta (paper) | smoothed '
+              'correction norm | detection delay median / p90 |',
+              '|---|---|---|---|---|---|---|']
+    for label, model, est in ESTIMATORS:
+        if est != 'denkf':
+            continue
+        c = contact_summary([r for r in runs if r['estimator'] == label])
+        auc = lambda k: (f'{c["auc_min"][k]:.3f} / {c["auc_median"][k]:.3f}'  # noqa: E731
+                         if k in c['auc_min'] else 'n/a')
+        fs = f'{100 * c["flagged_share"]:.1f}%' if c['flagged_share'] is not None else 'n/a'
+        fa = f'{100 * c["false_alarm_share"]:.2f}%' if c['false_alarm_share'] is not None else 'n/a'
+        dl = (f'{c["delay_median_s"]:.2f} / {c["delay_p90_s"]:.2f} s'
+              if c['delay_median_s'] is not None else 'n/a')
+        lines.append(f'| {label} | {c["flagged"]} of {c["pushes"]} ({fs}) | {fa} | '
+                     f'{auc("auc_contact_score")} | {auc("auc_delta")} | {auc("auc_correction")} '
+                     f'| {dl} |')
+    return '\n'.join(lines) + '\n'
+
+
+def plot(report, out: Path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    p = report['protocol']
+    rates = p['test_rates_hz']
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for label, _, _ in ESTIMATORS:
+        rows = [r for r in report['runs'] if r['estimator'] == label]
+        ys = [pooled([r for r in rows if r['rate_hz'] == hz]) for hz in rates]
+        axes[0].plot(rates, [y['pos_pct_spread'] if y else np.nan for y in ys], 'o-', label=label)
+        axes[1].plot(rates, [y['rot_mae_rad'] if y else np.nan for y in ys], 'o-', label=label)
+    for ax, title in zip(axes, ('position MAE, % of the tip\'s RMS spread', 'orientation MAE, rad')):
+        ax.set_xlabel('rate, Hz (unseen: ' + ', '.join(map(str, p['unseen_rates_hz'])) + ')')
+        ax.set_title(title)
+        ax.set_yscale('log')
+        ax.grid(alpha=0.3, which='both')
+    axes[0].axhline(1.0, color='k', lw=0.8, ls='--')
+    axes[0].legend(fontsize=7)
+    fig.suptitle('Held-out placements and seeds, measured by denkf replay')
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,129 @@
+"""The data of the evaluation protocol (protocol.py), simulated by the node's simulator and
+read through the node's own input stage (`denkf extract`).
+
+The synchroniser takes at most eight IMUs (as message_filters' policies), so an all-mount bag is
+extracted four times, once per group of one IMU per layer ([1, 5, 9, 13, 17], [2, 6, ...], ...),
+each exactly as the node would see that placement, and the four are merged tick by tick into one
+run of 20 IMUs (`merge_groups`), from which training draws a placement per sample.
+"""
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from . import protocol
+
+GROUPS = [[layer * protocol.MOUNTS_PER_LAYER + k + 1 for layer in range(protocol.LAYERS)]
+          for k in range(protocol.MOUNTS_PER_LAYER)]
+
+
+def sim(exe, out: Path, rate, seed, seconds, placement=None, pushes=False):
+    cmd = [str(exe), 'sim', '--out', str(out), '--rate', str(rate), '--seed', str(seed),
+           '--duration', str(seconds)]
+    cmd += ['--imu-locations', ','.join(map(str, placement))] if placement else ['--all-mounts']
+    cmd += ['--pushes'] if pushes else []
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f'{" ".join(cmd)} failed:\n{r.stderr[-2000:]}')
+    return out
+
+
+def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_seconds: float, jobs: int):
+    """The data of the evaluation protocol (protocol.py), simulated by the node's simulator:
+    - train: all-mount bags (every sample draws its own placement) at the training rates,
+      no pushes; a quarter extra at 30 Hz for the single-rate models; their per-tick arrays;
+    - calibration: trainable placements with pushes (the contact threshold is set on them);
+    - test: every held-out placement at every test rate, with pushes, held-out seeds.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
+
+    from .protocol import (CALIBRATION_SEED_BASE, HELD_OUT_PLACEMENTS, TEST_RATES_HZ,
+                           TEST_SEED_BASE, TRAIN_RATES_HZ, TRAIN_SEED_BASE,
+                           trainable_placements)
+    data = out / 'data'
+    jobs_list = []
+    rates = [TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)] for k in range(train_bags)]
+    rates = rates[: train_bags - train_bags // 4] + [30] * (train_bags // 4)
+    for k, rate in enumerate(rates):
+        jobs_list.append((data / 'train' / f'M{k:03d}_{rate}hz.mcap', rate, TRAIN_SEED_BASE + k,
+                          train_seconds, None, False))
+    pick = np.random.default_rng(CALIBRATION_SEED_BASE)
+    placements = trainable_placements()
+    for k in range(8):
+        z = placements[pick.integers(len(placements))]
+        rate = TRAIN_RATES_HZ[pick.integers(len(TRAIN_RATES_HZ))]
+        jobs_list.append((data / 'calibration' / f'C{k:02d}_{rate}hz.mcap', rate,
+                          CALIBRATION_SEED_BASE + k, test_seconds, z, True))
+    k = 0
+    for name, z in HELD_OUT_PLACEMENTS.items():
+        for rate in TEST_RATES_HZ:
+            jobs_list.append((data / 'test' / f'{name}_{rate}hz.mcap', rate, TEST_SEED_BASE + k,
+                              test_seconds, z, True))
+            k += 1
+    for d in ('train', 'calibration', 'test'):
+        (data / d).mkdir(parents=True, exist_ok=True)
+    todo = [j for j in jobs_list if not j[0].is_file()]
+    with ThreadPoolExecutor(jobs) as pool:
+        for _ in tqdm(pool.map(lambda j: sim(exe, *j), todo), total=len(todo),
+                      desc='simulated bags', unit='bag'):
+            pass
+    bags = sorted((data / 'train').glob('*.mcap'))
+    extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts')
+
+
+def extract_all_mounts(exe: Path, bags, out: Path, parts: Path):
+    """`denkf extract` of each group of one IMU per layer, then the merged 20-IMU runs."""
+    by_rate = {}
+    for bag in bags:
+        rate = float(bag.stem.rsplit('_', 1)[1].removesuffix('hz'))
+        by_rate.setdefault(rate, []).append(bag)
+    for g, labels in enumerate(GROUPS):
+        topics = ','.join(f'/arm/imu/mount_{z:02d}' for z in labels)
+        for rate, group in sorted(by_rate.items()):
+            todo = [b for b in group if not (parts / f'g{g}' / b.stem / 'meta.json').is_file()]
+            if not todo:
+                continue
+            subprocess.run([str(exe), 'extract', *map(str, todo), '--out', str(parts / f'g{g}'),
+                            '--', '--ros-args', '-p', f'imu_topics:=[{topics}]',
+                            '-p', f'imu_labels:=[{",".join(map(str, labels))}]',
+                            '-p', f'rate_hz:={rate}'], check=True)
+    for bag in bags:
+        merge_groups([parts / f'g{g}' / bag.stem for g in range(len(GROUPS))], out / bag.stem)
+
+
+def merge_groups(dirs, out: Path):
+    """One run of every group's IMUs: ticks are the node's schedule (the same in every group);
+    a tick has an observation when every group's set arrived."""
+    metas = [json.loads((d / 'meta.json').read_text()) for d in dirs]
+    stamps = [np.load(d / 'stamp_ns.npy') for d in dirs]
+    common = stamps[0]
+    for s in stamps[1:]:
+        common = np.intersect1d(common, s)
+    rows = [np.searchsorted(s, common) for s in stamps]
+    load = lambda d, name, r: np.load(d / name)[r]  # noqa: E731
+    labels = [z for m in metas for z in m['imu_labels']]
+    order = np.argsort(labels)
+    obs = np.concatenate([load(d, 'obs.npy', r).reshape(len(common), -1, 6)
+                          for d, r in zip(dirs, rows)], axis=1)[:, order]
+    present = np.concatenate([load(d, 'present.npy', r) for d, r in zip(dirs, rows)],
+                             axis=1)[:, order]
+    has_obs = np.all([load(d, 'has_obs.npy', r) for d, r in zip(dirs, rows)], axis=0)
+    out.mkdir(parents=True, exist_ok=True)
+    np.save(out / 'stamp_ns.npy', common)
+    np.save(out / 'obs.npy', obs.reshape(len(common), -1).astype(np.float32))
+    np.save(out / 'present.npy', present.astype(np.uint8))
+    np.save(out / 'has_obs.npy', has_obs.astype(np.uint8))
+    for name in ('has_action.npy', 'action.npy', 'state.npy'):
+        np.save(out / name, load(dirs[0], name, rows[0]))
+    meta = dict(metas[0])
+    meta['imu_labels'] = sorted(labels)
+    meta['imu_topics'] = [t for m in metas for t in m['imu_topics']]
+    meta['imu_topics'] = [meta['imu_topics'][i] for i in order]
+    meta['ticks'] = int(len(common))
+    meta['merged_from'] = [str(d) for d in dirs]
+    (out / 'meta.json').write_text(json.dumps(meta, indent=1) + '\n')
+
+
