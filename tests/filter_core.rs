@@ -528,7 +528,9 @@ fn inflation_widens_the_predicted_ensemble_and_pulls_the_update_to_the_observati
         let updated = f.step(&still, Some(obs(&moved))).unwrap().position()[0];
         (
             after / before,
-            (mean_after - mean_before).norm(),
+            (0..3)
+                .map(|k| (mean_after[k] - mean_before[k]).abs())
+                .fold(0.0, f64::max),
             updated - IDENTITY_POSE[0],
         )
     };

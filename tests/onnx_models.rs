@@ -934,8 +934,8 @@ fn the_sensor_sees_a_window_of_the_last_observations() {
             .collect()
     };
     let mut sense = |m: &mut OnnxModels, t: usize, rate_hz: f32| {
-        let action = action_at(t);
-        let obs = Observation::new(&imu_at(t), &labels, &[true; 5]).with_action(&action);
+        let (imu, action) = (imu_at(t), action_at(t));
+        let obs = Observation::new(&imu, &labels, &[true; 5]).with_action(&action);
         m.sensor(&obs, &mut y, &mut f).unwrap();
         let a = &manifest.normalisation.action;
         let want: Vec<f32> = (0..40)
