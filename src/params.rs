@@ -175,8 +175,8 @@ pub struct DenkfParams {
     /// Largest one; above, the ensemble is diverging: dropped likewise. Default 100.
     #[serde(default = "default_max_spread")]
     pub max_spread: f64,
-    /// Multiplicative inflation of the predicted ensemble's anomalies, per second (>= 1; the
-    /// factor per step is `inflation^(1 / rate_hz)`). 0 (the default): the model's calibrated
+    /// Multiplicative inflation of the predicted ensemble's anomalies before each update, per
+    /// second (>= 1; the factor per step is `inflation^(1 / rate_hz)`). 0 (the default): the model's calibrated
     /// one (its manifest's `filter.inflation_per_s`), else none.
     #[serde(default)]
     pub inflation: f64,

@@ -70,8 +70,8 @@ fn a_corrupt_model_file_is_named() {
 fn a_model_file_of_the_wrong_shapes_names_the_tensor() {
     let dir = tempfile::tempdir().unwrap();
     let model = model_copy(dir.path());
-    // The test models' transition has two 128-wide masks where this manifest declares
-    // mask_1 [E, 64] and mask_2 [E, 7].
+    // The test models' transition takes `state` [E, 7] where this manifest declares [E, 10]
+    // (and other masks).
     std::fs::copy(
         common::root().join("models/test-paper-sized/transition.onnx"),
         model.join("transition.onnx"),
@@ -79,7 +79,7 @@ fn a_model_file_of_the_wrong_shapes_names_the_tensor() {
     .unwrap();
     let err = refused_with_model(&model);
     assert!(err.contains("transition.onnx"), "{err}");
-    assert!(err.contains("mask_"), "{err}");
+    assert!(err.contains("graph input `state`"), "{err}");
 }
 
 #[test]

@@ -499,11 +499,10 @@ fn missing_observations_grow_then_shrink_the_spread() {
     }
 }
 
-/// Inflation scales the predicted anomalies by inflation_per_s^(1 / f_s) per predict and leaves
-/// the mean where the transition put it: the spread grows by that factor per step, and the update
-/// that follows trusts the observation more.
+/// Inflation scales the predicted anomalies by inflation_per_s^(1 / f_s) before an update:
+/// predict-only steps keep their spread, and the update trusts the observation more.
 #[test]
-fn inflation_widens_the_predicted_ensemble_and_pulls_the_update_to_the_observation() {
+fn inflation_acts_before_updates_and_pulls_them_to_the_observation() {
     let run = |inflation: f64| {
         let config = FilterConfig::default()
             .with_seed(3)
@@ -513,42 +512,21 @@ fn inflation_widens_the_predicted_ensemble_and_pulls_the_update_to_the_observati
         let still = [0.0; 7];
         f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
         let before = position_trace(&f.estimate().unwrap().covariance);
-        let mean_before = f.estimate().unwrap().position();
-        let e = f.step(&still, None).unwrap();
-        let (after, mean_after) = (position_trace(&e.covariance), e.position());
-        let moved = [
-            IDENTITY_POSE[0] + 0.05,
-            IDENTITY_POSE[1],
-            IDENTITY_POSE[2],
-            0.0,
-            0.0,
-            0.0,
-            1.0,
-        ];
+        let after = position_trace(&f.step(&still, None).unwrap().covariance);
+        let mut moved = IDENTITY_POSE;
+        moved[0] += 0.05;
         let updated = f.step(&still, Some(obs(&moved))).unwrap().position()[0];
-        (
-            after / before,
-            (0..3)
-                .map(|k| (mean_after[k] - mean_before[k]).abs())
-                .fold(0.0, f64::max),
-            updated - IDENTITY_POSE[0],
-        )
+        (after / before, updated - IDENTITY_POSE[0])
     };
-    let (grow_1, shift_1, pulled_1) = run(1.0);
-    let (grow_100, shift_100, pulled_100) = run(100.0);
-    // The transition of `Linear` with no process noise keeps the spread: 1 without inflation.
+    let (grow_1, pulled_1) = run(1.0);
+    let (grow_100, pulled_100) = run(100.0);
+    // The transition of `Linear` with no process noise keeps the spread, inflated or not.
     assert!((grow_1 - 1.0).abs() < 1e-9, "{grow_1}");
-    // With 100/s at 10 Hz, lambda = 100^(1/10) and the variance grows by lambda^2.
-    let lambda = 100f64.powf(0.1);
-    assert!(
-        (grow_100 / (lambda * lambda) - 1.0).abs() < 1e-9,
-        "{grow_100}"
-    );
-    assert!(
-        shift_1 < 1e-12 && shift_100 < 1e-12,
-        "{shift_1} {shift_100}"
-    );
-    assert!(pulled_100 > pulled_1, "{pulled_100} vs {pulled_1}");
+    assert!((grow_100 - 1.0).abs() < 1e-9, "{grow_100}");
+    // With 100/s at 10 Hz the prior's variance is lambda^2 = 100^(2/10) = 2.5 times larger at
+    // the update: the gain, and so the pull toward the observation, grows.
+    assert!(pulled_1 > 0.0 && pulled_1 < 0.05, "{pulled_1}");
+    assert!(pulled_100 > pulled_1 * 1.1, "{pulled_100} vs {pulled_1}");
 }
 
 fn run_sequence(f: &mut DenkfFilter<Linear>, steps: usize) -> Vec<(Vec<u64>, Vec<u64>)> {

@@ -148,10 +148,11 @@ pub struct FilterConfig {
     /// Largest per-dimension ensemble std (model units) after a step; above, the ensemble
     /// is diverging and is dropped. Default 100 (a hundred training-data std devs).
     pub max_spread: f64,
-    /// Multiplicative inflation of the predicted ensemble per second (>= 1): after each predict
+    /// Multiplicative inflation of the predicted ensemble per second (>= 1): before each update
     /// the anomalies are scaled, `X <- xbar + lambda (X - xbar)` with
     /// `lambda = inflation_per_s^(1 / rate_hz)`, so the spread the update sees covers the
-    /// transition's error that its process noise misses. Default 1 (none).
+    /// transition's error that its process noise misses; predict-only steps are not inflated.
+    /// Default 1 (none).
     pub inflation_per_s: f64,
 }
 

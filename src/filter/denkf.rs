@@ -337,7 +337,6 @@ impl<M: Models> DenkfFilter<M> {
             self.state = FilterState::Uninitialised;
             return Err(FilterError::NonFiniteEnsemble { after: "predict" });
         }
-        inflate(&mut self.x, self.inflation);
         self.est.step += 1;
 
         // Prior statistics xhat_{t|t-1}.
@@ -348,6 +347,8 @@ impl<M: Models> DenkfFilter<M> {
         let mut kind = StepKind::Predicted;
         let mut info = None;
         if let Some(o) = obs {
+            // Inflation widens the prior the update sees (predict-only steps keep theirs).
+            inflate(&mut self.x, self.inflation);
             match self.correct(&o) {
                 Ok(i) => {
                     if !all_finite(self.x.as_slice()) {
