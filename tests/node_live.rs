@@ -796,8 +796,14 @@ fn node_estimates_a_bag_played_by_a_cyclone_peer() {
     let pose = &report["topics"]["/denkf/pose"];
     let rate = pose["rate_arrival_hz"].as_f64().unwrap();
     assert!((rate - RATE_HZ).abs() <= 0.05 * RATE_HZ, "{pose}");
+    // At least 200 of the ~240 sets reached the node, each used by a tick or superseded by a
+    // newer one within the same tick (a peer starved of CPU delivers in bursts).
+    let superseded: u64 = report["diagnostics"]["last"]["values"]["superseded_sets"]
+        .as_str()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no superseded_sets: {report}"));
     assert!(
-        report["used_observation"].as_u64().unwrap() >= 200,
+        report["used_observation"].as_u64().unwrap() + superseded >= 200,
         "{report}"
     );
     assert!(report["min_eig_pose"].as_f64().unwrap() >= -1e-9);
