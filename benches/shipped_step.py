@@ -3,6 +3,7 @@
 compute limit, written to models/BENCHMARKS-shipped.md.
 
     .venv/bin/python benches/shipped_step.py [--models models/denkf-pe-te]
+    SHIPPED_BENCH_SIZES=32 .venv/bin/python benches/shipped_step.py   # one E only
 
 Runs `cargo bench --bench denkf_step` on that model directory (its own timing loop, criterion
 skipped) with the large-MatMul calibration in the same process before each E, and computes the
@@ -29,7 +30,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benches"))
 from denkf_step_compare import matmul_model, matmul_rate  # noqa: E402
 
-SIZES = [8, 32, 128]
+SIZES = [int(e) for e in os.environ.get("SHIPPED_BENCH_SIZES", "8,32,128").split(",")]
 
 
 def module_flops(path: str, e: int) -> float:
