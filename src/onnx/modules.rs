@@ -407,6 +407,28 @@ impl OnnxModels {
         }
     }
 
+    /// `action_norm <- (action - mean) / std`, checked for length and finiteness.
+    fn normalise_action(&mut self, action: &[f64]) -> Result<(), ModelError> {
+        if action.len() != self.manifest.dims.action {
+            return Err(ModelError::InputLength {
+                what: "action",
+                expected: self.manifest.dims.action,
+                got: action.len(),
+            });
+        }
+        let stats = &self.manifest.normalisation.action;
+        for (i, a) in action.iter().enumerate() {
+            self.action_norm[i] = ((a - stats.mean[i]) / stats.std[i]) as f32;
+        }
+        if !self.action_norm.iter().all(|v| v.is_finite()) {
+            return Err(ModelError::InvalidInput {
+                what: "action",
+                reason: "not finite after normalisation".into(),
+            });
+        }
+        Ok(())
+    }
+
     /// Forget the observation window: its entries are absent until the next observations.
     pub fn clear_window(&mut self) {
         self.obs_norm.fill(0.0);
@@ -601,30 +623,6 @@ unsafe fn widen_avx2(dst: &mut [f64], src: &[f32]) {
 fn widen_any(dst: &mut [f64], src: &[f32]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d = *s as f64;
-    }
-}
-
-impl OnnxModels {
-    /// `action_norm <- (action - mean) / std`, checked for length and finiteness.
-    fn normalise_action(&mut self, action: &[f64]) -> Result<(), ModelError> {
-        if action.len() != self.manifest.dims.action {
-            return Err(ModelError::InputLength {
-                what: "action",
-                expected: self.manifest.dims.action,
-                got: action.len(),
-            });
-        }
-        let stats = &self.manifest.normalisation.action;
-        for (i, a) in action.iter().enumerate() {
-            self.action_norm[i] = ((a - stats.mean[i]) / stats.std[i]) as f32;
-        }
-        if !self.action_norm.iter().all(|v| v.is_finite()) {
-            return Err(ModelError::InvalidInput {
-                what: "action",
-                reason: "not finite after normalisation".into(),
-            });
-        }
-        Ok(())
     }
 }
 
