@@ -14,6 +14,15 @@ use nalgebra::{Matrix3, Vector3};
 /// Degrees of freedom of the position innovation.
 const POSITION_DOF: f64 = 3.0;
 
+/// alpha = 1 - exp(-1 / (f_s tau)), the weight of a new value (1 without smoothing).
+fn smoothing_weight(rate_hz: f64, tau_s: f64) -> f64 {
+    if tau_s > 0.0 && rate_hz > 0.0 {
+        1.0 - (-1.0 / (rate_hz * tau_s)).exp()
+    } else {
+        1.0
+    }
+}
+
 /// The smoothed normalised innovation of the position rows. Sans-io, allocation-free.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContactScore {
@@ -27,15 +36,15 @@ impl ContactScore {
     /// A score for a filter stepping at `rate_hz`, smoothed with time constant `tau_s` seconds
     /// (`tau_s = 0`: no smoothing).
     pub fn new(rate_hz: f64, tau_s: f64) -> Self {
-        let alpha = if tau_s > 0.0 && rate_hz > 0.0 {
-            1.0 - (-1.0 / (rate_hz * tau_s)).exp()
-        } else {
-            1.0
-        };
         Self {
-            alpha,
+            alpha: smoothing_weight(rate_hz, tau_s),
             mean_d2: None,
         }
+    }
+
+    /// Keep the history, smooth at a new rate from now on.
+    pub fn set_rate(&mut self, rate_hz: f64, tau_s: f64) {
+        self.alpha = smoothing_weight(rate_hz, tau_s);
     }
 
     /// Forget the history (a reset or a re-initialised ensemble).

@@ -142,6 +142,7 @@ impl<M: Models> DenkfFilter<M> {
         }
         self.config.rate_hz = rate_hz;
         self.inflation = self.config.inflation_per_step();
+        self.contact.set_rate(rate_hz, self.config.contact_window_s);
         Ok(())
     }
 
