@@ -399,7 +399,32 @@ fn plots_are_written_beside_the_estimates() {
         assert!(bytes.len() > 10_000, "{name}: {} bytes", bytes.len());
     }
     // Without --out there is nothing to plot from: refused before replaying.
-    let refused = replay(&["bags/d3_10hz.mcap", "--plots", p]);
+    let refused = replay(&["bags/d3_10hz.mcap", "--from-bag", "--plots", p]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("--out"));
+}
+
+#[test]
+fn a_bag_without_the_configured_inputs_is_an_error_that_says_what_it_has() {
+    // The default params name the demo placement; d3 has other mounts.
+    let out = replay(&["bags/d3_10hz.mcap"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    for needle in ["/arm/imu/mount_01", "/arm/imu/mount_02, /arm/imu/mount_06", "--from-bag"] {
+        assert!(err.contains(needle), "{needle} not in {err}");
+    }
+    // A missing pressure topic likewise, naming the bag's pressure topics.
+    let out = replay(&[
+        "bags/demo_30hz.mcap",
+        "--",
+        "--ros-args",
+        "-p",
+        "pressure_topic:=/arm/pressure/none",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/arm/pressure/none") && err.contains("/arm/pressure/command"),
+        "{err}"
+    );
 }

@@ -11,6 +11,7 @@ use std::path::Path;
 use anyhow::{bail, Context};
 use tensegrity_denkf::arm;
 use tensegrity_denkf::bag::{BagMessage, BagReader};
+use tensegrity_denkf::msg::{sensor_msgs::Imu, PressureCommand, RosMessage};
 use tensegrity_denkf::params::DenkfParams;
 
 /// Log-time span (ns) a message may arrive out of order and still be put back in order.
@@ -35,6 +36,8 @@ pub enum Role {
 #[derive(Debug, Clone)]
 pub struct TopicSurvey {
     pub name: String,
+    /// ROS 2 type name, e.g. `sensor_msgs/msg/Imu`.
+    pub type_name: String,
     pub count: u64,
     pub first_log_ns: u64,
     pub last_log_ns: u64,
@@ -60,6 +63,7 @@ pub fn survey(bag: &Path) -> anyhow::Result<Vec<TopicSurvey>> {
             .entry(m.topic.name.clone())
             .or_insert_with(|| TopicSurvey {
                 name: m.topic.name.clone(),
+                type_name: m.topic.type_name.clone(),
                 count: 0,
                 first_log_ns: m.log_time_ns,
                 last_log_ns: m.log_time_ns,
@@ -84,13 +88,52 @@ pub fn truth_topic(topics: &[TopicSurvey], preferred: Option<&str>) -> Option<St
         .map(str::to_string)
 }
 
-/// Warns about each input topic the bag lacks.
-pub fn warn_missing_inputs(topics: &[TopicSurvey], params: &DenkfParams) {
-    for t in params.sync_topics() {
-        if !topics.iter().any(|b| b.name == t) {
-            tracing::warn!(topic = %t, "no such topic in the bag");
+/// Checks the configured inputs against the bag: a missing IMU topic is warned about; none of
+/// the IMU topics, or no pressure topic, is an error (nothing could be estimated) naming the
+/// bag's topics of that type and suggesting `--from-bag`.
+pub fn check_inputs(
+    bag: &Path,
+    topics: &[TopicSurvey],
+    params: &DenkfParams,
+) -> anyhow::Result<()> {
+    let has = |name: &str| topics.iter().any(|t| t.name == name);
+    let of_type = |type_name: &str| -> String {
+        let names: Vec<&str> = topics
+            .iter()
+            .filter(|t| t.type_name == type_name)
+            .map(|t| t.name.as_str())
+            .collect();
+        if names.is_empty() {
+            format!("none of type {type_name}")
+        } else {
+            format!("{type_name}: {}", names.join(", "))
+        }
+    };
+    if !params.imu_topics.iter().any(|t| has(t)) {
+        bail!(
+            "{}: none of the configured IMU topics ({}) is in the bag; its IMU topics are {}. \
+             Pass --from-bag to take the IMU topics, labels and rate from the bag, or set \
+             imu_topics and imu_labels in the params file",
+            bag.display(),
+            params.imu_topics.join(", "),
+            of_type(Imu::DEF.type_name)
+        );
+    }
+    if !has(&params.pressure_topic) {
+        bail!(
+            "{}: the pressure topic {} is not in the bag; its pressure topics are {}. Set \
+             pressure_topic in the params file (or remap it with -r)",
+            bag.display(),
+            params.pressure_topic,
+            of_type(PressureCommand::DEF.type_name)
+        );
+    }
+    for t in &params.imu_topics {
+        if !has(t) {
+            tracing::warn!(topic = %t, "no such IMU topic in the bag: its slot stays absent");
         }
     }
+    Ok(())
 }
 
 /// Takes the IMU topics, their labels and the rate from the bag: every `/arm/imu/mount_NN`

@@ -30,7 +30,7 @@ use tensegrity_denkf::msg::PressureCommand;
 use tensegrity_denkf::node::{RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::pipeline::{pascal_factor, InputStage};
 
-use super::bag_feed::{configure_from_bag, survey, warn_missing_inputs, OrderedFeed, Role};
+use super::bag_feed::{check_inputs, configure_from_bag, survey, OrderedFeed, Role};
 use super::npy::write_npy;
 use super::params_load::{load_params, LoadedParams};
 use tensegrity_denkf::accuracy::{StampedPose, TruthAt, TruthTrack};
@@ -102,7 +102,7 @@ pub fn run(args: ExtractArgs) -> anyhow::Result<()> {
         if args.from_bag {
             configure_from_bag(&topics, &mut p)?;
         }
-        warn_missing_inputs(&topics, &p);
+        check_inputs(bag, &topics, &p)?;
         if !topics.iter().any(|t| t.name == args.truth_topic) {
             bail!("{}: no ground truth on {}", bag.display(), args.truth_topic);
         }

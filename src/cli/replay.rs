@@ -25,9 +25,7 @@ use tensegrity_denkf::msg::{EnsembleState, PressureCommand, VirtualForce};
 use tensegrity_denkf::node::{NodeSetup, RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
 
-use super::bag_feed::{
-    configure_from_bag, survey, truth_topic, warn_missing_inputs, OrderedFeed, Role,
-};
+use super::bag_feed::{check_inputs, configure_from_bag, survey, truth_topic, OrderedFeed, Role};
 use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
 use super::replay_publish::{LivePublisher, PublishOptions};
@@ -303,7 +301,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let imu_labels = params.imu_labels.clone();
     let sync_topics = params.sync_topics();
     let n_imu = params.imu_topics.len();
-    warn_missing_inputs(&topics, &params);
+    check_inputs(&args.bag, &topics, &params)?;
     let truth_topic = truth_topic(&topics, args.truth_topic.as_deref());
     let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?
         .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
