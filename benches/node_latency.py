@@ -5,7 +5,7 @@
                                            [--modes set,timer] [--realtime PRIO]
                                            [--out out/bench/node_latency.json]
 
-Every DDS participant here runs inside ../shared/tools/loopback-netns (a network namespace with
+Every DDS participant here runs inside scripts/loopback-netns (a network namespace with
 only loopback): started outside one, the script re-runs itself there. It needs the release build
 (`cargo build --release`) and the project's Python (.venv, cyclonedds).
 
@@ -524,7 +524,7 @@ def main():
         return role_echo(args)
 
     if not in_loopback_netns():
-        netns = ROOT.parent / 'shared' / 'tools' / 'loopback-netns'
+        netns = ROOT / 'scripts' / 'loopback-netns'
         if not netns.exists():
             raise SystemExit(f'{netns} not found: this benchmark only runs in a loopback-only namespace')
         os.execv(str(netns), [str(netns), sys.executable, __file__, *sys.argv[1:]])

@@ -1,6 +1,6 @@
 # The node with the shipped model (models/denkf-pe-te), to run beside the simulator (the robot
 # the model was trained for, the placement Z = [1, 5, 9, 14, 18]). In a loopback-only
-# namespace (../shared/tools/loopback-netns bash -c '...'):
+# namespace (scripts/loopback-netns bash -c '...'):
 #   denkf run --params-file launch_configs/sim_demo.yaml &
 #   denkf sim --publish --duration 60 --imu-locations 1,5,9,14,18
 # Outputs: /denkf/pose, /denkf/ensemble, /denkf/virtual_force, /tf, /diagnostics (1 Hz).

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite, as CI runs it: set-up, formatting, lints, then every test.
-# Tests that start DDS participants run inside ../shared/tools/loopback-netns (loopback only).
+# Tests that start DDS participants run inside scripts/loopback-netns (loopback only); where no
+# network namespace can be made, with localhost-only discovery on their own ROS_DOMAIN_IDs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
@@ -13,13 +14,14 @@ cargo fmt --all -- --check
 echo "== cargo clippy --all-targets -- -D warnings"
 cargo clippy --quiet --all-targets -- -D warnings
 
-netns="$root/../shared/tools/loopback-netns"
-if [ ! -x "$netns" ]; then
-  echo "test: $netns not found: the DDS tests need it" >&2
-  exit 1
+netns="$root/scripts/loopback-netns"
+if "$netns" --check; then
+  echo "== cargo test (inside the loopback network namespace)"
+  "$netns" cargo test --all-targets --no-fail-fast
+else
+  echo "== cargo test (no network namespace can be made here: the DDS tests run with" \
+       "localhost-only discovery, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, on their own ROS_DOMAIN_IDs)"
+  ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST cargo test --all-targets --no-fail-fast
 fi
-
-echo "== cargo test (inside the loopback network namespace)"
-"$netns" cargo test --all-targets --no-fail-fast
 echo "== doc tests"
 cargo test --doc

@@ -3,7 +3,7 @@
 //!
 //! Every DDS participant here lives in a private network namespace with only loopback: each test
 //! checks that it runs in one (`scripts/test.sh` runs `cargo test` inside
-//! `../shared/tools/loopback-netns`) and otherwise re-runs itself inside one, so no discovery
+//! `scripts/loopback-netns`) and otherwise re-runs itself inside one, so no discovery
 //! packet can reach the LAN. Each test uses its own ROS_DOMAIN_ID.
 
 mod common;

@@ -3,7 +3,7 @@
 //!
 //! Every DDS participant here lives in a private network namespace with only loopback: each test
 //! checks that it runs in one and otherwise re-runs itself inside
-//! `../shared/tools/loopback-netns`, so no discovery packet reaches the LAN. Each test uses its
+//! `scripts/loopback-netns`, so no discovery packet reaches the LAN. Each test uses its
 //! own ROS_DOMAIN_ID.
 
 mod common;

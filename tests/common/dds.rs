@@ -1,6 +1,8 @@
 //! What the DDS tests share: running inside a loopback-only network namespace (re-running the
-//! test through `../shared/tools/loopback-netns` when needed, so no discovery packet reaches the
-//! LAN) and child processes whose output goes to files.
+//! test through `scripts/loopback-netns` when needed, so no discovery packet reaches the LAN) and
+//! child processes whose output goes to files. Where no namespace can be made (no root, no user
+//! namespaces) the test re-runs with localhost-only discovery
+//! (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`) on its own `ROS_DOMAIN_ID`, and says so.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -8,6 +10,8 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
 const IN_NETNS: &str = "DENKF_TEST_IN_LOOPBACK_NETNS";
+/// Set in a re-run with localhost-only discovery (no namespace could be made).
+const LOCALHOST_ONLY: &str = "DENKF_TEST_LOCALHOST_ONLY";
 
 pub fn interfaces() -> Vec<String> {
     std::fs::read_to_string("/proc/self/net/dev")
@@ -24,30 +28,40 @@ pub fn interfaces() -> Vec<String> {
 /// is asserted here).
 pub fn in_loopback_netns(test: &str) -> bool {
     let ifaces = interfaces();
-    if ifaces == ["lo"] {
+    if ifaces == ["lo"] || std::env::var_os(LOCALHOST_ONLY).is_some() {
         return true;
     }
     assert!(
         std::env::var_os(IN_NETNS).is_none(),
         "inside loopback-netns but the namespace has {ifaces:?}, not just lo"
     );
-    let netns = super::root().join("../shared/tools/loopback-netns");
-    assert!(
-        netns.exists(),
-        "{} not found: the DDS tests only run in a loopback-only network namespace",
-        netns.display()
-    );
+    let netns = super::root().join("scripts/loopback-netns");
     let exe = std::env::current_exe().expect("the test binary's path");
-    let status = Command::new(&netns)
-        .arg(exe)
-        .args(["--exact", test, "--nocapture", "--test-threads=1"])
-        .env(IN_NETNS, "1")
+    let args = ["--exact", test, "--nocapture", "--test-threads=1"];
+    let can_netns = Command::new(&netns)
+        .arg("--check")
         .status()
-        .expect("starting loopback-netns (it needs root)");
-    assert!(
-        status.success(),
-        "{test} inside loopback-netns failed: {status}"
-    );
+        .is_ok_and(|s| s.success());
+    let status = if can_netns {
+        Command::new(&netns)
+            .arg(exe)
+            .args(args)
+            .env(IN_NETNS, "1")
+            .status()
+            .expect("starting scripts/loopback-netns")
+    } else {
+        eprintln!(
+            "{test}: no network namespace can be made here: running with localhost-only \
+             discovery on the test's own ROS_DOMAIN_ID"
+        );
+        Command::new(exe)
+            .args(args)
+            .env(LOCALHOST_ONLY, "1")
+            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+            .status()
+            .expect("re-running the test")
+    };
+    assert!(status.success(), "{test} failed in its re-run: {status}");
     false
 }
 
