@@ -42,7 +42,10 @@ mod tests {
     #[test]
     fn the_dds_crates_stay_quiet_unless_named() {
         assert_eq!(directives(None), "info,rustdds=error,ros2_client=error");
-        assert_eq!(directives(Some("  ")), "info,rustdds=error,ros2_client=error");
+        assert_eq!(
+            directives(Some("  ")),
+            "info,rustdds=error,ros2_client=error"
+        );
         assert_eq!(
             directives(Some("debug")),
             "debug,rustdds=error,ros2_client=error"
