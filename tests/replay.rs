@@ -410,7 +410,11 @@ fn a_bag_without_the_configured_inputs_is_an_error_that_says_what_it_has() {
     let out = replay(&["bags/d3_10hz.mcap"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    for needle in ["/arm/imu/mount_01", "/arm/imu/mount_02, /arm/imu/mount_06", "--from-bag"] {
+    for needle in [
+        "/arm/imu/mount_01",
+        "/arm/imu/mount_02, /arm/imu/mount_06",
+        "--from-bag",
+    ] {
         assert!(err.contains(needle), "{needle} not in {err}");
     }
     // A missing pressure topic likewise, naming the bag's pressure topics.
