@@ -35,6 +35,21 @@ def read(bag: Path, wanted):
     return out
 
 
+def read_by_type(bag: Path, types):
+    """{type name: [msg]} of the first topic of each ROS 2 type (the estimates' topics follow the
+    node's name and remaps, so they are found by type, not by name)."""
+    out, topic_of = {t: [] for t in types}, {}
+    files = sorted(bag.glob('*.mcap')) if bag.is_dir() else [bag]
+    for path in files:
+        with path.open('rb') as f:
+            for schema, channel, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+                if schema is None or schema.name not in out:
+                    continue
+                if topic_of.setdefault(schema.name, channel.topic) == channel.topic:
+                    out[schema.name].append(msg)
+    return out
+
+
 def windows(times, active):
     spans, start = [], None
     for t, a in zip(times, active):
@@ -54,11 +69,13 @@ def main():
     parser.add_argument('run', type=Path)
     parser.add_argument('--out', type=Path, default=Path('plots'))
     args = parser.parse_args()
-    est = read(args.estimates, ['/denkf/pose', '/denkf/virtual_force'])
+    pose_type = 'geometry_msgs/msg/PoseWithCovarianceStamped'
+    force_type = 'tensegrity_denkf_msgs/msg/VirtualForce'
+    est = read_by_type(args.estimates, [pose_type, force_type])
     run = read(args.run, ['/sim/tip_pose_true', '/mocap/tip_pose', '/sim/push_wrench'])
-    poses = est['/denkf/pose']
+    poses = est[pose_type]
     if not poses:
-        raise SystemExit(f'{args.estimates}: no /denkf/pose messages')
+        raise SystemExit(f'{args.estimates}: no {pose_type} messages')
     truth = run['/sim/tip_pose_true'] or run['/mocap/tip_pose']
     t_est = np.array([stamp(m.header) for m in poses])
     p_est = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z] for m in poses])
@@ -97,7 +114,7 @@ def main():
         fig.savefig(args.out / 'estimate_error.png', dpi=110)
         plt.close(fig)
 
-    forces = est['/denkf/virtual_force']
+    forces = est[force_type]
     if forces:
         t_f = np.array([stamp(m.header) for m in forces])
         fig, (ax, ax_s) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)

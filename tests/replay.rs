@@ -2,6 +2,7 @@
 //! symmetric PSD covariances, bit-for-bit reproducible per seed, the faults bag's rejections and
 //! predict-only steps reported, bad params refused with the key named.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -59,6 +60,14 @@ fn payloads(bag: &Path, topic: &str) -> Vec<Vec<u8>> {
         .collect();
     v.sort_by_key(|(t, _)| *t);
     v.into_iter().map(|(_, d)| d).collect()
+}
+
+fn topic_names(bag: &Path) -> BTreeSet<String> {
+    BagReader::open(bag)
+        .unwrap()
+        .map(Result::unwrap)
+        .map(|m| m.topic.name.clone())
+        .collect()
 }
 
 fn decoded<T: tensegrity_denkf::msg::RosMessage>(bag: &Path, topic: &str) -> Vec<T> {
@@ -402,6 +411,37 @@ fn plots_are_written_beside_the_estimates() {
     let refused = replay(&["bags/d3_10hz.mcap", "--from-bag", "--plots", p]);
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("--out"));
+}
+
+#[test]
+fn the_estimates_topics_follow_the_node_name_and_remaps() {
+    let dir = tempfile::tempdir().unwrap();
+    let est = dir.path().join("e.mcap");
+    let plots = dir.path().join("plots");
+    replay_ok(&[
+        "bags/demo_30hz.mcap",
+        "--out",
+        est.to_str().unwrap(),
+        "--plots",
+        plots.to_str().unwrap(),
+        "--",
+        "--ros-args",
+        "-r",
+        "__ns:=/arm1",
+        "-r",
+        "~/pose:=/tip_pose",
+    ]);
+    let topics = topic_names(&est);
+    for t in [
+        "/tip_pose",
+        "/arm1/denkf/ensemble",
+        "/arm1/denkf/virtual_force",
+    ] {
+        assert!(topics.contains(t), "{t} not in {topics:?}");
+    }
+    assert!(!topics.contains("/denkf/pose"), "{topics:?}");
+    // The plots find the estimates by type, whatever their names.
+    assert!(plots.join("virtual_force.png").is_file());
 }
 
 #[test]

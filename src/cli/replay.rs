@@ -32,12 +32,12 @@ use super::replay_publish::{LivePublisher, PublishOptions};
 use tensegrity_denkf::accuracy::{Scorer, StampedPose};
 use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason, StepOutput, TickOutcome};
 
-/// Output topics.
-pub const POSE_TOPIC: &str = "/denkf/pose";
+/// Output topics, in the node's namespace (`/denkf/pose` for the default name).
+pub const POSE_TOPIC: &str = "~/pose";
 /// The ensemble (mean, covariance, members).
-pub const ENSEMBLE_TOPIC: &str = "/denkf/ensemble";
+pub const ENSEMBLE_TOPIC: &str = "~/ensemble";
 /// The virtual force.
-pub const VIRTUAL_FORCE_TOPIC: &str = "/denkf/virtual_force";
+pub const VIRTUAL_FORCE_TOPIC: &str = "~/virtual_force";
 /// The base -> tip transform.
 pub const TF_TOPIC: &str = "/tf";
 /// `set_pose` calls (`geometry_msgs/PoseWithCovarianceStamped`), replayed as such.
@@ -148,17 +148,39 @@ struct Writer {
     tf: Option<TopicId>,
 }
 
+/// The estimates' topic names: the node's, resolved and remapped by `--ros-args` as `denkf run`
+/// does (`~/pose` is `/denkf/pose` for the default name and namespace).
+struct OutputTopics {
+    pose: String,
+    ensemble: String,
+    virtual_force: String,
+    tf: String,
+}
+
+impl OutputTopics {
+    fn new(ros: &RosArgs) -> Self {
+        let names = ros.names(DEFAULT_NODE_NAME);
+        let topic = |t: &str| ros.remap(&names, t);
+        Self {
+            pose: topic(POSE_TOPIC),
+            ensemble: topic(ENSEMBLE_TOPIC),
+            virtual_force: topic(VIRTUAL_FORCE_TOPIC),
+            tf: topic(TF_TOPIC),
+        }
+    }
+}
+
 impl Writer {
-    fn create(path: &Path, tf: bool) -> anyhow::Result<Self> {
+    fn create(path: &Path, tf: bool, topics: &OutputTopics) -> anyhow::Result<Self> {
         let mut bag = BagWriter::create(path, BagWriterOptions::default())
             .with_context(|| format!("creating {}", path.display()))?;
         let q = QosProfile::reliable(10);
         Ok(Self {
-            pose: bag.add_topic::<PoseWithCovarianceStamped>(POSE_TOPIC, &q)?,
-            ensemble: bag.add_topic::<EnsembleState>(ENSEMBLE_TOPIC, &q)?,
-            virtual_force: bag.add_topic::<VirtualForce>(VIRTUAL_FORCE_TOPIC, &q)?,
+            pose: bag.add_topic::<PoseWithCovarianceStamped>(&topics.pose, &q)?,
+            ensemble: bag.add_topic::<EnsembleState>(&topics.ensemble, &q)?,
+            virtual_force: bag.add_topic::<VirtualForce>(&topics.virtual_force, &q)?,
             tf: if tf {
-                Some(bag.add_topic::<TFMessage>(TF_TOPIC, &QosProfile::reliable(100))?)
+                Some(bag.add_topic::<TFMessage>(&topics.tf, &QosProfile::reliable(100))?)
             } else {
                 None
             },
@@ -306,7 +328,11 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?
         .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
     let writer = match &args.out {
-        Some(path) => Some(Writer::create(path, params.publish_tf)?),
+        Some(path) => Some(Writer::create(
+            path,
+            params.publish_tf,
+            &OutputTopics::new(&ros),
+        )?),
         None => None,
     };
     let live = if args.publish {
