@@ -52,3 +52,35 @@ denkf:
     # The estimator: denkf (the filter), or a baseline for comparisons: sensor_only (the sensor
     # model alone) or open_loop (the transition model alone after the first set).
     estimator: denkf
+    # --- Input checks --------------------------------------------------------------------
+    # header.frame_id of each IMU topic, same order; a message from another frame is refused
+    # (counted in /diagnostics). Empty: not checked.
+    imu_frames: []
+    # s a header stamp may go back before it counts as a time jump (a looped bag, a restarted
+    # driver): the inputs and the filter restart instead of refusing every message until the
+    # stamps catch up; smaller steps back are refused. 0: never.
+    time_jump: 1.0
+    # s a header stamp may be ahead of the message's arrival on the node's clock (the bag's log
+    # time in replay); beyond, it is refused as a future stamp. 0: not checked.
+    max_stamp_lead: 1.0
+    # --- Ensemble health -----------------------------------------------------------------
+    # Bounds of the per-dimension ensemble standard deviation after a step (model units: the
+    # training data's std devs). Below min_spread the ensemble has collapsed, above max_spread
+    # it diverges: either way it is dropped, counted, and the next set re-initialises it.
+    min_spread: 1.0e-9
+    max_spread: 100.0
+    # --- Monitoring and QoS --------------------------------------------------------------
+    # A MoCap pose topic (geometry_msgs/PoseStamped in the base frame) for live error figures
+    # in /diagnostics and the end summary; it never feeds the filter. Empty: none.
+    mocap_topic: ""
+    # Per-topic QoS as rclcpp spells its overrides:
+    # qos_overrides.<topic>.<publisher|subscription>.<reliability|durability|history|depth>,
+    # the topic fully qualified (after remapping, or as named here). Not overridden: the IMUs
+    # sensor-data QoS (best effort, keep last 5), everything else reliable, keep last 10.
+    # For example:
+    #   qos_overrides:
+    #     /arm/imu/mount_01:
+    #       subscription: {reliability: reliable, depth: 20}
+    #     /denkf/pose:
+    #       publisher: {durability: transient_local, depth: 1}
+    qos_overrides: {}
