@@ -45,6 +45,10 @@ denkf:
       position_scale: 1000.0     # m -> mm before the norm
       contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated threshold
       contact_window: 0.0        # s, the contact score's smoothing window; 0: the model's
+      # What the contact score measures the estimate against: free_motion (where the recent
+      # pressure commands alone put the tip, the model's free-motion model; the innovation for
+      # a model without one) or innovation (the update's normalised position innovation).
+      contact_reference: free_motion
     frames:
       base: base
       tip: tip

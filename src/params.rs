@@ -197,6 +197,9 @@ pub struct VirtualForceParams {
     /// Time constant (s) of the contact score's window; 0 (the default): the model's
     /// (manifest `contact.window_s`).
     pub contact_window: f64,
+    /// What the contact score measures the estimate against: `free_motion` (the default: the
+    /// model's free-motion model when it has one, else the innovation) or `innovation`.
+    pub contact_reference: crate::filter::ContactReference,
 }
 
 impl Default for VirtualForceParams {
@@ -206,6 +209,7 @@ impl Default for VirtualForceParams {
             position_scale: 1000.0,
             contact_threshold: 0.0,
             contact_window: 0.0,
+            contact_reference: crate::filter::ContactReference::FreeMotion,
         }
     }
 }

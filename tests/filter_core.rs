@@ -10,8 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use tensegrity_denkf::filter::{
     average_quaternions, enkf_update, minkowski_norm, pose_covariance, scaled_minkowski_norm,
-    DenkfFilter, FilterConfig, FilterError, FilterMode, FilterState, ModelError, ModelStage,
-    Models, Normalisation, Observation, SpreadStatus, StepKind, UpdateWorkspace, POSITION_ROWS,
+    ContactReference, DenkfFilter, FilterConfig, FilterError, FilterMode, FilterState,
+    FreeMotionSpec, ModelError, ModelStage, Models, Normalisation, Observation, SpreadStatus,
+    StepKind, UpdateWorkspace, POSITION_ROWS,
 };
 
 #[path = "common/alloc_counter.rs"]
@@ -760,6 +761,144 @@ fn virtual_force_and_contact_in_the_filter() {
     let held = e.contact_score;
     let e = f.step(&still, None).unwrap();
     assert_eq!(e.contact_score, held);
+}
+
+/// The linear model with a free-motion model: g is a fixed position, and the commands it was
+/// last given are kept.
+#[derive(Debug)]
+struct WithFreeMotion {
+    inner: Linear,
+    g: [f64; 3],
+    commands: Vec<f64>,
+    fail: bool,
+}
+
+const FREE_MOTION_STD: [f64; 3] = [0.1, 0.2, 0.4];
+
+impl Models for WithFreeMotion {
+    fn feature_dim(&self) -> usize {
+        self.inner.feature_dim()
+    }
+    fn transition(
+        &mut self,
+        x: &DMatrix<f64>,
+        action: &[f64],
+        rate_hz: f64,
+        out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        self.inner.transition(x, action, rate_hz, out)
+    }
+    fn sensor(
+        &mut self,
+        obs: &Observation<'_>,
+        y_out: &mut DMatrix<f64>,
+        features_out: &mut DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        self.inner.sensor(obs, y_out, features_out)
+    }
+    fn observation(&mut self, x: &DMatrix<f64>, hx: &mut DMatrix<f64>) -> Result<(), ModelError> {
+        self.inner.observation(x, hx)
+    }
+    fn noise(
+        &mut self,
+        f: &DMatrix<f64>,
+        y: &DMatrix<f64>,
+        r: &mut DVector<f64>,
+    ) -> Result<(), ModelError> {
+        self.inner.noise(f, y, r)
+    }
+    fn free_motion_spec(&self) -> Option<FreeMotionSpec> {
+        Some(FreeMotionSpec {
+            lags_s: vec![0.0, 0.2],
+            action_dim: 7,
+            residual_std: FREE_MOTION_STD,
+        })
+    }
+    fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
+        if self.fail {
+            return Err(ModelError::backend("free motion", Broken));
+        }
+        self.commands = commands.to_vec();
+        *out = self.g;
+        Ok(())
+    }
+}
+
+#[test]
+fn the_contact_score_measures_the_estimate_against_the_free_motion_model() {
+    // 10 Hz, no smoothing: the score is sqrt(sum(((xbar - g) / sigma)^2) / 3) every step.
+    let config = FilterConfig::default()
+        .with_seed(3)
+        .with_contact_window(0.0)
+        .with_contact_threshold(2.0);
+    let models = WithFreeMotion {
+        inner: Linear::new(3, 0.001, 0.001, 1e-4),
+        g: [0.1, -0.2, 0.3],
+        commands: vec![],
+        fail: false,
+    };
+    let mut f = DenkfFilter::new(config, models).unwrap();
+    let expected = |f: &DenkfFilter<WithFreeMotion>| {
+        let x = f.members_model_units();
+        let g = f.models().g;
+        let d2: f64 = (0..3)
+            .map(|i| ((x.row(i).mean() - g[i]) / FREE_MOTION_STD[i]).powi(2))
+            .sum();
+        (d2 / 3.0).sqrt()
+    };
+    let action = |k: usize| {
+        let mut a = [0.0; 7];
+        a[6] = k as f64 * 1e-6;
+        a
+    };
+    f.step(&action(0), Some(obs(&IDENTITY_POSE))).unwrap();
+    for k in 1..6 {
+        let e = f.step(&action(k), Some(obs(&IDENTITY_POSE))).unwrap();
+        let (score, contact) = (e.contact_score, e.contact);
+        assert!((score - expected(&f)).abs() < 1e-9, "{score}");
+        assert!(!contact, "the estimate sits on g: {score}");
+        // g read the step's command and the one 0.2 s (2 steps) back, clamped at the first.
+        let c = &f.models().commands;
+        assert_eq!(c[6], action(k)[6]);
+        assert_eq!(c[13], action(k.saturating_sub(2))[6]);
+    }
+    // Steps without an observation are scored too: a push holds the estimate away from g.
+    f.models_mut().g = [0.1 - 0.6, -0.2, 0.3];
+    let e = f.step(&action(6), None).unwrap();
+    let (kind, held, contact) = (e.kind, e.contact_score, e.contact);
+    assert_eq!(kind, StepKind::Predicted);
+    assert!(held > 2.0 && contact, "{held}");
+    assert!((held - expected(&f)).abs() < 1e-9);
+    // A failing free-motion model holds the score.
+    f.models_mut().fail = true;
+    f.models_mut().g = [0.1, -0.2, 0.3];
+    let e = f.step(&action(7), None).unwrap();
+    assert_eq!(e.contact_score, held);
+    // A reset forgets the commands: the first step after it reads its own command at every lag.
+    f.models_mut().fail = false;
+    f.reset();
+    f.step(&action(100), Some(obs(&IDENTITY_POSE))).unwrap();
+    f.step(&action(101), Some(obs(&IDENTITY_POSE))).unwrap();
+    let c = &f.models().commands;
+    assert_eq!((c[6], c[13]), (action(101)[6], action(100)[6]));
+
+    // With the innovation as the reference the free-motion model is never called.
+    let config = FilterConfig::default().with_contact_reference(ContactReference::Innovation);
+    let models = WithFreeMotion {
+        inner: Linear::new(3, 0.001, 0.001, 1e-4),
+        g: [0.0; 3],
+        commands: vec![],
+        fail: true,
+    };
+    let mut f = DenkfFilter::new(config, models).unwrap();
+    for k in 0..4 {
+        f.step(&action(k), Some(obs(&IDENTITY_POSE))).unwrap();
+    }
+    assert!(f.models().commands.is_empty());
+    assert!(
+        f.estimate().unwrap().contact_score > 0.0,
+        "scored by the innovation"
+    );
 }
 
 #[test]

@@ -85,6 +85,18 @@ pub enum FilterMode {
     OpenLoop,
 }
 
+/// What the contact score measures the estimate against (see [`crate::filter::ContactScore`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContactReference {
+    /// Where the recent commands alone put the tip (the models' free-motion model), when the
+    /// models have one; else the innovation.
+    #[default]
+    FreeMotion,
+    /// The update's prediction: the normalised position innovation.
+    Innovation,
+}
+
 impl FilterMode {
     /// The mode's name in params files and on the command line.
     pub fn name(self) -> &'static str {
@@ -136,6 +148,9 @@ pub struct FilterConfig {
     /// Time constant (s) of the contact score's exponential window; 0: no smoothing.
     /// Default 0.3.
     pub contact_window_s: f64,
+    /// What the contact score measures the estimate against. Default: the free-motion model
+    /// when the models have one.
+    pub contact_reference: ContactReference,
     /// Whether `step` with an observation initialises an uninitialised filter from the sensor
     /// output (needs O == S). If false, only `initialise_at_pose`/`initialise_at_state` do.
     /// Default true.
@@ -170,6 +185,7 @@ impl Default for FilterConfig {
             position_scale: 1000.0,
             contact_threshold: 3.0,
             contact_window_s: 0.3,
+            contact_reference: ContactReference::FreeMotion,
             init_from_observation: true,
             mode: FilterMode::Denkf,
             min_spread: 1e-9,
@@ -233,6 +249,12 @@ impl FilterConfig {
     /// Set the position scale of the virtual-force residual.
     pub fn with_position_scale(mut self, scale: f64) -> Self {
         self.position_scale = scale;
+        self
+    }
+
+    /// Set what the contact score measures the estimate against.
+    pub fn with_contact_reference(mut self, reference: ContactReference) -> Self {
+        self.contact_reference = reference;
         self
     }
 

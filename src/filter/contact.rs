@@ -1,13 +1,18 @@
-//! The contact score: how far the observations sit from what the transition predicted, in units
-//! of the spread the filter expects, smoothed over a short window.
+//! The contact score: how far the estimate sits from where the arm would be without contact, in
+//! units of the spread expected without contact, smoothed over a short window.
 //!
-//! Per update, the mean innovation of the position rows `nu = mean(Y~ - HX)[0..3]` and the
-//! position block of the innovation covariance `S_pp` (ensemble spread of HX plus the learned R)
-//! give the normalised innovation squared `d2 = nu^T S_pp^-1 nu` (3 degrees of freedom). An
-//! exponential window of time constant `tau` smooths it, `m <- m + alpha (d2 - m)` with
-//! `alpha = 1 - exp(-1 / (f_s tau))`, and the score is `sqrt(m / 3)`: about 1 while the
-//! observations agree with the prediction, large while a push holds the arm where the transition
-//! (which knows only the pressures) does not expect it. Steps without an update hold the score.
+//! Each scored step gives a position gap `nu` and its covariance without contact `S_pp`, and
+//! the normalised gap squared `d2 = nu^T S_pp^-1 nu` (3 degrees of freedom). An exponential
+//! window of time constant `tau` smooths it, `m <- m + alpha (d2 - m)` with
+//! `alpha = 1 - exp(-1 / (f_s tau))`, and the score is `sqrt(m / 3)`: about 1 in free motion,
+//! large while a push holds the arm where the pressures alone do not put it. The filter gives it
+//! one of two gaps:
+//! - with a free-motion model g_phi (the tip position the recent pressure commands alone give):
+//!   `nu = xbar - g(a(t - lags))` on the position rows, `S_pp = diag(sigma_g^2)` (its error std in
+//!   free motion), every step. A push holds the arm away from g for as long as it acts.
+//! - without one: the update's mean innovation `nu = mean(Y~ - HX)[0..3]` and the position block
+//!   of the innovation covariance (ensemble spread of HX plus the learned R); only updates score,
+//!   and since the ensemble follows the observations, mostly a push's onset shows.
 
 use nalgebra::{Matrix3, Vector3};
 

@@ -5,7 +5,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::filter::config::{FilterConfig, FilterMode, POSE_DIM, POSITION_ROWS, QUATERNION_ROW};
+use crate::filter::commands::CommandHistory;
+use crate::filter::config::{
+    ContactReference, FilterConfig, FilterMode, POSE_DIM, POSITION_ROWS, QUATERNION_ROW,
+};
 use crate::filter::contact::ContactScore;
 use crate::filter::ensemble::{check_spread, draw_members};
 use crate::filter::error::{FilterError, ModelError, ModelStage};
@@ -59,6 +62,19 @@ pub struct DenkfFilter<M: Models> {
     contact: ContactScore,
     /// lambda, the per-step inflation of the predicted anomalies (1: none).
     inflation: f64,
+    /// The free-motion reference of the contact score, when the models have one.
+    free_motion: Option<FreeMotionReference>,
+}
+
+/// The contact score's reference when the models have a free-motion model g_phi: the commands
+/// at its lags, and the unit of the score.
+#[derive(Debug, Clone)]
+struct FreeMotionReference {
+    history: CommandHistory,
+    /// The lagged commands, `lags x A` (preallocated).
+    lagged: Vec<f64>,
+    /// g_phi's free-motion position error std (model units): S = diag(std^2).
+    residual_std: [f64; 3],
 }
 
 impl<M: Models> DenkfFilter<M> {
@@ -67,6 +83,16 @@ impl<M: Models> DenkfFilter<M> {
         config.validate()?;
         let (s, o, e) = (config.state_dim, config.obs_dim, config.ensemble_size);
         let f = models.feature_dim();
+        let wants_free_motion = config.contact_reference == ContactReference::FreeMotion;
+        let spec = models.free_motion_spec().filter(|_| wants_free_motion);
+        let free_motion = spec.map(|spec| {
+            let history = CommandHistory::new(&spec.lags_s, spec.action_dim, config.rate_hz);
+            FreeMotionReference {
+                lagged: vec![0.0; history.lagged_width()],
+                history,
+                residual_std: spec.residual_std,
+            }
+        });
         Ok(Self {
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             models,
@@ -84,6 +110,7 @@ impl<M: Models> DenkfFilter<M> {
             last_rejection: None,
             contact: ContactScore::new(config.rate_hz, config.contact_window_s),
             inflation: config.inflation_per_step(),
+            free_motion,
             config,
         })
     }
@@ -143,6 +170,9 @@ impl<M: Models> DenkfFilter<M> {
         self.config.rate_hz = rate_hz;
         self.inflation = self.config.inflation_per_step();
         self.contact.set_rate(rate_hz, self.config.contact_window_s);
+        if let Some(f) = self.free_motion.as_mut() {
+            f.history.set_rate(rate_hz);
+        }
         Ok(())
     }
 
@@ -153,6 +183,9 @@ impl<M: Models> DenkfFilter<M> {
         self.rng = ChaCha8Rng::seed_from_u64(self.config.seed);
         self.models.reset();
         self.last_rejection = None;
+        if let Some(f) = self.free_motion.as_mut() {
+            f.history.clear();
+        }
     }
 
     /// Draw the ensemble around a physical pose: position (metres) and orientation (x, y, z, w;
@@ -305,6 +338,12 @@ impl<M: Models> DenkfFilter<M> {
         action: &[f64],
         obs: Option<Observation<'_>>,
     ) -> Result<&Estimate, FilterError> {
+        // The free-motion reference keeps every step's command, initialised or not.
+        if let Some(f) = self.free_motion.as_mut() {
+            if action.iter().all(|v| v.is_finite()) {
+                f.history.push(action);
+            }
+        }
         // The sensor sees the step's action unless the caller gave it another.
         let obs = obs.map(|o| {
             if o.action.is_empty() {
@@ -390,10 +429,14 @@ impl<M: Models> DenkfFilter<M> {
         }
         if kind == StepKind::Updated {
             self.fill_virtual_force();
-            self.fill_contact_score();
         } else {
             self.est.residual.fill(0.0);
             self.est.virtual_force = 0.0;
+        }
+        if self.free_motion.is_some() {
+            self.fill_free_motion_score();
+        } else if kind == StepKind::Updated {
+            self.fill_contact_score();
         }
         self.est.contact = self.est.contact_score > self.config.contact_threshold;
         Ok(&self.est)
@@ -570,6 +613,27 @@ impl<M: Models> DenkfFilter<M> {
             self.config.position_scale,
             self.config.virtual_force_p,
         );
+    }
+
+    /// The contact score from the gap between the estimate and where the commands alone put the
+    /// tip: `nu = xbar[0..3] - g(a(t - lags))`, `S = diag(sigma_g^2)` (model units), every step.
+    /// A failed free-motion call holds the score.
+    fn fill_free_motion_score(&mut self) {
+        let Some(f) = self.free_motion.as_mut() else {
+            return;
+        };
+        if !f.history.lagged_into(&mut f.lagged) {
+            return;
+        }
+        let mut g = [0.0; 3];
+        if self.models.free_motion(&f.lagged, &mut g).is_err() {
+            return;
+        }
+        let e = self.x.ncols() as f64;
+        // nu = xbar - g on the position rows (model units)
+        let nu = Vector3::from_fn(|i, _| self.x.row(i).sum() / e - g[i]);
+        let s_pp = Matrix3::from_diagonal(&Vector3::from_fn(|i, _| f.residual_std[i].powi(2)));
+        self.est.contact_score = self.contact.update(&nu, &s_pp);
     }
 
     /// The contact score from the last update's mean position innovation and S's position block.

@@ -13,6 +13,8 @@ pub enum ModelStage {
     Observation,
     /// The noise model r_zeta (diagonal of R).
     Noise,
+    /// The free-motion model g_phi (the contact score's reference, optional).
+    FreeMotion,
 }
 
 impl fmt::Display for ModelStage {
@@ -22,6 +24,7 @@ impl fmt::Display for ModelStage {
             ModelStage::Sensor => "sensor",
             ModelStage::Observation => "observation",
             ModelStage::Noise => "noise",
+            ModelStage::FreeMotion => "free-motion",
         })
     }
 }

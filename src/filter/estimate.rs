@@ -59,8 +59,9 @@ pub struct Estimate {
     pub residual: DVector<f64>,
     /// Virtual force delta = || residual ||_p with the position rows scaled (default: mm).
     pub virtual_force: f64,
-    /// The contact score: the smoothed normalised position innovation (about 1 without
-    /// contact; held through steps without an update).
+    /// The contact score (see [`crate::filter::ContactScore`]): the smoothed normalised gap
+    /// between the estimate and the free-motion model's position when the models have one, else
+    /// the smoothed normalised position innovation; about 1 without contact.
     pub contact_score: f64,
     /// `contact_score > contact_threshold`.
     pub contact: bool,

@@ -79,6 +79,7 @@
 //! # Ok::<(), tensegrity_denkf::filter::FilterError>(())
 //! ```
 
+mod commands;
 mod config;
 mod contact;
 mod denkf;
@@ -90,15 +91,17 @@ mod stats;
 mod update;
 mod virtual_force;
 
+pub use commands::CommandHistory;
 pub use config::{
-    FilterConfig, FilterMode, Normalisation, POSE_DIM, POSITION_ROWS, QUATERNION_ROW,
+    ContactReference, FilterConfig, FilterMode, Normalisation, POSE_DIM, POSITION_ROWS,
+    QUATERNION_ROW,
 };
 pub use contact::ContactScore;
 pub use denkf::{DenkfFilter, FilterState};
 pub use ensemble::{check_spread, draw_members, SpreadStatus};
 pub use error::{FilterError, ModelError, ModelStage};
 pub use estimate::{Estimate, StepKind};
-pub use models::{Models, Observation};
+pub use models::{FreeMotionSpec, Models, Observation};
 pub use stats::{
     average_quaternions, covariance_into, normalise_quaternion, pose_covariance, quat_conj,
     quat_mul, rotation_exp, rotation_vector, row_means, row_std, QUATERNION_NORM_EPS,

@@ -36,6 +36,18 @@ impl<'a> Observation<'a> {
     }
 }
 
+/// What the free-motion model reads and how far its position strays without contact.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FreeMotionSpec {
+    /// Lags (s, >= 0) of the commands it reads, in input order.
+    pub lags_s: Vec<f64>,
+    /// Values per command (A).
+    pub action_dim: usize,
+    /// Standard deviation (model units, x y z) of its position error in free motion: the
+    /// contact score's unit.
+    pub residual_std: [f64; 3],
+}
+
 /// The four learned modules of the DEnKF, all in the model's normalised units.
 ///
 /// Every method writes into a buffer the filter preallocated (column j = member j), so an
@@ -83,6 +95,23 @@ pub trait Models {
         y: &DMatrix<f64>,
         r_out: &mut DVector<f64>,
     ) -> Result<(), ModelError>;
+
+    /// The free-motion model g_phi, when these models have one (see [`FreeMotionSpec`]).
+    /// `None` (the default): the contact score is the update's normalised innovation.
+    fn free_motion_spec(&self) -> Option<FreeMotionSpec> {
+        None
+    }
+
+    /// Free-motion model g_phi: the tip position (model units, x y z) the pressure commands alone
+    /// put the tip at without contact, from the commands at the spec's lags (`lags x A` values,
+    /// physical units, lag by lag) into `out`. Called once per step (not per member).
+    fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
+        let _ = (commands, out);
+        Err(ModelError::InvalidInput {
+            what: "free_motion",
+            reason: "these models have no free-motion model".into(),
+        })
+    }
 
     /// Called by [`DenkfFilter::reset`](crate::filter::DenkfFilter::reset): an implementation
     /// that draws its own masks from a seeded RNG reseeds it here, so a reset run repeats exactly.

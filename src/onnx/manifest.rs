@@ -136,7 +136,34 @@ pub struct Manifest {
     /// The filter's calibration for this model; absent: the filter's defaults.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub filter: Option<FilterCalibration>,
+    /// The free-motion model g_phi, the contact score's reference; absent: the score is the
+    /// update's normalised innovation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub free_motion: Option<FreeMotionModule>,
 }
+
+/// The free-motion model g_phi: the tip position the recent pressure commands alone give
+/// (input `commands [E, lags x A]`, physical commands normalised with `normalisation.action`
+/// lag by lag; output `position [E, 3]`, model units of the state's position rows). The node
+/// runs it once per step with E = 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FreeMotionModule {
+    /// Its ONNX file and tensors.
+    pub module: ModuleSpec,
+    /// Lags (s, ascending, 0..=MAX_FREE_MOTION_LAG_S) of the commands it reads, in input order:
+    /// `commands = [a(t - lag_0), a(t - lag_1), ...]`.
+    pub lags_s: Vec<f64>,
+    /// Standard deviation of its position error in free motion, model units (x y z, > 0): the
+    /// contact score's unit.
+    pub residual_std: Vec<f64>,
+    /// The data it was trained and measured on (free text).
+    #[serde(default)]
+    pub calibration: String,
+}
+
+/// The longest lag a free-motion model may read, s.
+pub const MAX_FREE_MOTION_LAG_S: f64 = 30.0;
 
 /// Filter settings set for this model on training-side data.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -214,13 +241,15 @@ pub struct Modules {
 }
 
 impl Modules {
-    /// The spec of one module.
-    pub fn get(&self, stage: ModelStage) -> &ModuleSpec {
+    /// The spec of one of the four modules (`None` for the optional free-motion model, which
+    /// lives in [`Manifest::free_motion`]).
+    pub fn get(&self, stage: ModelStage) -> Option<&ModuleSpec> {
         match stage {
-            ModelStage::Transition => &self.transition,
-            ModelStage::Sensor => &self.sensor,
-            ModelStage::Observation => &self.observation,
-            ModelStage::Noise => &self.noise,
+            ModelStage::Transition => Some(&self.transition),
+            ModelStage::Sensor => Some(&self.sensor),
+            ModelStage::Observation => Some(&self.observation),
+            ModelStage::Noise => Some(&self.noise),
+            ModelStage::FreeMotion => None,
         }
     }
 }
@@ -462,7 +491,8 @@ struct Contract {
 }
 
 impl Dims {
-    fn contract(&self, stage: ModelStage) -> Contract {
+    /// The contract of a module; `lags`: the free-motion model's lag count.
+    fn contract(&self, stage: ModelStage, lags: usize) -> Contract {
         match stage {
             ModelStage::Transition => Contract {
                 required_inputs: vec![
@@ -498,6 +528,12 @@ impl Dims {
                 optional_inputs: vec![],
                 outputs: vec![("r_diag", self.obs_latent)],
             },
+            ModelStage::FreeMotion => Contract {
+                required_inputs: vec![("commands", lags * self.action)],
+                one_of_inputs: vec![],
+                optional_inputs: vec![],
+                outputs: vec![("position", 3)],
+            },
         }
     }
 }
@@ -509,6 +545,7 @@ pub fn stage_key(stage: ModelStage) -> &'static str {
         ModelStage::Sensor => "sensor",
         ModelStage::Observation => "observation",
         ModelStage::Noise => "noise",
+        ModelStage::FreeMotion => "free_motion",
     }
 }
 
@@ -620,7 +657,12 @@ impl Manifest {
             ));
         }
         for stage in STAGES {
-            self.validate_module(stage, path)?;
+            if let Some(spec) = self.modules.get(stage) {
+                self.validate_module(stage, spec, path)?;
+            }
+        }
+        if let Some(f) = &self.free_motion {
+            self.validate_free_motion(f, path)?;
         }
         for (name, stats, dim) in [
             ("state", &self.normalisation.state, d.state),
@@ -773,30 +815,69 @@ impl Manifest {
         Ok(())
     }
 
-    fn validate_module(&self, stage: ModelStage, path: &Path) -> Result<(), ManifestError> {
+    fn validate_free_motion(&self, f: &FreeMotionModule, path: &Path) -> Result<(), ManifestError> {
+        let bad = |field: &str, reason: String| ManifestError::Invalid {
+            path: path.to_path_buf(),
+            field: format!("free_motion.{field}"),
+            reason,
+        };
+        if f.lags_s.is_empty() || f.lags_s.len() > MAX_OBS_WINDOW {
+            return Err(bad(
+                "lags_s",
+                format!("has {} lags, expected 1..={MAX_OBS_WINDOW}", f.lags_s.len()),
+            ));
+        }
+        let in_range = |v: &f64| v.is_finite() && (0.0..=MAX_FREE_MOTION_LAG_S).contains(v);
+        if !f.lags_s.iter().all(in_range) || f.lags_s.windows(2).any(|w| w[1] <= w[0]) {
+            return Err(bad(
+                "lags_s",
+                format!("must ascend strictly within 0..={MAX_FREE_MOTION_LAG_S} s"),
+            ));
+        }
+        if f.residual_std.len() != 3 || !f.residual_std.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(bad(
+                "residual_std",
+                format!("is {:?}, expected 3 finite values > 0", f.residual_std),
+            ));
+        }
+        self.validate_module(ModelStage::FreeMotion, &f.module, path)
+    }
+
+    fn validate_module(
+        &self,
+        stage: ModelStage,
+        spec: &ModuleSpec,
+        path: &Path,
+    ) -> Result<(), ManifestError> {
         let key = stage_key(stage);
-        let spec = self.modules.get(stage);
+        // Where the spec sits in the JSON: `modules.<key>`, the free-motion model's
+        // `free_motion.module`.
+        let prefix = match stage {
+            ModelStage::FreeMotion => "free_motion.module".to_string(),
+            _ => format!("modules.{key}"),
+        };
         let bad = |field: String, reason: String| ManifestError::Invalid {
             path: path.to_path_buf(),
             field,
             reason,
         };
         if spec.file.is_empty() {
-            return Err(bad(format!("modules.{key}.file"), "is empty".into()));
+            return Err(bad(format!("{prefix}.file"), "is empty".into()));
         }
-        let contract = self.dims.contract(stage);
+        let lags = self.free_motion.as_ref().map_or(0, |f| f.lags_s.len());
+        let contract = self.dims.contract(stage, lags);
         let mut seen = BTreeSet::new();
         for t in &spec.inputs {
             if !seen.insert(t.name.as_str()) {
                 return Err(bad(
-                    format!("modules.{key}.inputs.{}", t.name),
+                    format!("{prefix}.inputs.{}", t.name),
                     "appears twice".into(),
                 ));
             }
         }
         let mut mask_names = BTreeSet::new();
         for (k, m) in spec.masks.iter().enumerate() {
-            let field = format!("modules.{key}.masks[{k}]");
+            let field = format!("{prefix}.masks[{k}]");
             if !mask_names.insert(m.name.as_str()) {
                 return Err(bad(field, format!("`{}` appears twice", m.name)));
             }
@@ -825,12 +906,12 @@ impl Manifest {
                 None => {
                     return Err(bad(
                         field,
-                        format!("`{}` is not listed in modules.{key}.inputs", m.name),
+                        format!("`{}` is not listed in {prefix}.inputs", m.name),
                     ))
                 }
                 Some(t) if t.shape != Shape::batch(m.size) => {
                     return Err(bad(
-                        format!("modules.{key}.inputs.{}", m.name),
+                        format!("{prefix}.inputs.{}", m.name),
                         format!(
                             "has shape {}, expected {} (the mask's size)",
                             t.shape,
@@ -862,7 +943,7 @@ impl Manifest {
                     .collect();
                 known.extend(mask_names.iter().copied());
                 return Err(bad(
-                    format!("modules.{key}.inputs.{}", t.name),
+                    format!("{prefix}.inputs.{}", t.name),
                     format!(
                         "is not an input of the {key} contract nor a declared mask (known: {})",
                         known.join(", ")
@@ -871,7 +952,7 @@ impl Manifest {
             };
             if t.shape != Shape::batch(width) {
                 return Err(bad(
-                    format!("modules.{key}.inputs.{}", t.name),
+                    format!("{prefix}.inputs.{}", t.name),
                     format!("has shape {}, expected {}", t.shape, Shape::batch(width)),
                 ));
             }
@@ -879,7 +960,7 @@ impl Manifest {
         for (name, _) in &contract.required_inputs {
             if spec.input(name).is_none() {
                 return Err(bad(
-                    format!("modules.{key}.inputs"),
+                    format!("{prefix}.inputs"),
                     format!("lacks the required input `{name}`"),
                 ));
             }
@@ -894,7 +975,7 @@ impl Manifest {
             if present.len() != 1 {
                 let names: Vec<&str> = contract.one_of_inputs.iter().map(|(n, _)| *n).collect();
                 return Err(bad(
-                    format!("modules.{key}.inputs"),
+                    format!("{prefix}.inputs"),
                     format!(
                         "must have exactly one of {}, has {}",
                         names.join(", "),
@@ -911,14 +992,14 @@ impl Manifest {
         for t in &spec.outputs {
             if !seen.insert(t.name.as_str()) {
                 return Err(bad(
-                    format!("modules.{key}.outputs.{}", t.name),
+                    format!("{prefix}.outputs.{}", t.name),
                     "appears twice".into(),
                 ));
             }
             let Some((_, width)) = contract.outputs.iter().find(|(n, _)| *n == t.name) else {
                 let known: Vec<&str> = contract.outputs.iter().map(|(n, _)| *n).collect();
                 return Err(bad(
-                    format!("modules.{key}.outputs.{}", t.name),
+                    format!("{prefix}.outputs.{}", t.name),
                     format!(
                         "is not an output of the {key} contract (known: {})",
                         known.join(", ")
@@ -927,7 +1008,7 @@ impl Manifest {
             };
             if t.shape != Shape::batch(*width) {
                 return Err(bad(
-                    format!("modules.{key}.outputs.{}", t.name),
+                    format!("{prefix}.outputs.{}", t.name),
                     format!("has shape {}, expected {}", t.shape, Shape::batch(*width)),
                 ));
             }
@@ -935,7 +1016,7 @@ impl Manifest {
         for (name, _) in &contract.outputs {
             if spec.output(name).is_none() {
                 return Err(bad(
-                    format!("modules.{key}.outputs"),
+                    format!("{prefix}.outputs"),
                     format!("lacks the required output `{name}`"),
                 ));
             }
@@ -1058,6 +1139,58 @@ mod tests {
 
         let (f, _) = invalid_field(edited(|v| v["trained"]["imu_labels"][0][2] = 21.into()));
         assert_eq!(f, "trained.imu_labels[0]");
+    }
+
+    fn with_free_motion(v: &mut serde_json::Value) {
+        v["free_motion"] = serde_json::json!({
+            "module": {
+                "file": "free_motion.onnx",
+                "inputs": [{"name": "commands", "shape": ["E", 80]}],
+                "outputs": [{"name": "position", "shape": ["E", 3]}]
+            },
+            "lags_s": [0.0, 0.5],
+            "residual_std": [0.1, 0.1, 0.2]
+        });
+    }
+
+    #[test]
+    fn a_free_motion_model_is_checked_against_its_lags() {
+        let m = edited(with_free_motion).unwrap();
+        let f = m.free_motion.as_ref().unwrap();
+        assert_eq!(f.lags_s, vec![0.0, 0.5]);
+        let again = Manifest::from_json(&m.to_json(), Path::new("m")).unwrap();
+        assert_eq!(again, m);
+
+        // `commands` is lags x A wide.
+        let (f, r) = invalid_field(edited(|v| {
+            with_free_motion(v);
+            v["free_motion"]["lags_s"] = serde_json::json!([0.0, 0.5, 1.0]);
+        }));
+        assert_eq!(f, "free_motion.module.inputs.commands");
+        assert!(r.contains("[E, 120]"), "{r}");
+        for (lags, what) in [
+            (serde_json::json!([]), "no lag"),
+            (serde_json::json!([0.5, 0.0]), "descending"),
+            (serde_json::json!([0.0, -1.0]), "negative"),
+            (serde_json::json!([0.0, 100.0]), "beyond the longest"),
+        ] {
+            let (f, _) = invalid_field(edited(|v| {
+                with_free_motion(v);
+                v["free_motion"]["lags_s"] = lags;
+            }));
+            assert_eq!(f, "free_motion.lags_s", "{what}");
+        }
+        let (f, _) = invalid_field(edited(|v| {
+            with_free_motion(v);
+            v["free_motion"]["residual_std"] = serde_json::json!([0.1, 0.0, 0.2]);
+        }));
+        assert_eq!(f, "free_motion.residual_std");
+        let (f, r) = invalid_field(edited(|v| {
+            with_free_motion(v);
+            v["free_motion"]["module"]["outputs"][0]["name"] = "pose".into();
+        }));
+        assert_eq!(f, "free_motion.module.outputs.pose");
+        assert!(r.contains("position"), "{r}");
     }
 
     #[test]

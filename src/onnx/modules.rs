@@ -27,8 +27,8 @@ use std::time::Duration;
 use nalgebra::{DMatrix, DVector};
 use ort::environment::Environment;
 
-use crate::filter::{FilterConfig, ModelError, ModelStage, Models, Observation};
-use crate::onnx::manifest::{Manifest, ManifestError, Shape, STAGES};
+use crate::filter::{FilterConfig, FreeMotionSpec, ModelError, ModelStage, Models, Observation};
+use crate::onnx::manifest::{stage_key, Manifest, ManifestError, ModuleSpec, Shape, STAGES};
 use crate::onnx::masks::{DropoutRule, MaskSampler};
 use crate::onnx::runtime::{init_runtime, RuntimeLocation};
 use crate::onnx::session::{Direction, ModuleSession, Optimization, SessionError};
@@ -149,12 +149,14 @@ pub struct RunTiming {
     pub observation: (Duration, u64),
     /// Noise.
     pub noise: (Duration, u64),
+    /// The free-motion model (zero without one).
+    pub free_motion: (Duration, u64),
 }
 
 impl RunTiming {
     /// The total time inside ONNX Runtime.
     pub fn total(&self) -> Duration {
-        self.transition.0 + self.sensor.0 + self.observation.0 + self.noise.0
+        self.transition.0 + self.sensor.0 + self.observation.0 + self.noise.0 + self.free_motion.0
     }
 }
 
@@ -218,6 +220,9 @@ struct Wiring {
     /// Whether the noise model reads `features` (true) or `obs_latent` (false).
     n_reads_features: bool,
     n_r: usize,
+    /// The free-motion model's `commands` input and `position` output.
+    f_commands: usize,
+    f_position: usize,
 }
 
 /// The ONNX-backed [`Models`]: transition, sensor, observation and noise sessions.
@@ -230,6 +235,8 @@ pub struct OnnxModels {
     sensor: Module,
     observation: Module,
     noise: Module,
+    /// The optional free-motion model, run with a batch of one.
+    free_motion: Option<Module>,
     wiring: Wiring,
     sampler: MaskSampler,
     /// The normalised observation window, `(value - mean) / std` in f64 then rounded to f32:
@@ -241,6 +248,38 @@ pub struct OnnxModels {
     labels: Vec<f32>,
     /// IMU presence 0/1 of the window's entries, the newest last (one row of `imu_present`).
     present: Vec<f32>,
+}
+
+/// Load `dir/spec.file` as `stage` with `[batch, width]` tensors and its masks.
+fn open_module(
+    env: &Environment,
+    stage: ModelStage,
+    dir: &Path,
+    spec: &ModuleSpec,
+    batch: usize,
+    options: &OnnxOptions,
+) -> Result<Module, LoadError> {
+    let session = ModuleSession::open(
+        env,
+        stage,
+        dir,
+        spec,
+        batch,
+        options.intra_threads,
+        options.optimization,
+    )?;
+    let mut module = Module {
+        session,
+        masks: Vec::with_capacity(spec.masks.len()),
+    };
+    for m in &spec.masks {
+        let index = module.input(&m.name)?;
+        module.masks.push(MaskInput {
+            index,
+            rule: DropoutRule::new(m.p),
+        });
+    }
+    Ok(module)
 }
 
 impl OnnxModels {
@@ -278,34 +317,41 @@ impl OnnxModels {
         }
         let dir = dir.as_ref().to_path_buf();
         let manifest = Manifest::load(&dir)?;
-        let open = |stage: ModelStage| -> Result<Module, LoadError> {
-            let spec = manifest.modules.get(stage);
-            let session = ModuleSession::open(
+        let e = options.ensemble_size;
+        let m = &manifest.modules;
+        let transition = open_module(
+            env,
+            ModelStage::Transition,
+            &dir,
+            &m.transition,
+            e,
+            &options,
+        )?;
+        let sensor = open_module(env, ModelStage::Sensor, &dir, &m.sensor, e, &options)?;
+        let observation = open_module(
+            env,
+            ModelStage::Observation,
+            &dir,
+            &m.observation,
+            e,
+            &options,
+        )?;
+        let noise = open_module(env, ModelStage::Noise, &dir, &m.noise, e, &options)?;
+        let free_motion = match &manifest.free_motion {
+            Some(f) => Some(open_module(
                 env,
-                stage,
+                ModelStage::FreeMotion,
                 &dir,
-                spec,
-                options.ensemble_size,
-                options.intra_threads,
-                options.optimization,
-            )?;
-            let mut module = Module {
-                session,
-                masks: Vec::with_capacity(spec.masks.len()),
-            };
-            for m in &spec.masks {
-                let index = module.input(&m.name)?;
-                module.masks.push(MaskInput {
-                    index,
-                    rule: DropoutRule::new(m.p),
-                });
-            }
-            Ok(module)
+                &f.module,
+                1,
+                &options,
+            )?),
+            None => None,
         };
-        let transition = open(ModelStage::Transition)?;
-        let sensor = open(ModelStage::Sensor)?;
-        let observation = open(ModelStage::Observation)?;
-        let noise = open(ModelStage::Noise)?;
+        let (f_commands, f_position) = match &free_motion {
+            Some(f) => (f.input("commands")?, f.output("position")?),
+            None => (0, 0),
+        };
         let n_reads_features = noise.session.input_index("features").is_some();
         let wiring = Wiring {
             t_state: transition.input("state")?,
@@ -328,11 +374,14 @@ impl OnnxModels {
             })?,
             n_reads_features,
             n_r: noise.output("r_diag")?,
+            f_commands,
+            f_position,
         };
         let d = manifest.dims;
         let largest_mask = STAGES
             .iter()
-            .flat_map(|s| manifest.modules.get(*s).masks.iter())
+            .filter_map(|s| manifest.modules.get(*s))
+            .flat_map(|m| m.masks.iter())
             .map(|m| m.size * options.ensemble_size)
             .max()
             .unwrap_or(0);
@@ -349,6 +398,7 @@ impl OnnxModels {
             sensor,
             observation,
             noise,
+            free_motion,
             wiring,
         };
         // Deterministic mode: the all-ones masks are written once here.
@@ -356,7 +406,7 @@ impl OnnxModels {
             for stage in [ModelStage::Transition, ModelStage::Sensor] {
                 models.fill_masks(stage).map_err(|e| SessionError::Setup {
                     stage,
-                    path: models.module(stage).session.path().to_path_buf(),
+                    path: models.dir.join(stage_key(stage)),
                     what: "mask initialisation",
                     source: e,
                 })?;
@@ -455,18 +505,18 @@ impl OnnxModels {
 
     /// The graph input names of a module, in session order.
     pub fn input_names(&self, stage: ModelStage) -> &[String] {
-        self.module(stage).session.input_names()
+        self.module(stage).map_or(&[], |m| m.session.input_names())
     }
 
     /// The graph output names of a module, in session order.
     pub fn output_names(&self, stage: ModelStage) -> &[String] {
-        self.module(stage).session.output_names()
+        self.module(stage).map_or(&[], |m| m.session.output_names())
     }
 
     /// The module's input `name` as fed in its last call (`[E, width]` row-major, model
     /// units), e.g. the masks drawn: for diagnostics, recording and tests.
     pub fn last_input(&self, stage: ModelStage, name: &str) -> Option<&[f32]> {
-        let s = &self.module(stage).session;
+        let s = &self.module(stage)?.session;
         s.input_index(name).and_then(|i| s.input(i))
     }
 
@@ -477,31 +527,39 @@ impl OnnxModels {
             sensor: self.sensor.session.run_stats(),
             observation: self.observation.session.run_stats(),
             noise: self.noise.session.run_stats(),
+            free_motion: self
+                .free_motion
+                .as_ref()
+                .map_or((Duration::ZERO, 0), |m| m.session.run_stats()),
         }
     }
 
     /// Zero the run timing.
     pub fn reset_timing(&mut self) {
-        for stage in STAGES {
-            self.module_mut(stage).session.reset_run_stats();
+        for stage in STAGES.iter().copied().chain([ModelStage::FreeMotion]) {
+            if let Some(m) = self.module_mut(stage) {
+                m.session.reset_run_stats();
+            }
         }
     }
 
-    fn module(&self, stage: ModelStage) -> &Module {
+    fn module(&self, stage: ModelStage) -> Option<&Module> {
         match stage {
-            ModelStage::Transition => &self.transition,
-            ModelStage::Sensor => &self.sensor,
-            ModelStage::Observation => &self.observation,
-            ModelStage::Noise => &self.noise,
+            ModelStage::Transition => Some(&self.transition),
+            ModelStage::Sensor => Some(&self.sensor),
+            ModelStage::Observation => Some(&self.observation),
+            ModelStage::Noise => Some(&self.noise),
+            ModelStage::FreeMotion => self.free_motion.as_ref(),
         }
     }
 
-    fn module_mut(&mut self, stage: ModelStage) -> &mut Module {
+    fn module_mut(&mut self, stage: ModelStage) -> Option<&mut Module> {
         match stage {
-            ModelStage::Transition => &mut self.transition,
-            ModelStage::Sensor => &mut self.sensor,
-            ModelStage::Observation => &mut self.observation,
-            ModelStage::Noise => &mut self.noise,
+            ModelStage::Transition => Some(&mut self.transition),
+            ModelStage::Sensor => Some(&mut self.sensor),
+            ModelStage::Observation => Some(&mut self.observation),
+            ModelStage::Noise => Some(&mut self.noise),
+            ModelStage::FreeMotion => self.free_motion.as_mut(),
         }
     }
 
@@ -513,6 +571,10 @@ impl OnnxModels {
             ModelStage::Sensor => &mut self.sensor,
             ModelStage::Observation => &mut self.observation,
             ModelStage::Noise => &mut self.noise,
+            ModelStage::FreeMotion => match self.free_motion.as_mut() {
+                Some(m) => m,
+                None => return Ok(()),
+            },
         };
         for m in &module.masks {
             let data = module.session.input_mut(m.index)?;
@@ -531,7 +593,12 @@ impl OnnxModels {
         stage: ModelStage,
         read: impl FnMut(usize, &[f32]),
     ) -> Result<(), ModelError> {
-        let module = self.module_mut(stage);
+        let Some(module) = self.module_mut(stage) else {
+            return Err(ModelError::InvalidInput {
+                what: "module",
+                reason: format!("these models have no {stage} model"),
+            });
+        };
         module.session.run(read).map_err(|e| {
             ModelError::backend(
                 format!(
@@ -629,6 +696,61 @@ fn widen_any(dst: &mut [f64], src: &[f32]) {
 impl Models for OnnxModels {
     fn feature_dim(&self) -> usize {
         self.manifest.dims.features
+    }
+
+    fn free_motion_spec(&self) -> Option<FreeMotionSpec> {
+        let f = self.manifest.free_motion.as_ref()?;
+        Some(FreeMotionSpec {
+            lags_s: f.lags_s.clone(),
+            action_dim: self.manifest.dims.action,
+            residual_std: [f.residual_std[0], f.residual_std[1], f.residual_std[2]],
+        })
+    }
+
+    fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
+        let stage = ModelStage::FreeMotion;
+        let a = self.manifest.dims.action;
+        let Some(module) = self.free_motion.as_mut() else {
+            return Err(ModelError::InvalidInput {
+                what: "free_motion",
+                reason: "these models have no free-motion model".into(),
+            });
+        };
+        let lags = self
+            .manifest
+            .free_motion
+            .as_ref()
+            .map_or(0, |f| f.lags_s.len());
+        if commands.len() != lags * a {
+            return Err(ModelError::InputLength {
+                what: "free-motion commands",
+                expected: lags * a,
+                got: commands.len(),
+            });
+        }
+        let stats = &self.manifest.normalisation.action;
+        let input = module
+            .session
+            .input_mut(self.wiring.f_commands)
+            .map_err(|e| backend(stage, e))?;
+        // (a - mean) / std lag by lag, with the action's statistics.
+        for (k, (dst, v)) in input.iter_mut().zip(commands).enumerate() {
+            *dst = ((v - stats.mean[k % a]) / stats.std[k % a]) as f32;
+        }
+        if !input.iter().all(|v| v.is_finite()) {
+            return Err(ModelError::InvalidInput {
+                what: "free-motion commands",
+                reason: "not finite after normalisation".into(),
+            });
+        }
+        let position = self.wiring.f_position;
+        self.run(stage, |k, y| {
+            if k == position {
+                for (o, v) in out.iter_mut().zip(y) {
+                    *o = *v as f64;
+                }
+            }
+        })
     }
 
     fn transition(

@@ -301,6 +301,7 @@ impl<M: PipelineModels> Pipeline<M> {
             .with_rate_hz(params.rate_hz)
             .with_virtual_force_p(vf.p)
             .with_position_scale(vf.position_scale)
+            .with_contact_reference(vf.contact_reference)
             .with_spread_bounds(params.min_spread, params.max_spread);
         // 0: the model's calibration (or the filter's default).
         if vf.contact_threshold > 0.0 {
