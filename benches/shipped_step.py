@@ -8,7 +8,8 @@ compute limit, written to models/BENCHMARKS-shipped.md.
 Runs `cargo bench --bench denkf_step` on that model directory (its own timing loop, criterion
 skipped) with the large-MatMul calibration in the same process before each E, and computes the
 step's FLOPs from the ONNX graphs with their shapes inferred at batch E (2 x the multiply-adds of
-every Gemm/MatMul against a weight, the per-IMU encoder's rows included, plus the update's).
+every Gemm/MatMul against a weight, the per-IMU encoder's rows included, plus the update's and
+the free-motion model's at batch 1).
 The limit is FLOPs / the best single-thread MatMul rate seen; the target is Rust / limit <= 2 at
 E = 32. The Python and PyTorch columns of models/BENCHMARKS.md mirror the paper-sized test graphs
 node for node and are not made for other architectures.
@@ -58,6 +59,10 @@ def step_flops(models: str, e: int):
         manifest = json.load(f)
     split = {k: module_flops(os.path.join(models, spec["file"]), e)
              for k, spec in manifest["modules"].items()}
+    # The free-motion model (the contact score's reference) runs once per step, batch 1.
+    if "free_motion" in manifest:
+        split["free_motion"] = module_flops(
+            os.path.join(models, manifest["free_motion"]["module"]["file"]), 1)
     s, o = manifest["dims"]["state"], manifest["dims"]["obs_latent"]
     split["update"] = 2.0 * e * (s + 2 * o) + 2.0 * o * o * e + 4.0 * s * o * e + o ** 3 / 3.0 \
         + 2.0 * o * o * s

@@ -43,10 +43,11 @@ fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
     let mut c: serde_json::Value = serde_json::from_str(&text).unwrap();
     c["name"] = name.into();
     c["train_runs"] = serde_json::json!(["*"]);
+    c["free_motion_runs"] = serde_json::json!(["*"]);
     c["window"] = 4.into();
     c["end_to_end_window"] = 6.into();
-    c["steps"] = serde_json::json!({"sensor": 6, "transition": 4, "noise": 3, "end_to_end": 2});
-    c["batch"] = serde_json::json!({"sensor": 32, "transition": 16, "noise": 32, "end_to_end": 2});
+    c["steps"] = serde_json::json!({"sensor": 6, "transition": 4, "noise": 3, "end_to_end": 2, "free_motion": 5});
+    c["batch"] = serde_json::json!({"sensor": 32, "transition": 16, "noise": 32, "end_to_end": 2, "free_motion": 32});
     let path = dir.join(format!("{name}.json"));
     std::fs::write(&path, c.to_string()).unwrap();
     path
@@ -128,6 +129,19 @@ fn train_export_and_replay_a_tiny_model() {
     assert!(
         manifest["training"]["metrics"]["after_end_to_end"]["filter_position_mae_mm"].is_number()
     );
+    // The free-motion model of the contact score: 21 lags over 2 s, its error std measured.
+    let free = &manifest["free_motion"];
+    assert_eq!(free["lags_s"].as_array().map(Vec::len), Some(21), "{free}");
+    assert_eq!(
+        free["module"]["inputs"][0]["shape"],
+        serde_json::json!(["E", 21 * 40])
+    );
+    let std = free["residual_std"].as_array().unwrap();
+    assert!(
+        std.iter()
+            .all(|v| v.as_f64().is_some_and(|v| v > 0.0 && v.is_finite())),
+        "{free}"
+    );
 
     // The node loads and runs it.
     let json = d("summary.json");
@@ -162,6 +176,7 @@ fn train_export_and_replay_a_tiny_model() {
         "sensor.onnx",
         "observation.onnx",
         "noise.onnx",
+        "free_motion.onnx",
     ] {
         let a = std::fs::read(dir.path().join("model_a").join(file)).unwrap();
         let b = std::fs::read(dir.path().join("model_b").join(file)).unwrap();

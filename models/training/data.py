@@ -13,6 +13,7 @@ the node does).
 The state target is the pose (7) and, with the velocity state, the tip's mean velocity over
 the last period, (p_k - p_{k-1}) * f_s from consecutive ticks' truth.
 """
+import copy
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,7 +168,9 @@ class Samples:
         obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
         state, obs, present, action, hist = [], [], [], [], []
         offset = 0
+        self.run_first = []
         for r in runs:
+            self.run_first.append(offset)
             t = len(r.valid)
             v = r.valid.astype(np.int64)
             c = np.concatenate([[0], np.cumsum(v)])
@@ -195,6 +198,8 @@ class Samples:
         self.hist = np.concatenate(hist)
         self.labels = np.stack([r.labels for r in runs])
         self.run_of = np.concatenate([np.full(len(s), i) for i, s in enumerate(state)])
+        self.run_first = np.asarray(self.run_first, dtype=np.int64)
+        self.rates = np.array([r.rate_hz for r in runs], dtype=np.float64)
         self.all_ticks = np.concatenate(self.ticks)
         self.all_starts = np.concatenate(self.starts)
         self.window_weights = np.array([len(s) for s in self.starts], dtype=np.float64)
@@ -298,3 +303,70 @@ class Samples:
         rate = np.array([[self.runs[i].rate_hz] for i in runs], dtype=np.float32)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (
             self.state[pick], obs[:, 0], present[:, 0], labels, rate, self.action[pick]))
+
+    def free_motion_batch(self, rng, size, lags_s):
+        """(commands [B, L*A], position [B, 3]) of random valid ticks: the normalised commands in
+        effect at each lag before the tick (`round(lag * f_s)` ticks back, clamped at the run's
+        start, as the node's command history does), the normalised tip position."""
+        pick = self.all_ticks[self._draw(rng, self._tick_index, size)]
+        runs = self.run_of[pick]
+        back = np.round(np.asarray(lags_s)[None, :] * self.rates[runs][:, None]).astype(np.int64)
+        idx = np.maximum(pick[:, None] - back, self.run_first[runs][:, None])
+        commands = self.action[idx].reshape(size, -1)
+        return (torch.from_numpy(np.ascontiguousarray(commands)),
+                torch.from_numpy(np.ascontiguousarray(self.state[pick, :3])))
+
+
+class FreeMotionSamples:
+    """Commands and tip positions of runs without contact, for the free-motion model: only their
+    actions, truth and rate are loaded (normalised with the model's statistics)."""
+
+    def __init__(self, directories, norm: Normalisation):
+        actions, positions, rates, first, ticks = [], [], [], [], []
+        offset = 0
+        for d in directories:
+            d = Path(d)
+            meta = json.loads((d / 'meta.json').read_text())
+            state = np.load(d / 'state.npy')
+            action = np.load(d / 'action.npy')
+            ok = np.isfinite(state[:, :3]).all(axis=1) & np.load(d / 'has_action.npy').astype(bool)
+            actions.append(((action - norm.action_mean) / norm.action_std).astype(np.float32))
+            positions.append(((np.nan_to_num(state[:, :3]) - norm.state_mean[:3])
+                              / norm.state_std[:3]).astype(np.float32))
+            rates.append(float(meta['rate_hz']))
+            first.append(offset)
+            ticks.append(np.nonzero(ok)[0] + offset)
+            offset += len(state)
+        self.action = np.concatenate(actions)
+        self.position = np.concatenate(positions)
+        self.rates = np.asarray(rates)
+        self.run_first = np.asarray(first, dtype=np.int64)
+        self.ticks = ticks
+        self.run_of = np.concatenate([np.full(len(a), i) for i, a in enumerate(actions)])
+        # Runs drawn by duration, as Samples does.
+        counts = np.array([len(t) for t in ticks])
+        seconds = np.array([len(a) / r for a, r in zip(actions, rates)])
+        self.p = np.where(counts > 0, seconds, 0.0) / np.where(counts > 0, seconds, 0.0).sum()
+
+    def free_motion_batch(self, rng, size, lags_s):
+        """As `Samples.free_motion_batch`."""
+        runs = rng.choice(len(self.ticks), size=size, p=self.p)
+        pick = np.array([self.ticks[r][rng.integers(len(self.ticks[r]))] for r in runs])
+        back = np.round(np.asarray(lags_s)[None, :] * self.rates[runs][:, None]).astype(np.int64)
+        idx = np.maximum(pick[:, None] - back, self.run_first[runs][:, None])
+        return (torch.from_numpy(np.ascontiguousarray(self.action[idx].reshape(size, -1))),
+                torch.from_numpy(np.ascontiguousarray(self.position[pick])))
+
+    def split(self, validation_share, rng_seed=0):
+        """(train, validation) views: each run's last share of ticks validates."""
+        tr, va = copy.copy(self), copy.copy(self)
+        tr.ticks, va.ticks = [], []
+        for t in self.ticks:
+            cut = int(len(t) * (1.0 - validation_share))
+            tr.ticks.append(t[:cut])
+            va.ticks.append(t[cut:])
+        for part in (tr, va):
+            counts = np.array([len(t) for t in part.ticks], dtype=np.float64)
+            part.p = self.p * (counts > 0)
+            part.p = part.p / part.p.sum()
+        return tr, va

@@ -32,6 +32,11 @@ ESTIMATORS = (
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only'),
     ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop'),
 )
+# The same filter with another contact score, for the contact table only: (label, model, params).
+CONTACT_VARIANTS = (
+    ('DEnKF-PE+TE, score from the innovation', 'denkf-pe-te',
+     ('-p', 'virtual_force.contact_reference:=innovation')),
+)
 
 
 def read_topics(path: Path, topics):
@@ -129,8 +134,8 @@ def contact_figures(estimates: Path, pushes, rate_hz):
     }
 
 
-def replay(exe: Path, bag: Path, model_dir: Path, estimator: str, tmp: Path, extra=()):
-    stem = f'{bag.stem}-{model_dir.name}-{estimator}'
+def replay(exe: Path, bag: Path, model_dir: Path, estimator: str, tmp: Path, extra=(), tag=''):
+    stem = f'{bag.stem}-{model_dir.name}-{estimator}{tag}'
     summary, est = tmp / f'{stem}.json', tmp / f'{stem}.mcap'
     cmd = [str(exe), 'replay', str(bag), '--from-bag', '--params-file',
            str(ROOT / 'launch_configs' / 'arm_default.yaml'), '--seed', str(SEED),
@@ -187,6 +192,11 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
                 for bag, name, rate in bags]
         futures = [pool.submit(replay, exe, bag, models_dir / model, est, keep)
                    for _, model, est, bag, _, _ in work]
+        variants = [(label, model, extra, bag, rate) for label, model, extra in CONTACT_VARIANTS
+                    for bag, _, rate in bags]
+        variant_futures = [pool.submit(replay, exe, bag, models_dir / model, 'denkf', keep,
+                                       extra, f'-variant{k}')
+                           for k, (_, model, extra, bag, _) in enumerate(variants)]
         results = []
         for (label, model, est, bag, name, rate), f in tqdm(zip(work, futures), total=len(work),
                                                              desc='replays', unit='bag'):
@@ -202,6 +212,14 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
                 row['contact'] = contact_figures(est_bag, pushes, rate)
                 est_bag.unlink()
             results.append(row)
+        contact_rows = []
+        for (label, _, _, bag, rate), f in tqdm(zip(variants, variant_futures),
+                                                total=len(variants), desc='contact variants',
+                                                unit='bag'):
+            _, est_bag = f.result()
+            contact_rows.append({'estimator': label, 'bag': bag.name, 'rate_hz': rate,
+                                 'contact': contact_figures(est_bag, truths[bag][1], rate)})
+            est_bag.unlink()
     table = {label: {name: pooled([r for r in results if r['estimator'] == label and keep_(r)])
                      for name, keep_ in CONDITIONS} for label, _, _ in ESTIMATORS}
     report = {'protocol': {
@@ -210,7 +228,8 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
         'unseen_rates_hz': list(protocol.UNSEEN_RATES_HZ),
         'train_rates_hz': list(protocol.TRAIN_RATES_HZ),
         'test_seeds': [protocol.TEST_SEED_BASE, protocol.TEST_SEED_BASE + len(bags) - 1],
-        'ensemble': 32, 'replay_seed': SEED}, 'table': table, 'runs': results}
+        'ensemble': 32, 'replay_seed': SEED}, 'table': table, 'runs': results,
+        'contact_variants': contact_rows}
     out.with_suffix('.json').write_text(json.dumps(report, indent=1) + '\n')
     out.write_text(render(report, test_dir))
     plot(report, out.with_name('evaluation.png'))
@@ -254,7 +273,7 @@ def render(report, test_dir):
         '',
         f'Test bags (`{rel}`): every held-out placement at every test rate, 120 s each, with',
         f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (training uses '
-        f'1000-1159, contact calibration 3000-3007), the default simulated robot.',
+        f'1000-1159 and 2000-2159, contact calibration 3000-3007), the default simulated robot.',
         'Held-out placements (never drawn in training): ' + ', '.join(
             f'{k} = {v}' for k, v in p['held_out_placements'].items()) + '.',
         f'Test rates: {p["test_rates_hz"]} Hz; never trained: {p["unseen_rates_hz"]} Hz '
@@ -288,10 +307,11 @@ def render(report, test_dir):
               'ROC AUC contact_score, min / median over bags | delta (paper) | smoothed '
               'correction norm | detection delay median / p90 |',
               '|---|---|---|---|---|---|---|']
-    for label, model, est in ESTIMATORS:
-        if est != 'denkf':
-            continue
-        c = contact_summary([r for r in runs if r['estimator'] == label])
+    contact_labels = [label for label, _, est in ESTIMATORS if est == 'denkf'] + [
+        label for label, _, _ in CONTACT_VARIANTS]
+    every = runs + report.get('contact_variants', [])
+    for label in contact_labels:
+        c = contact_summary([r for r in every if r['estimator'] == label])
         auc = lambda k: (f'{c["auc_min"][k]:.3f} / {c["auc_median"][k]:.3f}'  # noqa: E731
                          if k in c['auc_min'] else 'n/a')
         fs = f'{100 * c["flagged_share"]:.1f}%' if c['flagged_share'] is not None else 'n/a'
@@ -301,6 +321,9 @@ def render(report, test_dir):
         lines.append(f'| {label} | {c["flagged"]} of {c["pushes"]} ({fs}) | {fa} | '
                      f'{auc("auc_contact_score")} | {auc("auc_delta")} | {auc("auc_correction")} '
                      f'| {dl} |')
+    if CONTACT_VARIANTS:
+        lines += ['', 'A variant keeps its model\'s calibrated threshold and window (set for the '
+                  'model\'s own score): of its row only the ROC AUC compares.']
     return '\n'.join(lines) + '\n'
 
 

@@ -44,7 +44,9 @@ def module_specs(nets: DenkfNets, p: float):
          [(f'mask_{i}', m, q) for i, (m, q) in enumerate(zip(s.mask_sizes, s.mask_ps(p)))]),
         ('observation', nets.observation, [('state', n)], [('obs_pred', n)], []),
         ('noise', nets.noise, [('features', f)], [('r_diag', n)], []),
-    ]
+    ] + ([('free_motion', nets.free_motion,
+           [('commands', len(nets.free_motion.lags_s) * 40)], [('position', 3)], [])]
+         if nets.free_motion is not None else [])
 
 
 def example_inputs(name, inputs, masks, e, p, rng):
@@ -81,13 +83,25 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
         torch.onnx.export(module, args, str(path), input_names=names_in, output_names=names_out,
                           dynamic_axes={n: {0: 'E'} for n in names_in + names_out},
                           opset_version=OPSET, dynamo=False, do_constant_folding=True)
-        modules[name] = {
+        spec = {
             'file': path.name,
             'inputs': [{'name': n, 'shape': ['E', w]} for n, w in inputs]
             + [{'name': n, 'shape': ['E', w]} for n, w, _ in masks],
             'outputs': [{'name': n, 'shape': ['E', w]} for n, w in outputs],
             'masks': [{'name': n, 'size': m, 'p': q} for n, m, q in masks],
         }
+        if name == 'free_motion':
+            g = nets.free_motion
+            free_motion = {
+                'module': spec,
+                'lags_s': list(g.lags_s),
+                'residual_std': g.residual_std.tolist(),
+                'calibration': ('RMS position error per axis (model units) on the validation '
+                                f'ticks of the training runs: '
+                                f'{ck["metrics"]["free_motion"]["position_mae_mm"]:.1f} mm MAE'),
+            }
+        else:
+            modules[name] = spec
     norm = Normalisation.from_json(ck['norm'])
     runs = ck['runs']
     metrics = dict(ck['metrics'])
@@ -135,6 +149,7 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
             'epochs': max(1, math.ceil(e2e_samples / windows)),
             'metrics': metrics,
         },
+        **({'free_motion': free_motion} if nets.free_motion is not None else {}),
     }
     (out_dir / 'manifest.json').write_text(json.dumps(manifest, indent=2) + '\n')
     curves = Path(checkpoint).parent / 'learning_curves.png'

@@ -24,6 +24,10 @@ sensor observes the whole state (O = S), so the node initialises the ensemble fr
   gravity cannot), then 1320->512->256->features (F)->O.
 - Observation h_psi(x): S -> 64 -> 128 -> 64 -> O, as an increment on x (O = S).
 - Noise r_zeta(features): F -> 32 -> O; diag R = (d + 1e-3)^2 + sqrt(r^2 - 1e-3), r = 0.05.
+- Free motion g_phi(a(t - lags)): the tip position the pressure commands alone give without
+  contact, from the commands in effect at fixed lags (0, 0.1, ..., 2 s: rate-independent),
+  L x 40 -> 512 -> 256 -> 3 (model units). Not part of the filter: the contact score's reference
+  (a push holds the arm away from it for as long as it acts).
 """
 import math
 
@@ -123,14 +127,15 @@ class Sensor(nn.Module):
     twist about the vertical)."""
 
     def __init__(self, imu_slots=5, obs_dim=7, features=64, encoder=(128, 256),
-                 hidden=(512, 256), use_pe=True, window=1, action_dim=40):
+                 hidden=(512, 256), use_pe=True, window=1, action_dim=40, mask_p=None):
         super().__init__()
         self.action_dim = action_dim
         self.use_pe = use_pe
         self.imu_slots = imu_slots
         self.window = window
         self.mask_sizes = tuple(hidden)
-        self.mask_ps = lambda p: (p, p)
+        # The sensor's own dropout p when set (0: a deterministic sensor), else the model's.
+        self.mask_p = mask_p
         # Per IMU: W x 6 values, W presence flags, the PE row, the rate's features.
         self.e1 = nn.Linear(7 * window + PE_D_MODEL + 1 + 2 * TE_HARMONICS, encoder[0])
         self.e2 = nn.Linear(encoder[0], encoder[1])
@@ -139,6 +144,10 @@ class Sensor(nn.Module):
         self.l3 = nn.Linear(hidden[1], features)
         self.out = nn.Linear(features, obs_dim)
         self.register_buffer('pe_table', sinusoidal_table(PE_POSITIONS, PE_D_MODEL))
+
+    def mask_ps(self, p):
+        q = p if self.mask_p is None else self.mask_p
+        return (q, q)
 
     def forward(self, obs, imu_location, imu_present, rate_hz, action, mask_0, mask_1):
         b, w, n = obs.shape[0], self.window, self.imu_slots
@@ -182,21 +191,38 @@ class Noise(nn.Module):
         return (d + 1e-3) ** 2 + math.sqrt(NOISE_R ** 2 - 1e-3)
 
 
+class FreeMotion(nn.Module):
+    """g(commands [B, L*40], normalised lag by lag) -> position [B, 3] (model units)."""
+
+    def __init__(self, lags, action_dim=40, hidden=(512, 256)):
+        super().__init__()
+        self.lags_s = tuple(float(v) for v in lags)
+        self.l1 = nn.Linear(len(self.lags_s) * action_dim, hidden[0])
+        self.l2 = nn.Linear(hidden[0], hidden[1])
+        self.out = nn.Linear(hidden[1], 3)
+        self.register_buffer('residual_std', torch.ones(3))
+
+    def forward(self, commands):
+        return self.out(act(self.l2(act(self.l1(commands)))))
+
+
 class DenkfNets(nn.Module):
     """The four networks of one model."""
 
     def __init__(self, use_pe=True, use_te=True, velocity_state=True, features=64,
-                 encoder=(128, 256), sensor_hidden=(512, 256), obs_window=1):
+                 encoder=(128, 256), sensor_hidden=(512, 256), obs_window=1,
+                 sensor_mask_p=None, free_motion_lags=None):
         super().__init__()
         s = POSE_DIM + (3 if velocity_state else 0)
         self.state_dim = s
         self.transition = Transition(state_dim=s, use_te=use_te)
         self.sensor = Sensor(obs_dim=s, use_pe=use_pe, features=features,
                              encoder=tuple(encoder), hidden=tuple(sensor_hidden),
-                             window=obs_window)
+                             window=obs_window, mask_p=sensor_mask_p)
         self.obs_window = obs_window
         self.observation = Observation(state_dim=s, obs_dim=s)
         self.noise = Noise(features=features, obs_dim=s)
+        self.free_motion = FreeMotion(free_motion_lags) if free_motion_lags else None
 
     @staticmethod
     def from_config(c):
@@ -205,7 +231,9 @@ class DenkfNets(nn.Module):
                          features=c.get('features', 64),
                          encoder=c.get('sensor_encoder', (128, 256)),
                          sensor_hidden=c.get('sensor_hidden', (512, 256)),
-                         obs_window=c.get('obs_window', 1))
+                         obs_window=c.get('obs_window', 1),
+                         sensor_mask_p=c.get('sensor_mask_p'),
+                         free_motion_lags=c.get('free_motion_lags_s'))
 
 
 def draw_masks(sizes, batch, p, generator=None, ones=False):

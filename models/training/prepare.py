@@ -31,8 +31,10 @@ def sim(exe, out: Path, rate, seed, seconds, placement=None, pushes=False):
 
 def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_seconds: float, jobs: int):
     """The data of the evaluation protocol (protocol.py), simulated by the node's simulator:
-    - train: all-mount bags (every sample draws its own placement) at the training rates,
-      no pushes; a quarter extra at 30 Hz for the single-rate models; their per-tick arrays;
+    - train: all-mount bags (every sample draws its own placement) at the training rates, a
+      quarter extra at 30 Hz for the single-rate models, their per-tick arrays: `M*` in free
+      motion (the free-motion model learns from these), `P*` with pushes (the sensor learns to
+      follow the arm the IMUs see, not where the pressures alone would put it);
     - calibration: trainable placements with pushes (the contact threshold is set on them);
     - test: every held-out placement at every test rate, with pushes, held-out seeds.
     """
@@ -41,8 +43,8 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
     from tqdm import tqdm
 
     from .protocol import (CALIBRATION_SEED_BASE, HELD_OUT_PLACEMENTS, TEST_RATES_HZ,
-                           TEST_SEED_BASE, TRAIN_RATES_HZ, TRAIN_SEED_BASE,
-                           trainable_placements)
+                           TEST_SEED_BASE, TRAIN_PUSH_SEED_BASE, TRAIN_RATES_HZ,
+                           TRAIN_SEED_BASE, trainable_placements)
     data = out / 'data'
     jobs_list = []
     rates = [TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)] for k in range(train_bags)]
@@ -50,6 +52,8 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
     for k, rate in enumerate(rates):
         jobs_list.append((data / 'train' / f'M{k:03d}_{rate}hz.mcap', rate, TRAIN_SEED_BASE + k,
                           train_seconds, None, False))
+        jobs_list.append((data / 'train' / f'P{k:03d}_{rate}hz.mcap', rate,
+                          TRAIN_PUSH_SEED_BASE + k, train_seconds, None, True))
     pick = np.random.default_rng(CALIBRATION_SEED_BASE)
     placements = trainable_placements()
     for k in range(8):

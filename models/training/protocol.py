@@ -28,8 +28,10 @@ TRAIN_RATES_HZ = (5, 6, 8, 10, 12, 15, 25, 30, 35, 45, 50)
 UNSEEN_RATES_HZ = (7, 20, 40)
 TEST_RATES_HZ = (5, 7, 10, 20, 30, 40, 50)
 
-# Run seeds: training bags 1000.., contact calibration bags 3000.., test bags 5000...
+# Run seeds: training bags 1000.. (free motion) and 2000.. (with pushes), contact calibration
+# bags 3000.., test bags 5000...
 TRAIN_SEED_BASE = 1000
+TRAIN_PUSH_SEED_BASE = 2000
 CALIBRATION_SEED_BASE = 3000
 TEST_SEED_BASE = 5000
 

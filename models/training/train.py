@@ -6,6 +6,8 @@ Stages, in order (each resumable from the checkpoint):
   transition   open-loop rollouts of f over windows from the true x_0, MSE at every step
   noise        r(features) as the variance of the sensor's error (Gaussian NLL)
   end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
+  free_motion  g(commands at fixed lags) -> position, MSE (the contact score's reference; its
+               error std in free motion, measured on the validation ticks, is the score's unit)
 All in normalised units, AdamW with a cosine learning-rate decay per stage. One seed makes a
 run reproducible (CPU, fixed thread count). The learning curves (training loss, and the
 validation loss every `validate_every` steps) go into the checkpoint and the manifest.
@@ -19,11 +21,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import Normalisation, Samples, load_runs, split_run
+from .data import FreeMotionSamples, Normalisation, Samples, load_runs, split_run
 from .enkf import filter_window
 from .nets import DenkfNets, draw_masks
 
-STAGES = ('sensor', 'transition', 'noise', 'end_to_end')
+STAGES = ('sensor', 'transition', 'noise', 'end_to_end', 'free_motion')
 
 
 def resolve_runs(patterns, root: Path):
@@ -101,6 +103,19 @@ class Trainer:
         self.val_long_windows = self.val_long.windows(
             vrng, 0, fixed=self.val_long.fixed_windows(48, long))
         self.val_ticks = self.val.ticks_batch(vrng, 2048)
+        # The free-motion model learns from runs without contact (`free_motion_runs`, default
+        # the training runs), split in time as the others.
+        g = self.nets.free_motion
+        self.free_train, self.val_free_motion = self.train, None
+        if g is not None:
+            patterns = config.get('free_motion_runs')
+            if patterns:
+                fm = FreeMotionSamples(resolve_runs(patterns, data_root), self.norm)
+                self.free_train, free_val = fm.split(config.get('validation_share', 0.1))
+                self.metrics['free_motion_runs'] = len(fm.ticks)
+            else:
+                free_val = self.val
+            self.val_free_motion = free_val.free_motion_batch(vrng, 8192, g.lags_s)
 
     def trained_placements(self, runs):
         """Every placement training can draw."""
@@ -118,8 +133,8 @@ class Trainer:
 
     def stage_lr(self):
         name = STAGES[self.stage] if self.stage < len(STAGES) else 'end_to_end'
-        base = self.config['lr'][name]
-        total = max(1, int(self.config['steps'][name]))
+        base = self.config['lr'].get(name, 1e-3)
+        total = max(1, int(self.config['steps'].get(name, 0)))
         # Cosine decay to 5% of the base rate over the stage.
         return base * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(self.step, total) / total)))
 
@@ -144,14 +159,19 @@ class Trainer:
 
     def load(self, path: Path):
         ck = torch.load(path, weights_only=False)
-        self.nets.load_state_dict(ck['nets'])
+        missing, unexpected = self.nets.load_state_dict(ck['nets'], strict=False)
+        if unexpected or any(not k.startswith('free_motion.') for k in missing):
+            raise SystemExit(f'{path}: checkpoint does not fit the config '
+                             f'(missing {missing}, unexpected {unexpected})')
         self.stage, self.step = ck['stage'], ck['step']
         self.opt = self.make_optimiser()
-        if self.stage < len(STAGES):
+        # Mid-stage only: a stage starts with a fresh optimiser (and a checkpoint of fewer
+        # stages continues with the new ones).
+        if self.stage < len(STAGES) and self.step > 0:
             self.opt.load_state_dict(ck['opt'])
         self.norm = Normalisation.from_json(ck['norm'])
         self.metrics, self.seconds = ck['metrics'], ck['seconds']
-        self.curves = ck.get('curves', self.curves)
+        self.curves.update(ck.get('curves', {}))
         torch.set_rng_state(ck['torch_rng'])
         self.rng.bit_generator.state = ck['np_rng']
 
@@ -161,10 +181,15 @@ class Trainer:
         x, y, present, labels, rate, action = batch if batch is not None else \
             self.train.ticks_batch(self.rng, c['batch']['sensor'], c.get('imu_drop_window', 0.15),
                                    c.get('imu_drop', 0.03))
-        masks = draw_masks(self.nets.sensor.mask_sizes, x.shape[0], self.p,
+        sensor = self.nets.sensor
+        masks = draw_masks(sensor.mask_sizes, x.shape[0], sensor.mask_ps(self.p),
                            ones=batch is not None)
-        s, _ = self.nets.sensor(y, labels, present, rate, action, *masks)
-        return torch.mean((s - x) ** 2)
+        s, _ = sensor(y, labels, present, rate, action, *masks)
+        # The position rows weigh `sensor_position_weight` times the others (the estimate the
+        # node is judged by; orientation and velocity still shape the features).
+        w = torch.ones(s.shape[1])
+        w[:3] = float(c.get('sensor_position_weight', 1.0))
+        return torch.mean((s - x) ** 2 * w) / torch.mean(w)
 
     @torch.no_grad()
     def calibrate_process_noise(self, windows=512):
@@ -200,7 +225,8 @@ class Trainer:
             self.train.ticks_batch(self.rng, c['batch']['noise'], c.get('imu_drop_window', 0.15),
                                    c.get('imu_drop', 0.03))
         with torch.no_grad():
-            masks = draw_masks(self.nets.sensor.mask_sizes, x.shape[0], self.p)
+            sensor = self.nets.sensor
+            masks = draw_masks(sensor.mask_sizes, x.shape[0], sensor.mask_ps(self.p))
             s, features = self.nets.sensor(y, labels, present, rate, action, *masks)
         r = self.nets.noise(features)
         return torch.mean(torch.log(r) + (s - x) ** 2 / r)
@@ -215,14 +241,36 @@ class Trainer:
         gt = batch[0][:, 1:]
         return sum(torch.mean((out[k] - gt) ** 2) for k in ('xhat', 'f_mean', 's_mean', 'hf_mean'))
 
+    def free_motion_loss(self, batch=None):
+        g = self.nets.free_motion
+        if g is None:
+            return None
+        commands, position = batch if batch is not None else self.free_train.free_motion_batch(
+            self.rng, self.config['batch'].get('free_motion', 512), g.lags_s)
+        return torch.mean((g(commands) - position) ** 2)
+
+    @torch.no_grad()
+    def calibrate_free_motion(self):
+        """residual_std = per-axis RMS error of g on the validation ticks (model units), and its
+        position MAE (mm)."""
+        g = self.nets.free_motion
+        commands, position = self.val_free_motion
+        err = g(commands) - position
+        g.residual_std.copy_(err.pow(2).mean(0).sqrt())
+        std = torch.tensor(self.norm.state_std[:3], dtype=torch.float32)
+        return {'residual_std': g.residual_std.tolist(),
+                'position_mae_mm': float((err * std).norm(dim=1).mean() * 1000.0)}
+
     @torch.no_grad()
     def validation_loss(self, name):
         self.nets.eval()
         torch.manual_seed(self.seed + 1)
         batch = {'sensor': self.val_ticks, 'noise': self.val_ticks,
-                 'transition': self.val_windows, 'end_to_end': self.val_long_windows}[name]
+                 'transition': self.val_windows, 'end_to_end': self.val_long_windows,
+                 'free_motion': self.val_free_motion}[name]
         loss = {'sensor': self.sensor_loss, 'transition': self.transition_loss,
-                'noise': self.noise_loss, 'end_to_end': self.end_to_end_loss}[name](batch)
+                'noise': self.noise_loss, 'end_to_end': self.end_to_end_loss,
+                'free_motion': self.free_motion_loss}[name](batch)
         self.nets.train()
         return float(loss)
 
@@ -265,11 +313,15 @@ class Trainer:
     # -- the loop --------------------------------------------------------------------------
     def run(self, checkpoint_every=200):
         losses = {'sensor': self.sensor_loss, 'transition': self.transition_loss,
-                  'noise': self.noise_loss, 'end_to_end': self.end_to_end_loss}
+                  'noise': self.noise_loss, 'end_to_end': self.end_to_end_loss,
+                  'free_motion': self.free_motion_loss}
         every = int(self.config.get('validate_every', 100))
         while self.stage < len(STAGES):
             name = STAGES[self.stage]
-            total = int(self.config['steps'][name])
+            # A stage the config gives no steps (or no free-motion model) is skipped.
+            total = int(self.config['steps'].get(name, 0))
+            if name == 'free_motion' and self.nets.free_motion is None:
+                total = 0
             curve = self.curves[name]
             bar = tqdm(total=total, initial=self.step, desc=f'{self.config["name"]} {name}',
                        unit='step', dynamic_ncols=True)
@@ -285,7 +337,7 @@ class Trainer:
                 self.opt.step()
                 self.step += 1
                 self.seconds += time.perf_counter() - t
-                value = float(loss)
+                value = float(loss.detach())
                 smoothed = value if smoothed is None else 0.95 * smoothed + 0.05 * value
                 bar.update(1)
                 if self.step % 20 == 0:
@@ -300,6 +352,14 @@ class Trainer:
             bar.close()
             if name == 'transition':
                 self.metrics['process_noise_sigma'] = self.calibrate_process_noise()
+            if name == 'free_motion':
+                if total > 0:
+                    self.metrics['free_motion'] = self.calibrate_free_motion()
+                    tqdm.write(f'free_motion: {json.dumps(self.metrics["free_motion"])}')
+                self.stage += 1
+                self.step = 0
+                self.save()
+                continue
             self.metrics[f'after_{name}'] = self.validate()
             tqdm.write(f'{name}: {json.dumps(self.metrics[f"after_{name}"])}')
             self.stage += 1
