@@ -107,8 +107,9 @@ pub struct DenkfParams {
     /// Synchronisation of the IMUs and the pressure command.
     #[serde(default)]
     pub sync: SyncParams,
-    /// The model directory (manifest + four ONNX files). A relative path is resolved by the
+    /// The model directory (manifest + the ONNX files). A relative path is resolved by the
     /// caller (`denkf replay`: against the params file's directory's parent, then the cwd).
+    /// Default `models/denkf-pe-te`, the shipped model.
     #[serde(default = "default_model_dir")]
     pub model_dir: String,
     /// Ensemble size E (2..=1024).
@@ -250,7 +251,7 @@ fn default_max_stamp_lead() -> f64 {
 }
 
 fn default_model_dir() -> String {
-    "models/test-paper-sized".to_string()
+    "models/denkf-pe-te".to_string()
 }
 
 fn default_ensemble_size() -> usize {
@@ -535,7 +536,7 @@ mod tests {
     fn new_keys_default_when_absent() {
         let minimal = "denkf:\n  ros__parameters:\n    imu_topics: [/a, /b]\n    imu_labels: [1, 2]\n    pressure_topic: /p\n";
         let p = DenkfParams::from_params_file(minimal, "denkf").unwrap();
-        assert_eq!(p.model_dir, "models/test-paper-sized");
+        assert_eq!(p.model_dir, "models/denkf-pe-te");
         assert_eq!((p.ensemble_size, p.seed, p.intra_op_threads), (32, 0, 1));
         assert_eq!(p.virtual_force, VirtualForceParams::default());
         assert_eq!(p.frames, FrameParams::default());
@@ -584,12 +585,7 @@ mod tests {
         assert!(e.contains("sensor_timeout"), "{e}");
         let e = with("tip: tip", "tip: base").unwrap_err().to_string();
         assert!(e.contains("frames.tip"), "{e}");
-        let qos = |o: &str| {
-            with(
-                "rate_hz: 30.0",
-                &format!("rate_hz: 30.0\n    qos_overrides:\n{o}"),
-            )
-        };
+        let qos = |o: &str| with("qos_overrides: {}", &format!("qos_overrides:\n{o}"));
         let e = qos("      /arm/imu/mount_01:\n        subscription: {depth: 0}")
             .unwrap_err()
             .to_string();
