@@ -996,3 +996,68 @@ fn the_sensor_sees_a_window_of_the_last_observations() {
         .unwrap_err();
     assert!(err.to_string().contains("action"), "{err}");
 }
+
+/// The shipped model's free-motion model (the contact score's reference) reads the commands at
+/// its lags, normalised with the action's statistics, in a batch of one; bad commands are typed
+/// errors; in the filter it runs once per step, allocation-free once warm.
+#[test]
+fn the_free_motion_model_reads_the_lagged_commands() {
+    let dir = common::root().join("models/denkf-pe-te");
+    let manifest = tensegrity_denkf::onnx::Manifest::load(&dir).unwrap();
+    let declared = manifest
+        .free_motion
+        .as_ref()
+        .expect("the shipped model has a free-motion model");
+    let mut m = OnnxModels::open(&dir, OnnxOptions::default().with_ensemble_size(4)).unwrap();
+    let spec = m.free_motion_spec().unwrap();
+    assert_eq!(spec.lags_s, declared.lags_s);
+    assert_eq!(spec.action_dim, 40);
+    let l = spec.lags_s.len();
+    let commands: Vec<f64> = (0..l).flat_map(action_at).collect();
+    let mut g = [0.0; 3];
+    m.free_motion(&commands, &mut g).unwrap();
+    assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+    let fed = m.last_input(ModelStage::FreeMotion, "commands").unwrap();
+    assert_eq!(fed.len(), l * 40, "one row");
+    let a = &manifest.normalisation.action;
+    for (k, v) in fed.iter().enumerate() {
+        assert_eq!(*v, ((commands[k] - a.mean[k % 40]) / a.std[k % 40]) as f32);
+    }
+    let other: Vec<f64> = (0..l).flat_map(|_| action_at(40)).collect();
+    let mut g2 = [0.0; 3];
+    m.free_motion(&other, &mut g2).unwrap();
+    assert_ne!(g, g2, "other commands, another position");
+    assert!(matches!(
+        m.free_motion(&commands[1..], &mut g),
+        Err(ModelError::InputLength { .. })
+    ));
+    let mut bad = commands.clone();
+    bad[3] = f64::NAN;
+    assert!(matches!(
+        m.free_motion(&bad, &mut g),
+        Err(ModelError::InvalidInput { .. })
+    ));
+
+    let config = m.filter_config();
+    let mut f = DenkfFilter::new(config, m).unwrap();
+    f.models_mut().reset_timing();
+    let y = imu_at(0);
+    let present = [true; 5];
+    let labels = [1, 5, 9, 14, 18];
+    for t in 0..3 {
+        f.step(&action_at(t), Some(Observation::new(&y, &labels, &present)))
+            .unwrap();
+        f.step(&action_at(t), None).unwrap();
+    }
+    let t = f.models().timing();
+    // Initialisation takes no step; the five steps after it each score once.
+    assert_eq!(t.free_motion.1, 5, "{:?}", t.free_motion);
+    let n = allocations_during(|| {
+        for t in 3..13 {
+            f.step(&action_at(t), Some(Observation::new(&y, &labels, &present)))
+                .unwrap();
+            f.step(&action_at(t), None).unwrap();
+        }
+    });
+    assert_eq!(n, 0, "{n} Rust allocations in 20 warm steps");
+}

@@ -10,6 +10,7 @@ threshold is the (1 - rate) quantile of the score over the free-motion steps (ma
 """
 import json
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +34,7 @@ def scores(est: Path, pushes):
     return score[active], score[~active & ~after]
 
 
-def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE):
+def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2):
     bags = sorted(calibration_dir.glob('C*_*hz.mcap'))
     if not bags:
         raise SystemExit(f'no calibration bags in {calibration_dir} (python -m models.training prepare)')
@@ -43,21 +44,23 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     manifest.pop('filter', None)
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
     best = None
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
         maes = {}
         for inflation in INFLATIONS_PER_S:
-            rows = [replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=(
-                '-p', f'inflation:={inflation}'))[0] for bag in bags]
+            extra = ('-p', f'inflation:={inflation}')
+            rows = [r[0] for r in pool.map(
+                lambda bag: replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=extra), bags)]
             n = sum(r['matched'] for r in rows)
             maes[inflation] = sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n
             print(f'{model_dir.name}: inflation {inflation:g}/s: position MAE {maes[inflation]:.2f} mm')
         inflation = min(maes, key=maes.get)
         for window in WINDOWS_S:
             pos, neg, aucs = [], [], []
-            for bag in bags:
-                _, est = replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=(
-                    '-p', f'virtual_force.contact_window:={window}',
-                    '-p', f'inflation:={inflation}'))
+            extra = ('-p', f'virtual_force.contact_window:={window}',
+                     '-p', f'inflation:={inflation}')
+            runs = pool.map(
+                lambda bag: replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=extra)[1], bags)
+            for bag, est in zip(bags, runs):
                 p, n = scores(est, truths[bag])
                 est.unlink()
                 pos.append(p)

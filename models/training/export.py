@@ -14,7 +14,7 @@ import onnxruntime as ort
 import torch
 
 from .data import Normalisation
-from .nets import (DenkfNets, PE_D_MODEL, PE_POSITIONS, TE_D_MODEL, TE_HARMONICS, TE_RATE_HIGH_HZ,
+from .nets import (DenkfNets, Unmasked, PE_D_MODEL, PE_POSITIONS, TE_D_MODEL, TE_HARMONICS, TE_RATE_HIGH_HZ,
                    TE_RATE_LOW_HZ, draw_masks)
 
 OPSET = 17
@@ -34,14 +34,19 @@ def module_specs(nets: DenkfNets, p: float):
     """(module name, torch module, [(input, width)], [(output, width)], [(mask, size)])."""
     t, s = nets.transition, nets.sensor
     f = s.l3.out_features
+    # A sensor trained without dropout is exported without mask inputs.
+    sensor_masks = [(f'mask_{i}', m, q) for i, (m, q) in enumerate(zip(s.mask_sizes, s.mask_ps(p)))]
+    sensor = s
+    if all(q == 0.0 for _, _, q in sensor_masks):
+        sensor, sensor_masks = Unmasked(s, len(sensor_masks)), []
     n = nets.state_dim
     return [
         ('transition', t, [('state', n), ('action', 40), ('rate_hz', 1)], [('state_next', n)],
          [(f'mask_{i}', m, q) for i, (m, q) in enumerate(zip(t.mask_sizes, t.mask_ps(p)))]),
-        ('sensor', s, [('obs', 30 * s.window), ('imu_location', 5),
-                       ('imu_present', 5 * s.window), ('rate_hz', 1), ('action', s.action_dim)],
-         [('obs_latent', n), ('features', f)],
-         [(f'mask_{i}', m, q) for i, (m, q) in enumerate(zip(s.mask_sizes, s.mask_ps(p)))]),
+        ('sensor', sensor, [('obs', 30 * s.window), ('imu_location', 5),
+                            ('imu_present', 5 * s.window), ('rate_hz', 1),
+                            ('action', s.action_dim)],
+         [('obs_latent', n), ('features', f)], sensor_masks),
         ('observation', nets.observation, [('state', n)], [('obs_pred', n)], []),
         ('noise', nets.noise, [('features', f)], [('r_diag', n)], []),
     ] + ([('free_motion', nets.free_motion,

@@ -161,10 +161,26 @@ class Sensor(nn.Module):
         z = torch.cat([y.reshape(b, n, w * 6), present, pe, rate], dim=2) * imu
         enc = act(self.e2(act(self.e1(z)))) * imu                        # [B,5,H] per IMU
         h = torch.cat([enc.reshape(b, n * enc.shape[2]), action], dim=1)  # slot by slot
-        h = act(self.l1(h)) * mask_0
-        h = act(self.l2(h)) * mask_1
+        # No masks (None): the deterministic network (a sensor trained with p = 0 is exported so).
+        h = act(self.l1(h))
+        h = h if mask_0 is None else h * mask_0
+        h = act(self.l2(h))
+        h = h if mask_1 is None else h * mask_1
         features = act(self.l3(h))
         return self.out(features), features
+
+
+class Unmasked(nn.Module):
+    """A module whose masks are all ones (p = 0) as a graph without mask inputs: fewer inputs
+    (ONNX Runtime's Rust binding keeps at most six on the stack) and no multiplications by one."""
+
+    def __init__(self, module, masks):
+        super().__init__()
+        self.module = module
+        self.masks = masks
+
+    def forward(self, *inputs):
+        return self.module(*inputs, *([None] * self.masks))
 
 
 class Observation(nn.Module):
