@@ -310,11 +310,18 @@ class Samples:
         start, as the node's command history does), the normalised tip position."""
         pick = self.all_ticks[self._draw(rng, self._tick_index, size)]
         runs = self.run_of[pick]
-        back = np.round(np.asarray(lags_s)[None, :] * self.rates[runs][:, None]).astype(np.int64)
-        idx = np.maximum(pick[:, None] - back, self.run_first[runs][:, None])
-        commands = self.action[idx].reshape(size, -1)
-        return (torch.from_numpy(np.ascontiguousarray(commands)),
+        commands = lagged_commands(self.action, pick, self.run_first[runs], self.rates[runs], lags_s)
+        return (torch.from_numpy(commands),
                 torch.from_numpy(np.ascontiguousarray(self.state[pick, :3])))
+
+
+def lagged_commands(action, pick, first, rates, lags_s):
+    """[B, L*A] the commands in effect at each lag before the ticks `pick` (rows of `action`):
+    `round(lag * f_s)` ticks back, clamped at the run's first tick `first`, as the node's command
+    history does."""
+    back = np.round(np.asarray(lags_s)[None, :] * rates[:, None]).astype(np.int64)
+    idx = np.maximum(pick[:, None] - back, first[:, None])
+    return np.ascontiguousarray(action[idx].reshape(len(pick), -1))
 
 
 class FreeMotionSamples:
@@ -352,12 +359,11 @@ class FreeMotionSamples:
         """As `Samples.free_motion_batch`."""
         runs = rng.choice(len(self.ticks), size=size, p=self.p)
         pick = np.array([self.ticks[r][rng.integers(len(self.ticks[r]))] for r in runs])
-        back = np.round(np.asarray(lags_s)[None, :] * self.rates[runs][:, None]).astype(np.int64)
-        idx = np.maximum(pick[:, None] - back, self.run_first[runs][:, None])
-        return (torch.from_numpy(np.ascontiguousarray(self.action[idx].reshape(size, -1))),
+        commands = lagged_commands(self.action, pick, self.run_first[runs], self.rates[runs], lags_s)
+        return (torch.from_numpy(commands),
                 torch.from_numpy(np.ascontiguousarray(self.position[pick])))
 
-    def split(self, validation_share, rng_seed=0):
+    def split(self, validation_share):
         """(train, validation) views: each run's last share of ticks validates."""
         tr, va = copy.copy(self), copy.copy(self)
         tr.ticks, va.ticks = [], []

@@ -59,11 +59,6 @@ impl CommandHistory {
         self.len = 0;
     }
 
-    /// Lags read, in seconds.
-    pub fn lags_s(&self) -> &[f64] {
-        &self.lags_s
-    }
-
     /// Width of the lagged vector [`Self::lagged_into`] writes: lags x A.
     pub fn lagged_width(&self) -> usize {
         self.lags_s.len() * self.width

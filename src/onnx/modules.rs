@@ -28,7 +28,7 @@ use nalgebra::{DMatrix, DVector};
 use ort::environment::Environment;
 
 use crate::filter::{FilterConfig, FreeMotionSpec, ModelError, ModelStage, Models, Observation};
-use crate::onnx::manifest::{stage_key, Manifest, ManifestError, ModuleSpec, Shape, STAGES};
+use crate::onnx::manifest::{stage_key, Manifest, ManifestError, ModuleSpec, Shape, Stats, STAGES};
 use crate::onnx::masks::{DropoutRule, MaskSampler};
 use crate::onnx::runtime::{init_runtime, RuntimeLocation};
 use crate::onnx::session::{Direction, ModuleSession, Optimization, SessionError};
@@ -220,9 +220,14 @@ struct Wiring {
     /// Whether the noise model reads `features` (true) or `obs_latent` (false).
     n_reads_features: bool,
     n_r: usize,
-    /// The free-motion model's `commands` input and `position` output.
-    f_commands: usize,
-    f_position: usize,
+}
+
+/// The optional free-motion model: its session (batch of one) and where its tensors sit.
+#[derive(Debug)]
+struct FreeMotionModule {
+    module: Module,
+    commands: usize,
+    position: usize,
 }
 
 /// The ONNX-backed [`Models`]: transition, sensor, observation and noise sessions.
@@ -235,8 +240,8 @@ pub struct OnnxModels {
     sensor: Module,
     observation: Module,
     noise: Module,
-    /// The optional free-motion model, run with a batch of one.
-    free_motion: Option<Module>,
+    /// The optional free-motion model.
+    free_motion: Option<FreeMotionModule>,
     wiring: Wiring,
     sampler: MaskSampler,
     /// The normalised observation window, `(value - mean) / std` in f64 then rounded to f32:
@@ -338,19 +343,16 @@ impl OnnxModels {
         )?;
         let noise = open_module(env, ModelStage::Noise, &dir, &m.noise, e, &options)?;
         let free_motion = match &manifest.free_motion {
-            Some(f) => Some(open_module(
-                env,
-                ModelStage::FreeMotion,
-                &dir,
-                &f.module,
-                1,
-                &options,
-            )?),
+            Some(f) => {
+                let module =
+                    open_module(env, ModelStage::FreeMotion, &dir, &f.module, 1, &options)?;
+                Some(FreeMotionModule {
+                    commands: module.input("commands")?,
+                    position: module.output("position")?,
+                    module,
+                })
+            }
             None => None,
-        };
-        let (f_commands, f_position) = match &free_motion {
-            Some(f) => (f.input("commands")?, f.output("position")?),
-            None => (0, 0),
         };
         let n_reads_features = noise.session.input_index("features").is_some();
         let wiring = Wiring {
@@ -374,8 +376,6 @@ impl OnnxModels {
             })?,
             n_reads_features,
             n_r: noise.output("r_diag")?,
-            f_commands,
-            f_position,
         };
         let d = manifest.dims;
         let largest_mask = STAGES
@@ -466,17 +466,12 @@ impl OnnxModels {
                 got: action.len(),
             });
         }
-        let stats = &self.manifest.normalisation.action;
-        for (i, a) in action.iter().enumerate() {
-            self.action_norm[i] = ((a - stats.mean[i]) / stats.std[i]) as f32;
-        }
-        if !self.action_norm.iter().all(|v| v.is_finite()) {
-            return Err(ModelError::InvalidInput {
-                what: "action",
-                reason: "not finite after normalisation".into(),
-            });
-        }
-        Ok(())
+        normalise_actions_into(
+            &mut self.action_norm,
+            action,
+            &self.manifest.normalisation.action,
+            "action",
+        )
     }
 
     /// Forget the observation window: its entries are absent until the next observations.
@@ -530,7 +525,7 @@ impl OnnxModels {
             free_motion: self
                 .free_motion
                 .as_ref()
-                .map_or((Duration::ZERO, 0), |m| m.session.run_stats()),
+                .map_or((Duration::ZERO, 0), |f| f.module.session.run_stats()),
         }
     }
 
@@ -549,7 +544,7 @@ impl OnnxModels {
             ModelStage::Sensor => Some(&self.sensor),
             ModelStage::Observation => Some(&self.observation),
             ModelStage::Noise => Some(&self.noise),
-            ModelStage::FreeMotion => self.free_motion.as_ref(),
+            ModelStage::FreeMotion => self.free_motion.as_ref().map(|f| &f.module),
         }
     }
 
@@ -559,7 +554,7 @@ impl OnnxModels {
             ModelStage::Sensor => Some(&mut self.sensor),
             ModelStage::Observation => Some(&mut self.observation),
             ModelStage::Noise => Some(&mut self.noise),
-            ModelStage::FreeMotion => self.free_motion.as_mut(),
+            ModelStage::FreeMotion => self.free_motion.as_mut().map(|f| &mut f.module),
         }
     }
 
@@ -572,7 +567,7 @@ impl OnnxModels {
             ModelStage::Observation => &mut self.observation,
             ModelStage::Noise => &mut self.noise,
             ModelStage::FreeMotion => match self.free_motion.as_mut() {
-                Some(m) => m,
+                Some(f) => &mut f.module,
                 None => return Ok(()),
             },
         };
@@ -636,6 +631,27 @@ impl OnnxModels {
 
 fn backend(stage: ModelStage, e: ort::Error) -> ModelError {
     ModelError::backend(format!("writing the {stage} model's inputs"), e)
+}
+
+/// `dst <- (src - mean) / std` for one or more actions end to end (action element `k % A`),
+/// in f64 then rounded to f32; an error when a value is not finite after normalisation.
+fn normalise_actions_into(
+    dst: &mut [f32],
+    src: &[f64],
+    stats: &Stats,
+    what: &'static str,
+) -> Result<(), ModelError> {
+    let a = stats.mean.len();
+    for (k, (d, v)) in dst.iter_mut().zip(src).enumerate() {
+        *d = ((v - stats.mean[k % a]) / stats.std[k % a]) as f32;
+    }
+    if !dst.iter().all(|v| v.is_finite()) {
+        return Err(ModelError::InvalidInput {
+            what,
+            reason: "not finite after normalisation".into(),
+        });
+    }
+    Ok(())
 }
 
 /// `dst[j*w..(j+1)*w] = row` for every member j.
@@ -709,46 +725,31 @@ impl Models for OnnxModels {
 
     fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
         let stage = ModelStage::FreeMotion;
-        let a = self.manifest.dims.action;
-        let Some(module) = self.free_motion.as_mut() else {
+        let Some(f) = self.free_motion.as_mut() else {
             return Err(ModelError::InvalidInput {
                 what: "free_motion",
                 reason: "these models have no free-motion model".into(),
             });
         };
-        let lags = self
-            .manifest
-            .free_motion
-            .as_ref()
-            .map_or(0, |f| f.lags_s.len());
-        if commands.len() != lags * a {
+        let input = f
+            .module
+            .session
+            .input_mut(f.commands)
+            .map_err(|e| backend(stage, e))?;
+        if commands.len() != input.len() {
             return Err(ModelError::InputLength {
                 what: "free-motion commands",
-                expected: lags * a,
+                expected: input.len(),
                 got: commands.len(),
             });
         }
+        // The commands lag by lag, each normalised as the action.
         let stats = &self.manifest.normalisation.action;
-        let input = module
-            .session
-            .input_mut(self.wiring.f_commands)
-            .map_err(|e| backend(stage, e))?;
-        // (a - mean) / std lag by lag, with the action's statistics.
-        for (k, (dst, v)) in input.iter_mut().zip(commands).enumerate() {
-            *dst = ((v - stats.mean[k % a]) / stats.std[k % a]) as f32;
-        }
-        if !input.iter().all(|v| v.is_finite()) {
-            return Err(ModelError::InvalidInput {
-                what: "free-motion commands",
-                reason: "not finite after normalisation".into(),
-            });
-        }
-        let position = self.wiring.f_position;
+        normalise_actions_into(input, commands, stats, "free-motion commands")?;
+        let position = f.position;
         self.run(stage, |k, y| {
             if k == position {
-                for (o, v) in out.iter_mut().zip(y) {
-                    *o = *v as f64;
-                }
+                widen_into(out, y)
             }
         })
     }
