@@ -111,13 +111,16 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
     runs = ck['runs']
     metrics = dict(ck['metrics'])
     metrics['steps'] = c['steps']
+    # The stages this checkpoint went through (a modular snapshot stops before end_to_end).
+    metrics['stages_trained'] = list(ck.get('stages', []))[: ck['stage']]
     metrics['training_compute_s'] = round(ck['seconds'], 1)
     metrics['positional_embedding'] = bool(c['use_pe'])
     metrics['temporal_embedding'] = bool(c['use_te'])
     metrics['runs'] = runs
     metrics['learning_curves'] = ck.get('curves', {})
     metrics['velocity_state'] = nets.state_dim > 7
-    e2e_samples = c['steps']['end_to_end'] * c['batch']['end_to_end']
+    e2e_done = 'end_to_end' in metrics['stages_trained']
+    e2e_samples = c['steps']['end_to_end'] * c['batch']['end_to_end'] if e2e_done else 0
     windows = max(1, int(metrics.get('training_windows', 1)))
     manifest = {
         'format_version': 1,

@@ -41,7 +41,10 @@ TE_D_MODEL = 128
 TE_HARMONICS = 3
 # The rate range the continuous TE is scaled to (u = 0 at 5 Hz, 1 at 50 Hz).
 TE_RATE_LOW_HZ, TE_RATE_HIGH_HZ = 5.0, 50.0
-NOISE_R = 0.05
+# The floor of r (model units squared). The authors' sqrt(0.05^2 - 1e-3) = 0.039 is 30 times the
+# variance of a good sensor's error in normalised units: R that large makes the filter distrust
+# the sensor it has.
+NOISE_R_FLOOR = 1e-5
 # The process-noise mask's p: mask - 1 is then +1 or -1 with equal odds (variance 1).
 PROCESS_NOISE_P = 0.5
 POSE_DIM = 7
@@ -184,12 +187,15 @@ class Unmasked(nn.Module):
 
 
 class Observation(nn.Module):
-    """h(x): state [B,S] -> obs_pred [B,O], an increment on the state (O = S)."""
+    """h(x): state [B,S] -> obs_pred [B,O], an increment on the state (O = S). The increment
+    starts at zero (h = identity: the sensor predicts the state); end-to-end training learns it."""
 
     def __init__(self, state_dim=7, obs_dim=7):
         super().__init__()
         self.l1, self.l2 = nn.Linear(state_dim, 64), nn.Linear(64, 128)
         self.l3, self.out = nn.Linear(128, 64), nn.Linear(64, obs_dim)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
 
     def forward(self, state):
         return state + self.out(act(self.l3(act(self.l2(act(self.l1(state)))))))
@@ -204,7 +210,7 @@ class Noise(nn.Module):
 
     def forward(self, features):
         d = self.out(act(self.l1(features)))
-        return (d + 1e-3) ** 2 + math.sqrt(NOISE_R ** 2 - 1e-3)
+        return (d + 1e-3) ** 2 + NOISE_R_FLOOR
 
 
 class FreeMotion(nn.Module):

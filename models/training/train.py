@@ -5,15 +5,18 @@ Stages, in order (each resumable from the checkpoint):
   sensor       s(y, Z) -> x, MSE, a placement drawn per sample, random IMU drop-outs
   transition   open-loop rollouts of f over windows from the true x_0, MSE at every step
   noise        r(features) as the variance of the sensor's error (Gaussian NLL)
-  end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
   free_motion  g(commands at fixed lags) -> position, MSE (the contact score's reference; its
                error std in free motion, measured on the validation ticks, is the score's unit)
+  end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
+Before the end-to-end stage the checkpoint is also kept as `checkpoint-modular.pt`: the modules
+as pre-trained one by one, exportable as they are (the end-to-end stage's ablation).
 All in normalised units, AdamW with a cosine learning-rate decay per stage. One seed makes a
 run reproducible (CPU, fixed thread count). The learning curves (training loss, and the
 validation loss every `validate_every` steps) go into the checkpoint and the manifest.
 """
 import json
 import math
+import shutil
 import time
 from pathlib import Path
 
@@ -25,7 +28,7 @@ from .data import FreeMotionSamples, Normalisation, Samples, load_runs, split_ru
 from .enkf import filter_window
 from .nets import DenkfNets, draw_masks
 
-STAGES = ('sensor', 'transition', 'noise', 'end_to_end', 'free_motion')
+STAGES = ('sensor', 'transition', 'noise', 'free_motion', 'end_to_end')
 
 
 def resolve_runs(patterns, root: Path):
@@ -145,12 +148,16 @@ class Trainer:
     def checkpoint_path(self):
         return self.out_dir / 'checkpoint.pt'
 
+    def modular_checkpoint_path(self):
+        return self.out_dir / 'checkpoint-modular.pt'
+
     def save(self):
         self.out_dir.mkdir(parents=True, exist_ok=True)
         tmp = self.checkpoint_path().with_suffix('.tmp')
         torch.save({
             'config': self.config, 'nets': self.nets.state_dict(), 'opt': self.opt.state_dict(),
-            'stage': self.stage, 'step': self.step, 'norm': self.norm.to_json(),
+            'stages': list(STAGES), 'stage': self.stage, 'step': self.step,
+            'norm': self.norm.to_json(),
             'metrics': self.metrics, 'curves': self.curves, 'seconds': self.seconds,
             'runs': self.run_names, 'trained': self.trained,
             'torch_rng': torch.get_rng_state(), 'np_rng': self.rng.bit_generator.state,
@@ -159,6 +166,9 @@ class Trainer:
 
     def load(self, path: Path):
         ck = torch.load(path, weights_only=False)
+        if ck.get('stages') != list(STAGES):
+            raise SystemExit(f'{path}: written with the stages in another order '
+                             f'({ck.get("stages", "before free_motion moved")}); train afresh')
         missing, unexpected = self.nets.load_state_dict(ck['nets'], strict=False)
         if unexpected or any(not k.startswith('free_motion.') for k in missing):
             raise SystemExit(f'{path}: checkpoint does not fit the config '
@@ -359,6 +369,7 @@ class Trainer:
                 self.stage += 1
                 self.step = 0
                 self.save()
+                shutil.copyfile(self.checkpoint_path(), self.modular_checkpoint_path())
                 continue
             self.metrics[f'after_{name}'] = self.validate()
             tqdm.write(f'{name}: {json.dumps(self.metrics[f"after_{name}"])}')
