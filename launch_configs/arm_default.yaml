@@ -36,9 +36,10 @@ denkf:
     # predict-only steps every 1 / rate_hz until one comes). With `set`, the sensors should
     # publish at rate_hz: the models are told that rate.
     step_on: timer               # timer | set
-    # DDS mapping of the ~/reset and ~/set_pose services: cyclone (rmw_cyclonedds) or
-    # enhanced (rmw_fastrtps).
-    service_mapping: cyclone
+    # How the ~/reset and ~/set_pose services read requests: auto (per request: rmw_fastrtps
+    # clients, ROS 2's default, and rmw_cyclonedds clients alike), or force cyclone
+    # (rmw_cyclonedds' 16-byte header) or enhanced (rmw_fastrtps' DDS-RPC mapping).
+    service_mapping: auto
     intra_op_threads: 1          # ONNX Runtime threads per session
     virtual_force:
       p: 10.0                    # Minkowski exponent (paper: 10)

@@ -10,14 +10,19 @@
 #   scripts/setup.sh --train    also requirements-train.txt (PyTorch, ~3 GB of CUDA wheels) into
 #                               the same .venv: for training and the PyTorch column of
 #                               benches/denkf_step_compare.py
+#   scripts/setup.sh --ros      also ROS 2's rclpy (requirements-ros.txt, PyPI wheels) in .venv-ros
+#                               and msgs/ built there with colcon (.ros/msgs/install): the rclpy
+#                               peers of the tests
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 train=0
+ros=0
 for arg in "$@"; do
   case "$arg" in
     --train) train=1 ;;
-    *) echo "setup: unknown argument '$arg' (usage: scripts/setup.sh [--train])" >&2; exit 2 ;;
+    --ros) ros=1 ;;
+    *) echo "setup: unknown argument '$arg' (usage: scripts/setup.sh [--train] [--ros])" >&2; exit 2 ;;
   esac
 done
 
@@ -57,5 +62,8 @@ if [ ! -e ".local/onnxruntime/$(basename "$lib")" ]; then
   echo "setup: ONNX Runtime library -> .local/onnxruntime/"
   rm -f .local/onnxruntime/libonnxruntime.so*
   cp "$lib" .local/onnxruntime/
+fi
+if [ "$ros" = 1 ]; then
+  scripts/setup-ros.sh
 fi
 echo "setup: done (python: .venv, ONNX Runtime: .local/onnxruntime/$(basename "$lib"))"

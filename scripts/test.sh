@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$(pwd)
 
-scripts/setup.sh --train
+scripts/setup.sh --train --ros
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check

@@ -76,13 +76,15 @@ impl StepOn {
     }
 }
 
-/// How the node's services (`~/reset`, `~/set_pose`) map onto DDS topics: the request-id
-/// header differs between ROS 2 middlewares.
+/// How the node's services (`~/reset`, `~/set_pose`) read requests: the request-id mapping
+/// differs between ROS 2 middlewares.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ServiceMappingName {
-    /// rmw_cyclonedds: a 16-byte request header (client id, sequence number) before the payload.
+    /// Per request, from the request itself (answers rmw_fastrtps and rmw_cyclonedds clients).
     #[default]
+    Auto,
+    /// rmw_cyclonedds: a 16-byte request header (client id, sequence number) before the payload.
     Cyclone,
     /// rmw_fastrtps (DDS-RPC "enhanced"): no header, the request id in the sample's inline QoS.
     Enhanced,
@@ -513,7 +515,7 @@ mod tests {
         assert!((p.sensor_timeout_s() - 2.0 / 30.0).abs() < 1e-12);
         assert!(p.publish_tf);
         assert_eq!(p.step_on, StepOn::Timer);
-        assert_eq!(p.service_mapping, ServiceMappingName::Cyclone);
+        assert_eq!(p.service_mapping, ServiceMappingName::Auto);
     }
 
     #[test]
@@ -524,9 +526,9 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("step_on"), "{e}");
-        let p = with("service_mapping: cyclone", "service_mapping: enhanced").unwrap();
+        let p = with("service_mapping: auto", "service_mapping: enhanced").unwrap();
         assert_eq!(p.service_mapping, ServiceMappingName::Enhanced);
-        let e = with("service_mapping: cyclone", "service_mapping: basic")
+        let e = with("service_mapping: auto", "service_mapping: basic")
             .unwrap_err()
             .to_string();
         assert!(e.contains("service_mapping"), "{e}");

@@ -64,14 +64,14 @@
 
 mod node;
 mod qos;
-mod service;
+pub mod service;
 mod subscription;
 
 pub use node::{RosContext, RosContextBuilder, RosNode, RosNodeBuilder, RosPublisher};
 pub use qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 pub use ros2_client::qos::WhenFull;
-pub use ros2_client::{RmwRequestId, ServiceMapping};
-pub use service::{service_qos, RosServer};
+pub use ros2_client::RmwRequestId;
+pub use service::{service_qos, RequestError, RequestId, RequestMapping, RosServer};
 pub use subscription::{Received, RosSubscription, SubscriptionError};
 
 /// The largest ROS_DOMAIN_ID whose RTPS ports fit in 16 bits (7400 + 250 * id + offsets).

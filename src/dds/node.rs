@@ -195,6 +195,11 @@ impl RosNode {
         self.name.fully_qualified_name()
     }
 
+    /// ros2-client's name of the node (DDS topic names of its endpoints derive from it).
+    pub(super) fn node_name(&self) -> &NodeName {
+        &self.name
+    }
+
     /// The context the node lives in.
     pub fn context(&self) -> &RosContext {
         &self.context

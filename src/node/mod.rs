@@ -37,10 +37,11 @@
 //! [`Pipeline::reset`]'s; the calls reach the pipeline through the same queue as the inputs,
 //! in arrival order, between ticks. `~/reset` is a `std_srvs/Trigger` rather than an `Empty`:
 //! a reset cannot fail, but the reply's message says what it did, and a client learns the node
-//! took the call. Both services answer after the call has been handed to the pipeline. The
-//! request/reply mapping onto DDS is the params' `service_mapping`: `cyclone` (rmw_cyclonedds'
-//! 16-byte request header; checked against a Cyclone DDS client in `tests/node_live.rs`) or
-//! `enhanced` (rmw_fastrtps; not checked here). QoS: reliable, volatile, keep last 10, as
+//! took the call. Both services answer after the call has been handed to the pipeline. Each
+//! request is answered in its client's request/reply mapping (rmw_fastrtps' related sample
+//! identity or rmw_cyclonedds' 16-byte header, told apart per request: [`crate::dds::service`]);
+//! the params' `service_mapping` (`auto`, the default; `cyclone`; `enhanced`) can force one.
+//! Checked against rclpy on rmw_fastrtps_cpp and a Cyclone DDS client in `tests/node_live.rs`. QoS: reliable, volatile, keep last 10, as
 //! rclcpp's services.
 //!
 //! `~/x` is the ROS 2 private name `<namespace>/<node name>/x` (`/denkf/pose` by default). Every
@@ -87,8 +88,8 @@ pub use ros_args::{NodeNames, RosArgs, RosArgsError};
 
 use crate::bag::QosProfile;
 use crate::dds::{
-    service_qos, DdsError, RosContext, RosNode, RosPublisher, RosServer, RosSubscription,
-    ServiceMapping, SubscriptionError, WhenFull,
+    service_qos, DdsError, RequestError, RequestMapping, RosContext, RosNode, RosPublisher,
+    RosServer, RosSubscription, SubscriptionError, WhenFull,
 };
 use crate::msg::diagnostic_msgs::DiagnosticArray;
 use crate::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
@@ -171,7 +172,7 @@ pub struct NodeSetup {
     /// `~/set_pose` (topic).
     pub set_pose_topic: String,
     /// How the services map onto DDS.
-    pub service_mapping: ServiceMapping,
+    pub service_mapping: RequestMapping,
     /// QoS of each IMU subscription (default sensor data, depth 5), `imu_topics` order.
     pub imu_qos: Vec<QosProfile>,
     /// QoS of the pressure subscription (default reliable, depth 10).
@@ -268,8 +269,9 @@ impl NodeSetup {
             set_pose_service: topic("~/set_pose"),
             set_pose_topic: topic("~/set_pose"),
             service_mapping: match params.service_mapping {
-                ServiceMappingName::Cyclone => ServiceMapping::Cyclone,
-                ServiceMappingName::Enhanced => ServiceMapping::Enhanced,
+                ServiceMappingName::Auto => RequestMapping::PerRequest,
+                ServiceMappingName::Cyclone => RequestMapping::Cyclone,
+                ServiceMappingName::Enhanced => RequestMapping::Enhanced,
             },
             parameters: Vec::new(),
             model: model.to_string(),
@@ -437,15 +439,15 @@ fn serve<S, F>(
 ) -> tokio::task::JoinHandle<()>
 where
     S: crate::msg::RosService + Send + Sync + 'static,
-    S::Request: ros2_client::Message + Send + Sync + 'static,
-    S::Response: ros2_client::Message + Send + Sync + 'static,
+    S::Request: serde::de::DeserializeOwned + Send + 'static,
+    S::Response: serde::Serialize + Send + Sync + 'static,
     F: Fn(Result<String, String>) -> S::Response + Send + 'static,
 {
     tokio::spawn(async move {
         loop {
             let (id, request) = match server.receive().await {
                 Ok(r) => r,
-                Err(ros2_client::ReadError::Closed) => break,
+                Err(RequestError::Closed) => break,
                 Err(e) => {
                     tracing::warn!(service = server.name(), "request not readable: {e}");
                     tokio::time::sleep(Duration::from_millis(10)).await;
@@ -1202,7 +1204,7 @@ mod tests {
         assert_eq!(setup.diagnostics_topic, "/diagnostics");
         assert_eq!(setup.reset_service, "/denkf/reset");
         assert_eq!(setup.set_pose_service, "/denkf/set_pose");
-        assert_eq!(setup.service_mapping, ServiceMapping::Cyclone);
+        assert_eq!(setup.service_mapping, RequestMapping::PerRequest);
         let args = RosArgs::parse([
             "--ros-args",
             "-r",

@@ -53,3 +53,31 @@ where
 pub fn msgs_dir() -> PathBuf {
     root().join("msgs")
 }
+
+/// `tests/interop/SCRIPT` under ROS 2's own Python client: `.venv-ros/bin/python` (rclpy on
+/// rmw_fastrtps_cpp from PyPI wheels) with `tensegrity_denkf_msgs` from `.ros/msgs/install`
+/// (colcon's `setup.bash` sourced). `scripts/setup.sh --ros` creates both.
+pub fn rclpy_script(script: &str) -> Command {
+    let root = root();
+    let python = root.join(".venv-ros/bin/python");
+    let setup = root.join(".ros/msgs/install/setup.bash");
+    assert!(
+        python.exists() && setup.exists(),
+        "the rclpy tests need ROS 2's Python client and the built message package: run \
+         scripts/setup.sh --ros first (missing {})",
+        if python.exists() {
+            setup.display()
+        } else {
+            python.display()
+        }
+    );
+    let mut cmd = Command::new("bash");
+    cmd.arg("-c")
+        .arg(r#"source "$1" && shift && exec "$@""#)
+        .arg("rclpy")
+        .arg(setup)
+        .arg(python)
+        .arg(root.join("tests/interop").join(script))
+        .current_dir(&root);
+    cmd
+}

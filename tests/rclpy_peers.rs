@@ -1,0 +1,242 @@
+//! The node beside ROS 2's own client: rclpy on rmw_fastrtps_cpp (ROS 2's default middleware,
+//! PyPI wheels, `scripts/setup.sh --ros`) with `tensegrity_denkf_msgs` built by colcon
+//! (`tests/interop/rclpy_peer.py`). rclpy drives the node as a robot driver does, echoes every
+//! output, calls the services and the parameter services, and follows `/clock` from
+//! `denkf replay --publish` with `use_sim_time`. The Cyclone DDS peers of `tests/node_live.rs`
+//! stay: one node answers both middlewares with the shipped params.
+//!
+//! Every DDS participant lives in a loopback-only network namespace (`scripts/loopback-netns`),
+//! each test on its own ROS_DOMAIN_ID.
+
+mod common;
+
+use common::dds::{in_loopback_netns, Logged};
+use serde_json::Value;
+use std::process::Command;
+use std::time::Duration;
+
+fn denkf(domain: u16) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_denkf"));
+    cmd.current_dir(common::root())
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("RUST_LOG", "info");
+    cmd
+}
+
+fn rclpy_peer(domain: u16, args: &[&str]) -> Command {
+    let mut cmd = common::rclpy_script("rclpy_peer.py");
+    cmd.args(args)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env_remove("RMW_IMPLEMENTATION");
+    cmd
+}
+
+fn read_report(path: &std::path::Path, peer: &Logged) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_default())
+        .unwrap_or_else(|e| panic!("the rclpy peer's JSON: {e}\n{}", peer.describe()))
+}
+
+#[test]
+fn rclpy_drives_echoes_calls_and_configures_the_node() {
+    if !in_loopback_netns("rclpy_drives_echoes_calls_and_configures_the_node") {
+        return;
+    }
+    const DOMAIN: u16 = 81;
+    let dir = tempfile::tempdir().unwrap();
+    // The shipped params as they are: no per-middleware setting.
+    let mut node_cmd = denkf(DOMAIN);
+    node_cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
+    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let json = dir.path().join("session.json");
+    let mut peer = Logged::spawn(
+        rclpy_peer(
+            DOMAIN,
+            &["session", json.to_str().unwrap(), "--seconds", "10"],
+        ),
+        dir.path(),
+        "rclpy_peer-session",
+    );
+    let status = peer.finish(Duration::from_secs(90));
+    assert!(status.success(), "{status}\n{}", peer.describe());
+    node.signal("TERM");
+    assert!(
+        node.finish(Duration::from_secs(10)).success(),
+        "{}",
+        node.describe()
+    );
+    let r = read_report(&json, &peer);
+    eprintln!("rclpy session: {r:#}");
+
+    // Driven by rclpy publishers, the node estimates at its rate; every output decodes in rclpy.
+    let echo = &r["echo"];
+    let poses = echo["pose"]["count"].as_u64().unwrap();
+    assert!(
+        poses >= 200,
+        "{poses} poses in 10 s at 30 Hz\n{}",
+        node.describe()
+    );
+    for topic in ["pose", "ensemble", "virtual_force"] {
+        assert_eq!(echo[topic]["errors"], Value::Array(vec![]), "{topic}");
+        let n = echo[topic]["count"].as_u64().unwrap();
+        assert!(
+            n + 3 >= poses && n <= poses + 3,
+            "{topic}: {n} vs {poses} poses"
+        );
+    }
+    assert_eq!(echo["ensemble"]["ensemble_size"], 32);
+    assert_eq!(echo["virtual_force"]["p"], 10.0);
+    assert!(
+        echo["diagnostics"]["count"].as_u64().unwrap() >= 5,
+        "{echo}"
+    );
+    assert_eq!(echo["diagnostics"]["level"], 0, "{echo}");
+    // The node counted what rclpy sent: the pressure topic is reliable, so every command after
+    // discovery matched the two (a volatile writer drops what it wrote before: at most ~1 s).
+    let out = node.stdout();
+    let sent = r["sent"]["pressure"].as_u64().unwrap();
+    let received: u64 = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("/arm/pressure/command"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no pressure count in\n{out}"));
+    assert!(
+        received <= sent && received + 30 >= sent,
+        "{received} of {sent} pressure commands\n{out}"
+    );
+
+    // Services from rclpy on Fast DDS, with the shipped params.
+    let calls = &r["calls"];
+    assert_eq!(calls["reset"]["success"], true, "{calls}");
+    assert_eq!(calls["set_pose"]["success"], true, "{calls}");
+    assert_eq!(calls["set_pose_bad_frame"]["success"], false, "{calls}");
+    assert!(
+        calls["set_pose_bad_frame"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("not_a_frame"),
+        "{calls}"
+    );
+    assert!(
+        out.contains("resets: 1  set_pose calls: 1 (refused 1)"),
+        "{}",
+        node.describe()
+    );
+
+    // Parameters listed, described, read; a set refused with the reason, the value unchanged.
+    let p = &r["parameters"];
+    let names: Vec<&str> = p["names"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    for name in [
+        "rate_hz",
+        "imu_topics",
+        "model_dir",
+        "sync.queue_size",
+        "use_sim_time",
+    ] {
+        assert!(names.contains(&name), "{name} not listed: {names:?}");
+    }
+    assert_eq!(p["descriptors"][0]["name"], "rate_hz");
+    assert_eq!(p["values"][0], 30.0);
+    assert_eq!(p["values"][1][0], "/arm/imu/mount_01");
+    assert_eq!(p["set"][0]["successful"], false, "{p}");
+    assert!(
+        p["set"][0]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("start-up only"),
+        "{p}"
+    );
+    assert_eq!(p["rate_hz_after_set"], 30.0);
+
+    // An rclpy subscriber asking for transient-local durability of a volatile topic is told so
+    // (rmw's incompatible-QoS event) and gets nothing; the node carries on.
+    let q = &r["incompatible_qos"];
+    assert!(q["events"].as_u64().unwrap() >= 1, "{q}");
+    assert!(q["policy"].as_str().unwrap().contains("DURABILITY"), "{q}");
+    assert_eq!(q["messages"], 0);
+}
+
+#[test]
+fn rclpy_follows_the_replay_clock_with_use_sim_time() {
+    if !in_loopback_netns("rclpy_follows_the_replay_clock_with_use_sim_time") {
+        return;
+    }
+    const DOMAIN: u16 = 82;
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("arm.mcap");
+    let sim = denkf(DOMAIN)
+        .args(["sim", "--duration", "8", "--rate", "30", "--seed", "12"])
+        .args(["--imu-locations", "1,5,9,14,18", "--out"])
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+
+    let json = dir.path().join("clock.json");
+    let mut peer = Logged::spawn(
+        rclpy_peer(
+            DOMAIN,
+            &["clock", json.to_str().unwrap(), "--seconds", "14"],
+        ),
+        dir.path(),
+        "rclpy_peer-clock",
+    );
+    peer.wait_for("ready", Duration::from_secs(30), |out, _| {
+        out.contains("ready")
+    });
+    let mut replay = denkf(DOMAIN);
+    replay.arg("replay").arg(&bag).args([
+        "--params-file",
+        "launch_configs/sim_demo.yaml",
+        "--publish",
+        "--delay",
+        "2",
+    ]);
+    let mut played = Logged::spawn(replay, dir.path(), "replay-publish");
+    assert!(
+        played.finish(Duration::from_secs(40)).success(),
+        "{}",
+        played.describe()
+    );
+    assert!(
+        peer.finish(Duration::from_secs(40)).success(),
+        "{}",
+        peer.describe()
+    );
+    let r = read_report(&json, &peer);
+    eprintln!("rclpy clock: {r:#}");
+
+    // rclpy's clock runs on /clock: bag time, not the wall's.
+    let ticks = r["clock_ticks"].as_u64().unwrap();
+    assert!(ticks >= 700, "{r}");
+    let (first, last) = (
+        r["clock_first_s"].as_f64().unwrap(),
+        r["clock_last_s"].as_f64().unwrap(),
+    );
+    assert!((last - first - 8.0).abs() < 0.5, "{r}");
+    let sim_now = r["sim_now_s"].as_f64().unwrap();
+    assert!((sim_now - last).abs() < 1e-6, "{r}");
+    assert!(
+        (r["wall_now_s"].as_f64().unwrap() - sim_now).abs() > 60.0,
+        "{r}"
+    );
+    // Each pose arrives stamped in that time, just after rclpy's clock reached it.
+    assert!(r["poses"].as_u64().unwrap() >= 200, "{r}");
+    let lag = &r["pose_lag_s"];
+    assert!(lag["min"].as_f64().unwrap() >= -0.05, "{r}");
+    assert!(lag["max"].as_f64().unwrap() < 0.2, "{r}");
+}
