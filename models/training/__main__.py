@@ -82,11 +82,11 @@ def main(argv=None):
     elif args.command == 'all':
         from .calibrate import calibrate
         from .export import export
-        from .train import train
+        from .train import pick_checkpoint, train
         for name in SHIPPED:
             config = ROOT / 'models' / 'training' / 'configs' / f'{name}.json'
             train(config, args.data, args.out, args.resume, args.threads)
-            export(args.out / name / 'checkpoint.pt', args.models / name)
+            export(pick_checkpoint(args.out / name), args.models / name)
             calibrate(denkf_binary(), args.models / name, args.data.parents[1] / 'data' / 'calibration')
     elif args.command in ('evaluate', 'ablation'):
         from .evaluate import evaluate
