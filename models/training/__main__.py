@@ -25,6 +25,30 @@ def denkf_binary():
     return exe
 
 
+def ship_best(run_dir: Path, model_dir: Path, calibration: Path):
+    """Exports and calibrates both checkpoints of a run (before and after the end-to-end stage)
+    and ships the one the node, on the calibration bags, finds the more accurate."""
+    import shutil
+    import tempfile
+
+    from .calibrate import calibrate
+    from .export import export
+    candidates = [run_dir / 'checkpoint-modular.pt', run_dir / 'checkpoint.pt']
+    best = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, checkpoint in enumerate(c for c in candidates if c.is_file()):
+            out = Path(tmp) / f'{k}' / model_dir.name
+            export(checkpoint, out)
+            mae = calibrate(denkf_binary(), out, calibration)[2]
+            print(f'{model_dir.name}: {checkpoint.name}: {mae:.2f} mm on the calibration bags')
+            if best is None or mae < best[0]:
+                best = (mae, checkpoint, out)
+        model_dir.mkdir(parents=True, exist_ok=True)
+        for f in best[2].iterdir():
+            shutil.copyfile(f, model_dir / f.name)
+    print(f'{model_dir.name}: shipped {best[1].name} ({best[0]:.2f} mm)')
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m models.training', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -82,12 +106,12 @@ def main(argv=None):
     elif args.command == 'all':
         from .calibrate import calibrate
         from .export import export
-        from .train import pick_checkpoint, train
+        from .train import train
+        calibration = args.data.parents[1] / 'data' / 'calibration'
         for name in SHIPPED:
             config = ROOT / 'models' / 'training' / 'configs' / f'{name}.json'
             train(config, args.data, args.out, args.resume, args.threads)
-            export(pick_checkpoint(args.out / name), args.models / name)
-            calibrate(denkf_binary(), args.models / name, args.data.parents[1] / 'data' / 'calibration')
+            ship_best(args.out / name, args.models / name, calibration)
     elif args.command in ('evaluate', 'ablation'):
         from .evaluate import evaluate
         evaluate(args.test, args.models, args.out, denkf_binary(), args.jobs, args.keep)

@@ -95,4 +95,4 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
     print(f'{model_dir.name}: inflation {inflation:g}/s, contact threshold {threshold:.3f} '
           f'(window {window} s)')
-    return manifest['filter'], manifest['contact']
+    return manifest['filter'], manifest['contact'], maes[inflation]

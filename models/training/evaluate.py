@@ -228,6 +228,8 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
         'unseen_rates_hz': list(protocol.UNSEEN_RATES_HZ),
         'train_rates_hz': list(protocol.TRAIN_RATES_HZ),
         'test_seeds': [protocol.TEST_SEED_BASE, protocol.TEST_SEED_BASE + len(bags) - 1],
+        'train_bags': {kind: len(list((test_dir.parent / 'train').glob(f'{kind}*.mcap')))
+                       for kind in ('M', 'P')},
         'ensemble': 32, 'replay_seed': SEED}, 'table': table, 'runs': results,
         'contact_variants': contact_rows}
     out.with_suffix('.json').write_text(json.dumps(report, indent=1) + '\n')
@@ -235,6 +237,10 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
     plot(report, out.with_name('evaluation.png'))
     print(out.read_text())
     return report
+
+
+def seeds(base, count):
+    return f'{base}-{base + count - 1}' if count else f'{base}.. (none here)'
 
 
 def contact_summary(rows):
@@ -273,7 +279,10 @@ def render(report, test_dir):
         '',
         f'Test bags (`{rel}`): every held-out placement at every test rate, 120 s each, with',
         f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (training uses '
-        f'1000-1159 and 2000-2159, contact calibration 3000-3007), the default simulated robot.',
+        f'{seeds(protocol.TRAIN_SEED_BASE, p["train_bags"]["M"])} in free motion and '
+        f'{seeds(protocol.TRAIN_PUSH_SEED_BASE, p["train_bags"]["P"])} with pushes, contact '
+        f'calibration {protocol.CALIBRATION_SEED_BASE}-{protocol.CALIBRATION_SEED_BASE + 7}), '
+        'the default simulated robot.',
         'Held-out placements (never drawn in training): ' + ', '.join(
             f'{k} = {v}' for k, v in p['held_out_placements'].items()) + '.',
         f'Test rates: {p["test_rates_hz"]} Hz; never trained: {p["unseen_rates_hz"]} Hz '

@@ -380,24 +380,6 @@ class Trainer:
         return self.metrics
 
 
-def pick_checkpoint(run_dir: Path) -> Path:
-    """The checkpoint of a finished run to ship: the modular one or the end-to-end one, whichever
-    filter has the lower position MAE on the long validation windows (held-out runs of the
-    training data; no test bag is involved)."""
-    full, modular = run_dir / 'checkpoint.pt', run_dir / 'checkpoint-modular.pt'
-    if not modular.is_file():
-        return full
-    key = 'long_filter_position_mae_mm'
-    e2e = torch.load(full, weights_only=False)['metrics'].get('after_end_to_end', {}).get(key)
-    mod = torch.load(modular, weights_only=False)['metrics'].get('after_noise', {}).get(key)
-    if e2e is None or mod is None:
-        return full
-    pick = modular if mod <= e2e else full
-    print(f'{run_dir.name}: filter validation MAE (long windows) {mod:.2f} mm modular, '
-          f'{e2e:.2f} mm end-to-end: exporting {pick.name}')
-    return pick
-
-
 def train(config_path: Path, data_root: Path, out_root: Path, resume: bool, threads: int):
     torch.set_num_threads(threads)
     config = json.loads(Path(config_path).read_text())
