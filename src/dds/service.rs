@@ -54,6 +54,16 @@ pub enum RequestMapping {
     Enhanced,
 }
 
+impl std::fmt::Display for RequestMapping {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            RequestMapping::PerRequest => "per-request (rmw_fastrtps and rmw_cyclonedds)",
+            RequestMapping::Cyclone => "rmw_cyclonedds",
+            RequestMapping::Enhanced => "rmw_fastrtps enhanced",
+        })
+    }
+}
+
 /// Who a reply goes to, and in which mapping: from [`RosServer::receive`], for
 /// [`RosServer::respond`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -724,7 +724,7 @@ where
         rate_hz = pipeline.params().rate_hz,
         step_on = pipeline.params().step_on.name(),
         model = %setup.model,
-        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}; services {}, {} ({:?} mapping)",
+        "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}; services {}, {} ({} mapping)",
         inputs.len(),
         inputs,
         setup.pose_topic,
