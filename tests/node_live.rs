@@ -662,16 +662,11 @@ fn replay_publish_plays_the_bag_with_clock_at_the_recorded_rate() {
     const RATE_HZ: f64 = 30.0;
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("arm.mcap");
-    let sim = denkf(DOMAIN)
-        .args(["sim", "--duration", "12", "--rate", "30", "--seed", "11"])
-        .args(["--imu-locations", "1,5,9,14,18", "--out"])
-        .arg(&bag)
-        .output()
-        .unwrap();
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
+    common::run_ok(
+        denkf(DOMAIN)
+            .args(["sim", "--duration", "12", "--rate", "30", "--seed", "11"])
+            .args(["--imu-locations", "1,5,9,14,18", "--out"])
+            .arg(&bag),
     );
     let replay = |publish: bool| {
         let mut cmd = denkf(DOMAIN);

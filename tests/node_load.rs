@@ -110,16 +110,8 @@ fn run_under(domain: u16, rate_hz: f64, sim_args: &[&str], tag: &str) -> Run {
     // Let the last estimates and diagnostics reach the peer, then stop the node.
     std::thread::sleep(Duration::from_millis(1500));
     node.signal("TERM");
-    assert!(
-        node.finish(Duration::from_secs(15)).success(),
-        "{}",
-        node.describe()
-    );
-    assert!(
-        peer.finish(Duration::from_secs(30)).success(),
-        "{}",
-        peer.describe()
-    );
+    node.finish_ok(Duration::from_secs(15));
+    peer.finish_ok(Duration::from_secs(30));
     let report: Value =
         serde_json::from_str(&std::fs::read_to_string(&peer_json).unwrap()).unwrap();
     assert_eq!(report["errors"], Value::Array(vec![]), "peer errors");

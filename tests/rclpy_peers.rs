@@ -12,6 +12,7 @@ mod common;
 
 use common::dds::{in_loopback_netns, Logged};
 use serde_json::Value;
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
@@ -24,16 +25,17 @@ fn denkf(domain: u16) -> Command {
     cmd
 }
 
-fn rclpy_peer(domain: u16, args: &[&str]) -> Command {
+/// `rclpy_peer.py MODE JSON --seconds S` started on `domain` (ROS 2's default middleware).
+fn start_rclpy_peer(domain: u16, dir: &Path, mode: &str, json: &Path, seconds: &str) -> Logged {
     let mut cmd = common::rclpy_script("rclpy_peer.py");
-    cmd.args(args)
+    cmd.args([mode, json.to_str().unwrap(), "--seconds", seconds])
         .env("ROS_DOMAIN_ID", domain.to_string())
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         .env_remove("RMW_IMPLEMENTATION");
-    cmd
+    Logged::spawn(cmd, dir, &format!("rclpy_peer-{mode}"))
 }
 
-fn read_report(path: &std::path::Path, peer: &Logged) -> Value {
+fn read_report(path: &Path, peer: &Logged) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap_or_default())
         .unwrap_or_else(|e| panic!("the rclpy peer's JSON: {e}\n{}", peer.describe()))
 }
@@ -53,22 +55,10 @@ fn rclpy_drives_echoes_calls_and_configures_the_node() {
         err.contains("ready: subscribed")
     });
     let json = dir.path().join("session.json");
-    let mut peer = Logged::spawn(
-        rclpy_peer(
-            DOMAIN,
-            &["session", json.to_str().unwrap(), "--seconds", "10"],
-        ),
-        dir.path(),
-        "rclpy_peer-session",
-    );
-    let status = peer.finish(Duration::from_secs(90));
-    assert!(status.success(), "{status}\n{}", peer.describe());
+    let mut peer = start_rclpy_peer(DOMAIN, dir.path(), "session", &json, "10");
+    peer.finish_ok(Duration::from_secs(90));
     node.signal("TERM");
-    assert!(
-        node.finish(Duration::from_secs(10)).success(),
-        "{}",
-        node.describe()
-    );
+    node.finish_ok(Duration::from_secs(10));
     let r = read_report(&json, &peer);
     eprintln!("rclpy session: {r:#}");
 
@@ -174,27 +164,15 @@ fn rclpy_follows_the_replay_clock_with_use_sim_time() {
     const DOMAIN: u16 = 82;
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("arm.mcap");
-    let sim = denkf(DOMAIN)
-        .args(["sim", "--duration", "8", "--rate", "30", "--seed", "12"])
-        .args(["--imu-locations", "1,5,9,14,18", "--out"])
-        .arg(&bag)
-        .output()
-        .unwrap();
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
+    common::run_ok(
+        denkf(DOMAIN)
+            .args(["sim", "--duration", "8", "--rate", "30", "--seed", "12"])
+            .args(["--imu-locations", "1,5,9,14,18", "--out"])
+            .arg(&bag),
     );
 
     let json = dir.path().join("clock.json");
-    let mut peer = Logged::spawn(
-        rclpy_peer(
-            DOMAIN,
-            &["clock", json.to_str().unwrap(), "--seconds", "14"],
-        ),
-        dir.path(),
-        "rclpy_peer-clock",
-    );
+    let mut peer = start_rclpy_peer(DOMAIN, dir.path(), "clock", &json, "14");
     peer.wait_for("ready", Duration::from_secs(30), |out, _| {
         out.contains("ready")
     });
@@ -206,17 +184,8 @@ fn rclpy_follows_the_replay_clock_with_use_sim_time() {
         "--delay",
         "2",
     ]);
-    let mut played = Logged::spawn(replay, dir.path(), "replay-publish");
-    assert!(
-        played.finish(Duration::from_secs(40)).success(),
-        "{}",
-        played.describe()
-    );
-    assert!(
-        peer.finish(Duration::from_secs(40)).success(),
-        "{}",
-        peer.describe()
-    );
+    Logged::spawn(replay, dir.path(), "replay-publish").finish_ok(Duration::from_secs(40));
+    peer.finish_ok(Duration::from_secs(40));
     let r = read_report(&json, &peer);
     eprintln!("rclpy clock: {r:#}");
 

@@ -2,6 +2,8 @@
 //! symmetric PSD covariances, bit-for-bit reproducible per seed, the faults bag's rejections and
 //! predict-only steps reported, bad params refused with the key named.
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -331,25 +333,20 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
 fn from_bag_takes_the_placement_and_rate_of_the_bag() {
     let dir = tempfile::tempdir().unwrap();
     let bag = dir.path().join("d3.mcap");
-    let sim = Command::new(env!("CARGO_BIN_EXE_denkf"))
-        .current_dir(root())
-        .args([
-            "sim",
-            "--duration",
-            "8",
-            "--rate",
-            "10",
-            "--placement",
-            "3",
-            "--out",
-        ])
-        .arg(&bag)
-        .output()
-        .unwrap();
-    assert!(
-        sim.status.success(),
-        "{}",
-        String::from_utf8_lossy(&sim.stderr)
+    common::run_ok(
+        Command::new(env!("CARGO_BIN_EXE_denkf"))
+            .current_dir(root())
+            .args([
+                "sim",
+                "--duration",
+                "8",
+                "--rate",
+                "10",
+                "--placement",
+                "3",
+                "--out",
+            ])
+            .arg(&bag),
     );
     let s = summary(&[
         bag.to_str().unwrap(),

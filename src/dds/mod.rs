@@ -64,7 +64,7 @@
 
 mod node;
 mod qos;
-pub mod service;
+mod service;
 mod subscription;
 
 pub use node::{RosContext, RosContextBuilder, RosNode, RosNodeBuilder, RosPublisher};

@@ -23,10 +23,9 @@
 use super::qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 use super::{DdsError, RosNode};
 use crate::bag::QosProfile;
-use crate::msg::cdr::CdrError;
+use crate::msg::cdr::{self, CdrError};
 use crate::msg::RosService;
-use byteorder::LittleEndian;
-use ros2_client::{Gid, Name, RmwRequestId};
+use ros2_client::{Name, RmwRequestId};
 use serde::de::{DeserializeOwned, SeqAccess, Visitor};
 use serde::ser::SerializeTuple;
 use std::marker::PhantomData;
@@ -118,8 +117,6 @@ pub enum RequestError {
 /// the request (and reply) type the DDS layer handles, so that the mapping is ours to pick.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct RawPayload(pub Vec<u8>);
-
-impl ros2_client::Message for RawPayload {}
 
 impl serde::Serialize for RawPayload {
     fn serialize<Ser: serde::Serializer>(&self, serializer: Ser) -> Result<Ser::Ok, Ser::Error> {
@@ -304,14 +301,11 @@ impl<S: RosService> RosServer<S> {
             sequence_number: info.sequence_number(),
         };
         let (id, body) = split_request(&raw.0, info.related_request_id(), sample, self.mapping)?;
-        let (request, _) =
-            cdr_encoding::from_bytes::<S::Request, LittleEndian>(body).map_err(|e| {
-                RequestError::Decode {
-                    mapping: id.mapping(),
-                    len: raw.0.len(),
-                    source: e.into(),
-                }
-            })?;
+        let request = cdr::decode_body(body).map_err(|source| RequestError::Decode {
+            mapping: id.mapping(),
+            len: raw.0.len(),
+            source,
+        })?;
         Ok((id, request))
     }
 
@@ -324,8 +318,7 @@ impl<S: RosService> RosServer<S> {
             service: self.name.clone(),
             reason,
         };
-        let body = cdr_encoding::to_vec::<S::Response, LittleEndian>(&response)
-            .map_err(|e| failed(e.to_string()))?;
+        let body = cdr::encode_body(&response).map_err(|e| failed(e.to_string()))?;
         let options = rustdds::WriteOptionsBuilder::new()
             .source_timestamp(rustdds::Timestamp::now())
             .related_sample_identity(rustdds::SampleIdentity::from(id.identity))
@@ -343,18 +336,18 @@ impl<S: RosService> RosServer<S> {
     }
 }
 
-/// A sample identity for tests and tools: writer `gid` (16 bytes), sequence number `seq`.
-pub fn request_identity(gid: [u8; 16], seq: i64) -> RmwRequestId {
-    RmwRequestId {
-        writer_gid: Gid::from(rustdds::GUID::from_bytes(gid)),
-        sequence_number: seq,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::msg::std_srvs::TriggerResponse;
+
+    /// A sample identity: writer `gid` (16 bytes), sequence number `seq`.
+    fn request_identity(gid: [u8; 16], seq: i64) -> RmwRequestId {
+        RmwRequestId {
+            writer_gid: ros2_client::Gid::from(rustdds::GUID::from_bytes(gid)),
+            sequence_number: seq,
+        }
+    }
 
     fn sample() -> RmwRequestId {
         request_identity([1; 16], 5)
@@ -406,7 +399,7 @@ mod tests {
         let mut payload: Vec<u8> = (0..CYCLONE_HEADER_LEN as u8).collect();
         payload.push(0);
         let (id, _) = split_request(&payload, None, sample(), RequestMapping::PerRequest).unwrap();
-        let body = cdr_encoding::to_vec::<_, LittleEndian>(&TriggerResponse {
+        let body = cdr::encode_body(&TriggerResponse {
             success: true,
             message: "ok".into(),
         })
@@ -424,12 +417,16 @@ mod tests {
     #[test]
     fn raw_payloads_pass_through_cdr_unchanged() {
         let bytes = RawPayload(vec![0, 1, 2, 3, 250, 7, 8]);
-        let encoded = cdr_encoding::to_vec::<_, LittleEndian>(&bytes).unwrap();
+        let encoded = cdr::encode_body(&bytes).unwrap();
         assert_eq!(encoded, bytes.0);
-        let (decoded, used) =
-            cdr_encoding::from_bytes::<RawPayload, LittleEndian>(&encoded).unwrap();
-        assert_eq!((decoded, used), (bytes, encoded.len()));
-        let (empty, _) = cdr_encoding::from_bytes::<RawPayload, LittleEndian>(&[]).unwrap();
-        assert_eq!(empty, RawPayload::default());
+        assert_eq!(cdr::decode_body::<RawPayload>(&encoded).unwrap(), bytes);
+        // It reads the whole body.
+        let (_, used) =
+            cdr_encoding::from_bytes::<RawPayload, byteorder::LittleEndian>(&encoded).unwrap();
+        assert_eq!(used, encoded.len());
+        assert_eq!(
+            cdr::decode_body::<RawPayload>(&[]).unwrap(),
+            RawPayload::default()
+        );
     }
 }

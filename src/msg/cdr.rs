@@ -38,6 +38,17 @@ pub fn encode_into<T: Serialize>(msg: &T, out: &mut Vec<u8>) -> Result<(), CdrEr
     Ok(())
 }
 
+/// Serialises `msg` as a little-endian CDR body alone (no encapsulation header): for payloads
+/// whose header is written by someone else (a service reply after rmw_cyclonedds' header).
+pub fn encode_body(msg: &impl Serialize) -> Result<Vec<u8>, CdrError> {
+    Ok(cdr_encoding::to_vec::<_, LittleEndian>(msg)?)
+}
+
+/// Deserialises a little-endian CDR body alone (no encapsulation header).
+pub fn decode_body<T: DeserializeOwned>(body: &[u8]) -> Result<T, CdrError> {
+    Ok(cdr_encoding::from_bytes::<T, LittleEndian>(body)?.0)
+}
+
 /// Deserialises a payload that starts with the encapsulation header (CDR_LE or CDR_BE).
 pub fn decode<T: DeserializeOwned>(payload: &[u8]) -> Result<T, CdrError> {
     if payload.len() < 4 {

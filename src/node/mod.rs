@@ -39,7 +39,7 @@
 //! a reset cannot fail, but the reply's message says what it did, and a client learns the node
 //! took the call. Both services answer after the call has been handed to the pipeline. Each
 //! request is answered in its client's request/reply mapping (rmw_fastrtps' related sample
-//! identity or rmw_cyclonedds' 16-byte header, told apart per request: [`crate::dds::service`]);
+//! identity or rmw_cyclonedds' 16-byte header, told apart per request: [`crate::dds::RosServer`]);
 //! the params' `service_mapping` (`auto`, the default; `cyclone`; `enhanced`) can force one.
 //! Checked against rclpy on rmw_fastrtps_cpp and a Cyclone DDS client in `tests/node_live.rs`. QoS: reliable, volatile, keep last 10, as
 //! rclcpp's services.

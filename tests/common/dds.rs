@@ -168,6 +168,17 @@ impl Logged {
         }
     }
 
+    /// Waits for the exit as [`finish`](Self::finish) does and asserts that it succeeded.
+    pub fn finish_ok(&mut self, limit: Duration) {
+        let status = self.finish(limit);
+        assert!(
+            status.success(),
+            "{} {status}\n{}",
+            self.name,
+            self.describe()
+        );
+    }
+
     /// Sends a signal (`TERM`, `INT`) with kill(1).
     pub fn signal(&self, signal: &str) {
         let ok = Command::new("kill")

@@ -49,6 +49,18 @@ where
     stdout
 }
 
+/// Runs `cmd` to its end, panicking with its stderr unless it succeeds.
+pub fn run_ok(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().expect("starting the command");
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// The message package directory.
 pub fn msgs_dir() -> PathBuf {
     root().join("msgs")
