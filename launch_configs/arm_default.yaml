@@ -22,6 +22,10 @@ denkf:
       max_interval: 0.01         # s, largest span of a set
       age_penalty: 0.1
       inter_message_lower_bound: []   # s per input (IMUs, then pressure); empty: none
+      # A tick with no complete set (messages lost on the way) is corrected with the
+      # IMUs heard since the last observation, the others absent, when at least this
+      # many are; 0: complete sets only (message_filters' behaviour).
+      partial_min_imus: 3
     # Models: a directory with manifest.json and the four ONNX files. Relative paths are taken
     # from the params file's directory's parent (the repository root here), then the cwd.
     # models/denkf-pe-te: trained on every one-per-layer placement of the simulated arm but the

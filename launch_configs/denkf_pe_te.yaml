@@ -24,6 +24,7 @@ denkf:
       max_interval: 0.01         # s, largest span of a set
       age_penalty: 0.1
       inter_message_lower_bound: []   # s per input (IMUs, then pressure); empty: none
+      partial_min_imus: 3         # IMUs a partial observation needs; 0: complete sets only
     # Models: a directory with manifest.json and the four ONNX files. Relative paths are taken
     # from the params file's directory's parent (the repository root here), then the cwd.
     model_dir: models/denkf-pe-te

@@ -22,6 +22,7 @@ denkf:
       max_interval: 0.01
       age_penalty: 0.1
       inter_message_lower_bound: []
+      partial_min_imus: 3         # IMUs a partial observation needs; 0: complete sets only
     # Relative to this file's directory's parent (the repository root).
     model_dir: models/denkf-pe-te
     ensemble_size: 32

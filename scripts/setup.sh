@@ -3,7 +3,8 @@
 #   - a Python virtual environment in .venv with requirements.txt (interop peers, ONNX tooling);
 #   - ONNX Runtime's shared library from the pinned onnxruntime wheel, copied to .local/onnxruntime/
 #     (where `denkf` looks for it; see src/onnx/runtime.rs);
-#   - the Debian tools the DDS tests use (iproute2 for the loopback network namespace).
+#   - the Debian tools the DDS tests use (iproute2 for the loopback network namespace, iptables
+#     for the fault suite's packet loss there).
 # Safe to run again: each step is skipped when already done.
 #
 #   scripts/setup.sh            the above
@@ -29,6 +30,7 @@ done
 need_apt=()
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v unshare >/dev/null 2>&1 || need_apt+=(util-linux)
+command -v iptables >/dev/null 2>&1 || need_apt+=(iptables)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "setup: apt-get install ${need_apt[*]}"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}"

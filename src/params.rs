@@ -32,6 +32,11 @@ pub struct SyncParams {
     pub age_penalty: f64,
     /// Inter-message lower bound per input (IMUs in order, then pressure), seconds; empty: none.
     pub inter_message_lower_bound: Vec<f64>,
+    /// At a tick with no complete set: the IMUs heard since the last observation (within
+    /// `max_interval` of the newest of them) are the observation, the others absent, when at
+    /// least this many are (capped at the number of IMUs; a lossy link still feeds the
+    /// filter); 0: complete sets only.
+    pub partial_min_imus: usize,
 }
 
 impl Default for SyncParams {
@@ -42,6 +47,7 @@ impl Default for SyncParams {
             max_interval: 0.01,
             age_penalty: crate::sync::DEFAULT_AGE_PENALTY,
             inter_message_lower_bound: Vec::new(),
+            partial_min_imus: 3,
         }
     }
 }

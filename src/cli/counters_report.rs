@@ -18,8 +18,8 @@ pub fn print_step_counters(c: &PipelineCounters) {
         c.sets, c.superseded_sets, c.sync_dropped
     );
     println!(
-        "time_jumps: {}  imu_silenced: {}  imu_returned: {}  partial_sets: {}",
-        c.time_jumps, c.imu_silenced, c.imu_returned, c.partial_sets
+        "time_jumps: {}  imu_silenced: {}  imu_returned: {}  partial_sets: {}  partial_observations: {}",
+        c.time_jumps, c.imu_silenced, c.imu_returned, c.partial_sets, c.partial_observations
     );
     let reasons: Vec<String> = RejectReason::ALL
         .iter()

@@ -68,6 +68,7 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
     let rejected = now.rejected_total() - before.rejected_total();
     let timeouts = now.timeouts - before.timeouts;
     let filter_errors = now.filter_errors - before.filter_errors;
+    let partial = now.partial_observations - before.partial_observations;
     let mut values = vec![
         kv("model", d.model),
         kv("rate_hz", d.rate_hz),
@@ -97,6 +98,7 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
         kv("imu_silenced", now.imu_silenced),
         kv("imu_returned", now.imu_returned),
         kv("partial_sets", now.partial_sets),
+        kv("partial_observations", now.partial_observations),
     ];
     for r in RejectReason::ALL.iter() {
         values.push(kv(&format!("rejected.{}", r.name()), now.rejected_for(*r)));
@@ -160,6 +162,13 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
         (
             DiagnosticStatus::WARN,
             format!("silent, left out of the sets: {}", silent.join(", ")),
+        )
+    } else if partial * 10 > steps {
+        (
+            DiagnosticStatus::WARN,
+            format!(
+                "inputs lost: {partial} of {steps} steps corrected with the IMUs that arrived (partial observations) in the last {w:.1} s"
+            ),
         )
     } else if timeouts > 0 || share > 0.5 || rejected > 0 {
         (

@@ -808,6 +808,9 @@ where
                 if let (Some(m), Some(status)) = (&mut state.mocap, msg.status.first_mut()) {
                     status.values.extend(m.diagnostics());
                 }
+                if let Some(r) = &mut state.recorder {
+                    r.diagnostics(clock.now_ns(), &msg);
+                }
                 Outputs::send(&mut state.outputs.failures, &state.outputs.diagnostics, msg);
                 diag_before = now;
                 diag_at = now_i;
@@ -1061,6 +1064,7 @@ struct Recorder {
     pose: crate::bag::TopicId,
     ensemble: crate::bag::TopicId,
     virtual_force: crate::bag::TopicId,
+    diagnostics: crate::bag::TopicId,
     reset: crate::bag::TopicId,
     set_pose: crate::bag::TopicId,
     failed: bool,
@@ -1091,6 +1095,9 @@ impl Recorder {
                 .map_err(fail)?,
             virtual_force: bag
                 .add_topic::<VirtualForce>(&setup.virtual_force_topic, &setup.virtual_force_qos)
+                .map_err(fail)?,
+            diagnostics: bag
+                .add_topic::<DiagnosticArray>(&setup.diagnostics_topic, &QosProfile::reliable(10))
                 .map_err(fail)?,
             reset: bag
                 .add_topic::<Empty>(RECORD_RESET_TOPIC, &QosProfile::reliable(10))
@@ -1141,6 +1148,16 @@ impl Recorder {
             .write(self.pose, t, t, &m.pose)
             .and_then(|()| self.bag.write(self.ensemble, t, t, &m.ensemble))
             .and_then(|()| self.bag.write(self.virtual_force, t, t, &m.virtual_force));
+        self.check(r);
+    }
+
+    /// A `/diagnostics` message as published, logged at `stamp_ns`.
+    fn diagnostics(&mut self, stamp_ns: Nanos, msg: &DiagnosticArray) {
+        if self.failed {
+            return;
+        }
+        let t = stamp_ns.max(0) as u64;
+        let r = self.bag.write(self.diagnostics, t, t, msg);
         self.check(r);
     }
 

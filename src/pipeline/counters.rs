@@ -91,6 +91,9 @@ pub struct PipelineCounters {
     pub imu_returned: u64,
     /// Sets made without one or more silent IMUs (`imu_present` 0 for them).
     pub partial_sets: u64,
+    /// Ticks with no complete set whose observation was the IMUs heard since the last one
+    /// (`sync.partial_min_imus`; the others absent): messages lost on the way.
+    pub partial_observations: u64,
     /// IMUs silent now, one bit per IMU input (params order).
     pub silent_imus: u32,
 }

@@ -13,6 +13,16 @@
 //!   `imu_present = 0` for it (the models' way of handling a missing modality). Its next
 //!   message brings it back. With no IMU left, no set forms (the filter predicts). Both are
 //!   counted, and the silent IMUs are in the counters as a bit mask.
+//!
+//! And one for lossy links: a tick that finds no complete set takes the IMUs heard since the
+//! last observation instead (**partial observation**, `sync.partial_min_imus`, counted as
+//! `partial_observations`): per IMU its newest message of the newest group a set would have
+//! been made of by now (with ApproximateTime, which emits a set once newer messages came, the
+//! group before the newest messages; with ExactTime the newest), those within
+//! `sync.max_interval` of the group's newest present, the others absent; when fewer than
+//! `partial_min_imus` are, the tick has no observation. So a lost message costs the filter that
+//! IMU for one step, with the latency a set has. Observations never go back in time: a complete
+//! set no newer than the last observation is dropped (counted as superseded).
 
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::PressureCommand;
@@ -31,6 +41,23 @@ use crate::sync::{
 enum Slot {
     Imu(usize, [f64; VALUES_PER_IMU]),
     Pressure,
+}
+
+/// An IMU message heard but not yet in an observation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Unobserved {
+    stamp_ns: Nanos,
+    arrival_ns: Nanos,
+    values: [f64; VALUES_PER_IMU],
+}
+
+/// Forgets the messages of `pair` stamped at or before `stamp` (an observation covered them).
+fn forget_up_to(pair: &mut [Option<Unobserved>; 2], stamp: Nanos) {
+    for u in pair.iter_mut() {
+        if u.is_some_and(|u| u.stamp_ns <= stamp) {
+            *u = None;
+        }
+    }
 }
 
 /// A tick that has come due; the observation and action it uses are read from the stage
@@ -64,6 +91,10 @@ pub struct InputStage {
     emitted: Vec<MatchedSet<Slot>>,
     /// The newest set not yet used by a tick.
     latest: Option<MatchedSet<Slot>>,
+    /// Per IMU, its two newest accepted messages not yet in an observation, the newest first.
+    unobserved: Vec<[Option<Unobserved>; 2]>,
+    /// Newest IMU header stamp of the last observation taken (no later one may be older).
+    observed_up_to: Option<Nanos>,
     /// Clock value of the last set's arrival.
     last_set_arrival_ns: Option<Nanos>,
     /// Last accepted header stamp per input.
@@ -156,6 +187,8 @@ impl InputStage {
             dropped_before: 0,
             time_jump_pending: false,
             latest: None,
+            unobserved: vec![[None; 2]; n_imu],
+            observed_up_to: None,
             last_set_arrival_ns: None,
             t0_ns: None,
             counters,
@@ -249,6 +282,7 @@ impl InputStage {
         self.counters.time_jumps += 1;
         self.time_jump_pending = true;
         self.last_stamp.iter_mut().for_each(|s| *s = None);
+        self.observed_up_to = None;
         self.drop_waiting_set();
         self.rebuild_sync();
     }
@@ -373,6 +407,12 @@ impl InputStage {
             stamp,
             Slot::Imu(topic_index, values),
         );
+        let heard = &mut self.unobserved[topic_index];
+        heard[1] = heard[0].replace(Unobserved {
+            stamp_ns: stamp,
+            arrival_ns,
+            values,
+        });
         Ok(())
     }
 
@@ -424,26 +464,109 @@ impl InputStage {
         self.latest.as_ref().and(self.last_set_arrival_ns)
     }
 
-    /// Drops the waiting set, if any (counted as superseded).
+    /// Drops the waiting set, if any (counted as superseded), and the IMU messages heard
+    /// since the last observation (no partial observation is made of them).
     pub fn drop_waiting_set(&mut self) {
+        self.unobserved.iter_mut().for_each(|u| *u = [None; 2]);
         if self.latest.take().is_some() {
             self.counters.superseded_sets += 1;
         }
     }
 
-    /// Moves the waiting set, if any, into [`Self::obs`] / [`Self::present`]; false if none.
+    /// Moves the waiting set, if any, into [`Self::obs`] / [`Self::present`]; false if none
+    /// (or if it is no newer than the last observation: dropped, counted as superseded).
     pub fn take_waiting_set(&mut self) -> bool {
         let Some(set) = self.latest.take() else {
             return false;
         };
+        let imu_stamps = (0..self.live.len())
+            .filter(|k| matches!(set.message(*k), Some(Slot::Imu(..))))
+            .map(|k| set.stamps()[k]);
+        let newest = imu_stamps.max().unwrap_or(Nanos::MIN);
+        if self.observed_up_to.is_some_and(|t| newest <= t) {
+            self.counters.superseded_sets += 1;
+            return false;
+        }
         self.present.iter_mut().for_each(|p| *p = false);
         for k in 0..self.live.len() {
             if let Some(Slot::Imu(i, v)) = set.message(k) {
                 self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(v);
                 self.present[*i] = true;
+                let stamp = set.stamps()[k];
+                forget_up_to(&mut self.unobserved[*i], stamp);
             }
         }
+        self.observed_up_to = Some(newest);
         true
+    }
+
+    /// A partial observation (see the [module docs](self)) of the messages arrived by `at_ns`
+    /// into [`Self::obs`] / [`Self::present`]: false, changing nothing, when fewer than
+    /// `sync.partial_min_imus` IMUs qualify (or it is 0).
+    pub fn take_partial_observation(&mut self, at_ns: Nanos) -> bool {
+        let min = self.params.sync.partial_min_imus.min(self.unobserved.len());
+        let window = seconds_to_ns(self.params.sync.max_interval);
+        let after = self.observed_up_to.unwrap_or(Nanos::MIN);
+        let heard =
+            |u: &Option<Unobserved>| u.filter(|u| u.arrival_ns <= at_ns && u.stamp_ns > after);
+        // ApproximateTime emits a set only once newer messages have come: the newest messages
+        // (within max_interval of the newest heard) may still complete one, only older ones
+        // are taken. ExactTime emits a set as it completes: the newest are taken.
+        let Some(newest) = self
+            .unobserved
+            .iter()
+            .flatten()
+            .filter_map(heard)
+            .map(|u| u.stamp_ns)
+            .max()
+        else {
+            return false;
+        };
+        let pending_from = match self.params.sync.policy {
+            SyncPolicyName::Approximate => newest.saturating_sub(window),
+            SyncPolicyName::Exact => Nanos::MAX,
+        };
+        let pick = |pair: &[Option<Unobserved>; 2]| {
+            pair.iter()
+                .filter_map(heard)
+                .find(|u| u.stamp_ns < pending_from)
+        };
+        let Some(group_end) = self
+            .unobserved
+            .iter()
+            .filter_map(pick)
+            .map(|u| u.stamp_ns)
+            .max()
+        else {
+            return false;
+        };
+        let group_start = group_end.saturating_sub(window);
+        let count = self
+            .unobserved
+            .iter()
+            .filter_map(pick)
+            .filter(|u| u.stamp_ns >= group_start)
+            .count();
+        if min == 0 || count < min {
+            return false;
+        }
+        for (i, pair) in self.unobserved.iter_mut().enumerate() {
+            let taken = pick(pair).filter(|u| u.stamp_ns >= group_start);
+            self.present[i] = taken.is_some();
+            if let Some(u) = taken {
+                self.obs[VALUES_PER_IMU * i..VALUES_PER_IMU * (i + 1)].copy_from_slice(&u.values);
+            }
+            forget_up_to(pair, group_end);
+        }
+        self.observed_up_to = Some(group_end);
+        self.counters.partial_observations += 1;
+        true
+    }
+
+    /// The observation of a tick at `at_ns`: the waiting complete set, else a partial
+    /// observation.
+    pub fn take_observation(&mut self, at_ns: Nanos) -> bool {
+        self.take_waiting_set() || self.take_partial_observation(at_ns)
     }
 
     /// No set has arrived for more than `sensor_timeout` before `stamp_ns` (or none ever).
@@ -453,7 +576,8 @@ impl InputStage {
     }
 
     /// The `step_on: timer` rule alone: takes the earliest scheduled tick due at `now_ns`, if
-    /// any, counts it and moves the newest unused set into [`Self::obs`] / [`Self::present`].
+    /// any, counts it and moves its observation ([`Self::take_observation`]) into [`Self::obs`]
+    /// / [`Self::present`].
     /// Call in a loop until `None`. (`denkf extract` ticks this way; the pipeline adds
     /// `set_pose` and `step_on: set`.)
     pub fn take_due_tick(&mut self, now_ns: Nanos) -> Option<DueTick> {
@@ -462,7 +586,7 @@ impl InputStage {
             return None;
         }
         self.counters.ticks += 1;
-        let has_observation = self.take_waiting_set();
+        let has_observation = self.take_observation(stamp_ns);
         Some(DueTick {
             stamp_ns,
             has_observation,

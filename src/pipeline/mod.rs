@@ -56,7 +56,10 @@
 //! - **the newest complete set that arrived since the previous tick** is the observation; sets
 //!   it replaced before any tick could use them are counted as `superseded_sets` (a set is never
 //!   used twice, and an older set is never used after a newer one);
-//! - no new set: the filter **predicts only**; the tick is flagged as a **sensor timeout** when
+//! - no new set: the IMUs heard since the last observation, when at least
+//!   `sync.partial_min_imus` of them are (a **partial observation**: messages were lost; see
+//!   [`InputStage`]);
+//! - neither: the filter **predicts only**; the tick is flagged as a **sensor timeout** when
 //!   no set has arrived for more than `sensor_timeout` (default 2 / rate_hz) on the pipeline's
 //!   clock, or none ever did.
 //!
@@ -67,7 +70,8 @@
 //! - at the time of an accepted `set_pose` call (see below);
 //! - when neither came for `sensor_timeout` (default 2 / rate_hz) after the previous tick: a
 //!   predict-only tick at the previous tick + `sensor_timeout`, then every 1 / rate_hz until a
-//!   set comes, each flagged as a sensor timeout. A gap shorter than `sensor_timeout` gives no
+//!   set comes, each flagged as a sensor timeout unless it finds a partial observation (as
+//!   with `timer`). A gap shorter than `sensor_timeout` gives no
 //!   extra tick: the next set's tick is one filter step, as one sensor period is.
 //!
 //! The earliest due tick goes first; stamps strictly increase (a tick due at or before the
@@ -608,11 +612,11 @@ impl<M: PipelineModels> Pipeline<M> {
         stamp_ns: Nanos,
         due: Due,
     ) -> (TickOutcome, Option<OutputMessages>, bool) {
-        let have_obs = due != Due::Timeout && self.inputs.take_waiting_set();
-        let sensor_timeout = match due {
-            Due::Timeout => true,
-            _ => !have_obs && self.inputs.stale_at(stamp_ns),
+        let have_obs = match due {
+            Due::Timeout => self.inputs.take_partial_observation(stamp_ns),
+            _ => self.inputs.take_observation(stamp_ns),
         };
+        let sensor_timeout = !have_obs && (due == Due::Timeout || self.inputs.stale_at(stamp_ns));
         let inputs = &self.inputs;
         let obs =
             have_obs.then(|| Observation::new(inputs.obs(), inputs.labels(), inputs.present()));

@@ -589,3 +589,160 @@ fn a_silent_imu_is_left_out_of_the_sets_until_it_returns() {
     assert!(c.partial_sets >= partial_ticks, "{c:?}");
     assert!(p.inputs().present().iter().all(|b| *b));
 }
+
+/// IMUs `which` stamped `stamp` and the pressure command, arriving at `stamp`.
+fn push_some(p: &mut Pipeline<Toy>, stamp: Nanos, which: &[usize], ax: f64) {
+    for i in which {
+        p.push_imu(*i, stamp, &imu(stamp, ax)).unwrap();
+    }
+    p.push_pressure(stamp, &pressure(stamp, 40)).unwrap();
+}
+
+#[test]
+fn a_tick_without_a_complete_set_is_corrected_with_the_imus_that_arrived() {
+    let mut p = pipeline();
+    p.tick(0);
+    push_set(&mut p, 10 * MS, 0.0);
+    assert_eq!(p.tick(100 * MS).unwrap().outcome, TickOutcome::Initialised);
+    // IMU 4's message is lost on every other tick: no complete set, four IMUs heard.
+    for k in 1..=6_i64 {
+        let t = (100 * k + 10) * MS;
+        let which: &[usize] = if k % 2 == 1 {
+            &[0, 1, 2, 3]
+        } else {
+            &[0, 1, 2, 3, 4]
+        };
+        push_some(&mut p, t, which, 0.01 * k as f64);
+        let out = p.tick((100 * k + 100) * MS).unwrap();
+        assert_eq!(out.outcome, TickOutcome::Updated, "tick {k}");
+        assert_eq!(
+            p.inputs().present(),
+            &[true, true, true, true, k % 2 == 0],
+            "tick {k}"
+        );
+        assert_eq!(p.filter().models().last_obs0, 0.01 * k as f64, "tick {k}");
+    }
+    let c = p.counters();
+    assert_eq!(
+        (c.partial_observations, c.sets, c.predicted_only),
+        (3, 4, 0)
+    );
+    // Nothing new heard: predict only (an observation is used once).
+    assert_eq!(
+        p.tick(800 * MS).unwrap().outcome,
+        TickOutcome::PredictedOnly
+    );
+}
+
+#[test]
+fn too_few_imus_or_partial_observations_off_predict_only() {
+    for (min, which, expected) in [
+        (3, &[0, 1][..], TickOutcome::PredictedOnly),
+        (3, &[0, 1, 4][..], TickOutcome::Updated),
+        (0, &[0, 1, 2, 3][..], TickOutcome::PredictedOnly),
+    ] {
+        let mut p = pipeline_with(|params| params.sync.partial_min_imus = min);
+        p.tick(0);
+        push_set(&mut p, 10 * MS, 0.0);
+        assert_eq!(p.tick(100 * MS).unwrap().outcome, TickOutcome::Initialised);
+        push_some(&mut p, 110 * MS, which, 0.5);
+        let out = p.tick(200 * MS).unwrap();
+        assert_eq!(out.outcome, expected, "min {min}, IMUs {which:?}");
+        let used = expected == TickOutcome::Updated;
+        assert_eq!(out.counters.partial_observations, used as u64);
+        assert!(!out.sensor_timeout);
+    }
+}
+
+#[test]
+fn a_partial_observation_keeps_the_imus_within_max_interval_of_the_newest() {
+    let mut p = pipeline();
+    p.tick(0);
+    push_set(&mut p, 10 * MS, 0.0);
+    assert_eq!(p.tick(100 * MS).unwrap().outcome, TickOutcome::Initialised);
+    // IMU 0 heard at 110 ms, IMUs 1-3 at 150 ms: 40 ms apart, more than max_interval (10 ms).
+    push_some(&mut p, 110 * MS, &[0], 0.1);
+    push_some(&mut p, 150 * MS, &[1, 2, 3], 0.2);
+    assert_eq!(p.tick(200 * MS).unwrap().outcome, TickOutcome::Updated);
+    assert_eq!(p.inputs().present(), &[false, true, true, true, false]);
+    // Its old message is used up with that observation: it does not come back later.
+    push_some(&mut p, 250 * MS, &[1, 2, 3], 0.3);
+    assert_eq!(p.tick(300 * MS).unwrap().outcome, TickOutcome::Updated);
+    assert_eq!(p.inputs().present(), &[false, true, true, true, false]);
+}
+
+#[test]
+fn a_complete_set_older_than_a_partial_observation_is_dropped() {
+    let mut p = pipeline();
+    p.tick(0);
+    push_set(&mut p, 10 * MS, 0.0);
+    assert_eq!(p.tick(100 * MS).unwrap().outcome, TickOutcome::Initialised);
+    push_some(&mut p, 110 * MS, &[0, 1, 2, 3], 0.1);
+    assert_eq!(p.tick(200 * MS).unwrap().outcome, TickOutcome::Updated);
+    assert_eq!(p.counters().partial_observations, 1);
+    // IMU 4's message of 110 ms arrives late and completes the set: older than what the
+    // filter has seen, so it is dropped rather than used out of order.
+    p.push_imu(4, 210 * MS, &imu(110 * MS, 0.1)).unwrap();
+    assert_eq!(p.counters().sets, 2);
+    let out = p.tick(300 * MS).unwrap();
+    assert_eq!(out.outcome, TickOutcome::PredictedOnly);
+    assert_eq!(out.counters.superseded_sets, 1);
+}
+
+#[test]
+fn step_on_set_corrects_its_timeout_ticks_with_a_partial_observation() {
+    let mut p = Pipeline::new(params_with("exact", "set"), Toy::default()).unwrap();
+    let mut outs = drive_set(&mut p, 10 * MS, 10 * MS, 0.0);
+    assert_eq!(outs.pop().unwrap().outcome, TickOutcome::Initialised);
+    // No complete set after it: the timeout tick (2 periods on) takes the four IMUs heard.
+    push_some(&mut p, 110 * MS, &[0, 1, 2, 3], 0.4);
+    let outs = ticks(&mut p, 210 * MS);
+    let last = outs.last().unwrap();
+    assert_eq!(last.stamp_ns, 210 * MS);
+    assert_eq!(last.outcome, TickOutcome::Updated);
+    assert!(!last.sensor_timeout);
+    assert_eq!(p.counters().partial_observations, 1);
+}
+
+/// IMUs `which` stamped 1 ms apart from `t` (as real drivers are), then the pressure command,
+/// each arriving at its stamp, the ticks due before each run first (as the node does).
+fn drive_staggered(p: &mut Pipeline<Toy>, t: Nanos, which: &[usize], ax: f64) -> Vec<StepOutput> {
+    let mut out = Vec::new();
+    for i in which {
+        let stamp = t + *i as Nanos * MS;
+        out.extend(ticks(p, stamp));
+        p.push_imu(*i, stamp, &imu(stamp, ax)).unwrap();
+    }
+    out.extend(ticks(p, t + 5 * MS));
+    p.push_pressure(t + 5 * MS, &pressure(t + 5 * MS, 40))
+        .unwrap();
+    out
+}
+
+#[test]
+fn with_approximate_time_a_partial_observation_has_the_latency_of_a_set() {
+    let mut p = Pipeline::new(params("approximate"), Toy::default()).unwrap();
+    p.tick(0);
+    // Groups every 100 ms, ticks at 0, 100, 200, ... ms. ApproximateTime emits each set once
+    // the next group comes, so a tick uses the group before the newest.
+    let all = [0, 1, 2, 3, 4];
+    drive_staggered(&mut p, 10 * MS, &all, 0.1);
+    // IMU 4 lost at 110 ms.
+    let tick_100 = drive_staggered(&mut p, 110 * MS, &[0, 1, 2, 3], 0.2);
+    assert_eq!(tick_100[0].outcome, TickOutcome::Waiting);
+    let tick_200 = drive_staggered(&mut p, 210 * MS, &all, 0.3);
+    assert_eq!(tick_200[0].outcome, TickOutcome::Initialised);
+    assert_eq!(p.filter().models().last_obs0, 0.1);
+    // No set for the 110 ms group: the tick takes it without IMU 4, when its set would have
+    // come.
+    let tick_300 = drive_staggered(&mut p, 310 * MS, &all, 0.4);
+    assert_eq!(tick_300[0].outcome, TickOutcome::Updated);
+    assert_eq!(p.filter().models().last_obs0, 0.2);
+    assert_eq!(p.inputs().present(), &[true, true, true, true, false]);
+    assert_eq!(p.counters().partial_observations, 1);
+    let tick_400 = drive_staggered(&mut p, 410 * MS, &all, 0.5);
+    assert_eq!(tick_400[0].outcome, TickOutcome::Updated);
+    assert_eq!(p.filter().models().last_obs0, 0.3);
+    assert!(p.inputs().present().iter().all(|b| *b));
+    assert_eq!(p.counters().partial_observations, 1);
+}

@@ -1,0 +1,228 @@
+"""Fault suite: the node as in production (`denkf run`) beside the simulator as the robot
+(`denkf sim --publish`), with faults injected on the loopback link by iptables, each scenario in
+its own private network namespace (scripts/loopback-netns, so nothing reaches the LAN and the
+rules touch nothing else), measured against the same run without the fault.
+
+    .venv/bin/python benches/faults.py                      the table (benches/FAULTS.md)
+    .venv/bin/python benches/faults.py --scenarios clean,loss-20 --duration 10 --json out.json
+
+Scenarios: `clean`; `loss-1`, `loss-5`, `loss-20` (that share of every packet on the link
+dropped: the best-effort IMU topics lose messages, the reliable pressure topic must retransmit);
+`loss-20-sets-only` (the same with `sync.partial_min_imus: 0`: complete sets only);
+`partition-2` (every packet dropped for 2 s mid-run, then restored). Per scenario, from the
+node's own summary and its `--record` bag: the pose rate over the run, the share of steps that
+predicted only, the steps corrected with a partial observation (the IMUs that did arrive),
+ensembles dropped, the position MAE against the simulator's MoCap and its ratio to the clean
+run's, pressure commands lost after the first (gaps in the recorded stamps), and for a partition
+the time from the link's return to the first corrected pose, and the /diagnostics levels seen
+during and after it. Needs root (iptables in the namespace) and `iptables` (scripts/setup.sh).
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+EXE = ROOT / 'target' / 'release' / 'denkf'
+NETNS = ROOT / 'scripts' / 'loopback-netns'
+PARAMS = ROOT / 'launch_configs' / 'sim_demo.yaml'
+SEED = 3
+PRESSURE_HZ = 50.0
+
+
+def drop_rule(share):
+    """iptables arguments dropping `share` of the packets on lo (all of them for 1)."""
+    rule = ['INPUT', '-i', 'lo']
+    if share < 1.0:
+        rule += ['-m', 'statistic', '--mode', 'random', '--probability', f'{share}']
+    return rule + ['-j', 'DROP']
+
+
+SCENARIOS = {
+    'clean': {},
+    'loss-1': {'loss': 0.01},
+    'loss-5': {'loss': 0.05},
+    'loss-20': {'loss': 0.20},
+    # The same without partial observations: complete sets only, as message_filters gives.
+    'loss-20-sets-only': {'loss': 0.20, 'node_args': ['-p', 'sync.partial_min_imus:=0']},
+    'partition-2': {'partition_s': 2.0},
+}
+
+RUN = r'''
+set -euo pipefail
+export ROS_DOMAIN_ID=$DOMAIN
+"$EXE" run --params-file "$PARAMS" --record "$DIR/node.mcap" \
+  --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/node.log" 2>&1 &
+node=$!
+sleep 1
+# Loss from the node's first estimate on (the graph is up, then the link degrades).
+if [ -n "$LOSS_RULE" ]; then
+  ( until grep -q "first estimate published" "$DIR/node.log"; do sleep 0.05; done
+    iptables -A $LOSS_RULE; date +%s%N > "$DIR/fault_start" ) &
+fi
+if [ -n "$PARTITION_S" ]; then
+  ( sleep "$PARTITION_AT"; date +%s%N > "$DIR/partition_start"; iptables -I $CUT_RULE
+    sleep "$PARTITION_S"; iptables -D $CUT_RULE; date +%s%N > "$DIR/partition_end" ) &
+fi
+"$EXE" sim --publish --duration "$DURATION" --seed "$SEED" > "$DIR/sim.log" 2>&1
+sleep 0.5
+kill -TERM $node
+wait $node
+'''
+
+
+def run_scenario(exe: Path, name, spec, duration, domain, work: Path):
+    d = work / name
+    d.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, DOMAIN=str(domain), EXE=str(exe), PARAMS=str(PARAMS), DIR=str(d),
+               DURATION=str(duration), SEED=str(SEED),
+               LOSS_RULE=' '.join(drop_rule(spec['loss'])) if 'loss' in spec else '',
+               PARTITION_S=str(spec.get('partition_s', '')),
+               PARTITION_AT=str(duration / 2 - spec.get('partition_s', 0) / 2),
+               CUT_RULE=' '.join(drop_rule(1.0)), NODE_ARGS=' '.join(spec.get('node_args', [])))
+    r = subprocess.run([str(NETNS), 'bash', '-c', RUN], env=env, capture_output=True, text=True,
+                       timeout=duration + 60)
+    log = (d / 'node.log').read_text() if (d / 'node.log').is_file() else ''
+    if r.returncode != 0:
+        raise SystemExit(f'{name}: exit {r.returncode}\n{r.stderr[-2000:]}\n{log[-3000:]}')
+    return measure(name, spec, d, log)
+
+
+def number_after(text, key):
+    for line in text.splitlines():
+        if key in line:
+            rest = line.split(key, 1)[1].strip()
+            return float(rest.split()[0].rstrip(',').rstrip(')'))
+    raise SystemExit(f'no `{key}` in the node summary:\n{text[-3000:]}')
+
+
+def read_bag(path: Path, topics):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = {t: [] for t in topics}
+    with open(path, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages(topics=list(topics)):
+            out[channel.topic].append((message.log_time, msg))
+    return out
+
+
+def measure(name, spec, d: Path, log: str):
+    imu_topics = [f'/arm/imu/mount_{z:02d}' for z in (1, 5, 9, 14, 18)]
+    bag = read_bag(d / 'node.mcap',
+                   ['/denkf/ensemble', '/arm/pressure/command', '/diagnostics', *imu_topics])
+    ens = bag['/denkf/ensemble']
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in ens]
+    used = [m.used_observation for _, m in ens]
+    # While the robot publishes under the fault: from its start (loss) or the first estimate
+    # to the last IMU message.
+    inputs_end = max(t for topic in imu_topics for t, _ in bag[topic])
+    fault_file = d / 'fault_start'
+    fault_start = int(fault_file.read_text()) if fault_file.is_file() else stamps[0]
+    flowing = [u for t, u in zip(stamps, used) if fault_start <= t <= inputs_end]
+    span_s = (stamps[-1] - stamps[0]) * 1e-9 if len(stamps) > 1 else float('nan')
+    pressure = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                for _, m in bag['/arm/pressure/command']]
+    gaps = [b - a for a, b in zip(pressure, pressure[1:])]
+    period = 1e9 / PRESSURE_HZ
+    lost = sum(max(0, round(g / period) - 1) for g in gaps)
+    row = {
+        'scenario': name,
+        'poses': len(ens),
+        'pose_rate_hz': (len(ens) - 1) / span_s if span_s > 0 else 0.0,
+        'predict_only_share': 1.0 - sum(flowing) / len(flowing),
+        'partial_observations': int(number_after(log, 'partial_observations:')),
+        'ensembles_dropped': int(number_after(log, '(ensembles dropped')),
+        'position_mae_mm': number_after(log, 'position MAE'),
+        'pressure_received': len(pressure),
+        'pressure_lost': lost,
+    }
+    if 'partition_s' in spec:
+        end = int((d / 'partition_end').read_text())
+        start = int((d / 'partition_start').read_text())
+        after = [t for t, u in zip(stamps, used) if u and t > end]
+        row['recovery_s'] = (after[0] - end) * 1e-9 if after else None
+        levels = {'during': set(), 'after': set()}
+        for log_time, m in bag['/diagnostics']:
+            for s in m.status:
+                if start < log_time <= end + 1_000_000_000:
+                    levels['during'].add(int.from_bytes(s.level, 'little')
+                                         if isinstance(s.level, bytes) else int(s.level))
+                elif end + 2_000_000_000 < log_time <= inputs_end:
+                    levels['after'].add(int.from_bytes(s.level, 'little')
+                                        if isinstance(s.level, bytes) else int(s.level))
+        row['diagnostics'] = {k: sorted(v) for k, v in levels.items()}
+    return row
+
+
+LEVEL = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+
+
+def markdown(rows, duration):
+    clean = next((r for r in rows if r['scenario'] == 'clean'), None)
+    out = [f'Fault suite: `.venv/bin/python benches/faults.py` ({duration:g} s of '
+           f'`denkf sim --publish --seed {SEED}` per scenario, `denkf run --params-file '
+           'launch_configs/sim_demo.yaml` at 30 Hz, IMUs at 50 Hz; faults by iptables on the '
+           'loopback link of a private network namespace).', '',
+           '| scenario | poses/s | predict-only | partial observations | ensembles dropped '
+           '| position MAE | vs clean | pressure lost | recovery | /diagnostics during / after |',
+           '|---|---|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        ratio = (f'{r["position_mae_mm"] / clean["position_mae_mm"]:.2f}x' if clean else 'n/a')
+        rec = r.get('recovery_s')
+        diag = r.get('diagnostics')
+        out.append(
+            f'| {r["scenario"]} | {r["pose_rate_hz"]:.1f} | {100 * r["predict_only_share"]:.1f}% '
+            f'| {r["partial_observations"]} | {r["ensembles_dropped"]} '
+            f'| {r["position_mae_mm"]:.1f} mm | {ratio} '
+            f'| {r["pressure_lost"]} of {r["pressure_received"]} '
+            f'| {"n/a" if "recovery_s" not in r else (f"{rec:.2f} s" if rec is not None else "none")} '
+            f'| {"n/a" if not diag else " / ".join(",".join(LEVEL.get(v, str(v)) for v in diag[k]) or "-" for k in ("during", "after"))} |')
+    out.append('')
+    out.append('Loss starts once the node has published its first estimate (the graph is up, '
+               'then the link degrades). Predict-only: the share of the poses published under '
+               'the fault (for the partition: the whole run) while the simulator publishes '
+               'that used no observation. Partial observations: steps corrected with the IMUs '
+               'that did arrive (`sync.partial_min_imus`). Pressure lost: gaps in the recorded '
+               'command stamps after the first one the node received. Recovery: from the link\'s '
+               'return to the first corrected pose. /diagnostics: the levels the node published '
+               'during the fault (and the second after it), and from 2 s after it to the end of '
+               'the input.')
+    return '\n'.join(out) + '\n'
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--scenarios', default=','.join(SCENARIOS))
+    ap.add_argument('--duration', type=float, default=20.0)
+    ap.add_argument('--domain', type=int, default=120, help='first ROS_DOMAIN_ID (one per scenario)')
+    ap.add_argument('--exe', type=Path, default=EXE, help='the denkf binary')
+    ap.add_argument('--json', type=Path)
+    ap.add_argument('--markdown', type=Path)
+    args = ap.parse_args()
+    if not args.exe.is_file():
+        raise SystemExit(f'{args.exe}: missing (cargo build --release --bins)')
+    names = args.scenarios.split(',')
+    for n in names:
+        if n not in SCENARIOS:
+            raise SystemExit(f'unknown scenario {n} (one of {", ".join(SCENARIOS)})')
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, name in enumerate(names):
+            print(f'faults: {name} ({k + 1}/{len(names)}, {args.duration:g} s)', flush=True)
+            rows.append(run_scenario(args.exe, name, SCENARIOS[name], args.duration,
+                                     args.domain + k, Path(tmp)))
+            print('  ' + json.dumps(rows[-1]), flush=True)
+    text = markdown(rows, args.duration)
+    print(text)
+    if args.markdown:
+        args.markdown.write_text(text)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=2) + '\n')
+
+
+if __name__ == '__main__':
+    sys.exit(main())
