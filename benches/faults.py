@@ -9,7 +9,9 @@ rules touch nothing else), measured against the same run without the fault.
 Scenarios: `clean`; `loss-1`, `loss-5`, `loss-20` (that share of every packet on the link
 dropped: the best-effort IMU topics lose messages, the reliable pressure topic must retransmit);
 `loss-20-sets-only` (the same with `sync.partial_min_imus: 0`: complete sets only);
-`partition-2` (every packet dropped for 2 s mid-run, then restored). Per scenario, from the
+`partition-2` (every packet dropped for 2 s mid-run, then restored); `publisher-restart` (the
+simulator stopped mid-run and started again 1 s later); `node-restart` (the node killed with
+SIGKILL mid-run and started again under the running publisher). Per scenario, from the
 node's own summary and its `--record` bag: the pose rate over the run, the share of steps that
 predicted only, the steps corrected with a partial observation (the IMUs that did arrive),
 ensembles dropped, the position MAE against the simulator's MoCap and its ratio to the clean
@@ -49,6 +51,10 @@ SCENARIOS = {
     # The same without partial observations: complete sets only, as message_filters gives.
     'loss-20-sets-only': {'loss': 0.20, 'node_args': ['-p', 'sync.partial_min_imus:=0']},
     'partition-2': {'partition_s': 2.0},
+    # The robot's driver (the simulator) stopped mid-run and started again 1 s later.
+    'publisher-restart': {'restart': 'publisher'},
+    # The node killed (SIGKILL) mid-run and started again under the running publisher.
+    'node-restart': {'restart': 'node'},
 }
 
 RUN = r'''
@@ -57,6 +63,7 @@ export ROS_DOMAIN_ID=$DOMAIN
 "$EXE" run --params-file "$PARAMS" --record "$DIR/node.mcap" \
   --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/node.log" 2>&1 &
 node=$!
+
 sleep 1
 # Loss from the node's first estimate on (the graph is up, then the link degrades).
 if [ -n "$LOSS_RULE" ]; then
@@ -67,10 +74,31 @@ if [ -n "$PARTITION_S" ]; then
   ( sleep "$PARTITION_AT"; date +%s%N > "$DIR/partition_start"; iptables -I $CUT_RULE
     sleep "$PARTITION_S"; iptables -D $CUT_RULE; date +%s%N > "$DIR/partition_end" ) &
 fi
-"$EXE" sim --publish --duration "$DURATION" --seed "$SEED" > "$DIR/sim.log" 2>&1
+start_node() {  # $1: log and bag name
+  "$EXE" run --params-file "$PARAMS" --record "$DIR/$1.mcap" \
+    --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/$1.log" 2>&1
+}
+if [ "$RESTART" = node ]; then
+  ( sleep "$HALF"; kill -KILL $node; date +%s%N > "$DIR/fault_end"; start_node node2 ) &
+  restarter=$!
+fi
+if [ "$RESTART" = publisher ]; then
+  "$EXE" sim --publish --duration "$HALF" --seed "$SEED" > "$DIR/sim.log" 2>&1
+  sleep 1
+  date +%s%N > "$DIR/fault_end"
+  "$EXE" sim --publish --duration "$HALF" --seed "$SEED" > "$DIR/sim2.log" 2>&1
+else
+  "$EXE" sim --publish --duration "$DURATION" --seed "$SEED" > "$DIR/sim.log" 2>&1
+fi
 sleep 0.5
-kill -TERM $node
-wait $node
+if [ "$RESTART" = node ]; then
+  wait $node || true
+  pkill -TERM -f "$DIR/node2.mcap"
+  wait $restarter
+else
+  kill -TERM $node
+  wait $node
+fi
 '''
 
 
@@ -82,13 +110,16 @@ def run_scenario(exe: Path, name, spec, duration, domain, work: Path):
                LOSS_RULE=' '.join(drop_rule(spec['loss'])) if 'loss' in spec else '',
                PARTITION_S=str(spec.get('partition_s', '')),
                PARTITION_AT=str(duration / 2 - spec.get('partition_s', 0) / 2),
-               CUT_RULE=' '.join(drop_rule(1.0)), NODE_ARGS=' '.join(spec.get('node_args', [])))
+               CUT_RULE=' '.join(drop_rule(1.0)), NODE_ARGS=' '.join(spec.get('node_args', [])),
+               RESTART=spec.get('restart', ''), HALF=str(duration / 2))
     r = subprocess.run([str(NETNS), 'bash', '-c', RUN], env=env, capture_output=True, text=True,
                        timeout=duration + 60)
-    log = (d / 'node.log').read_text() if (d / 'node.log').is_file() else ''
+    # After a node restart the figures are the second node's.
+    node = 'node2' if spec.get('restart') == 'node' else 'node'
+    log = (d / f'{node}.log').read_text() if (d / f'{node}.log').is_file() else ''
     if r.returncode != 0:
         raise SystemExit(f'{name}: exit {r.returncode}\n{r.stderr[-2000:]}\n{log[-3000:]}')
-    return measure(name, spec, d, log)
+    return measure(name, spec, d, node, log)
 
 
 def number_after(text, key):
@@ -110,9 +141,9 @@ def read_bag(path: Path, topics):
     return out
 
 
-def measure(name, spec, d: Path, log: str):
+def measure(name, spec, d: Path, node: str, log: str):
     imu_topics = [f'/arm/imu/mount_{z:02d}' for z in (1, 5, 9, 14, 18)]
-    bag = read_bag(d / 'node.mcap',
+    bag = read_bag(d / f'{node}.mcap',
                    ['/denkf/ensemble', '/arm/pressure/command', '/diagnostics', *imu_topics])
     ens = bag['/denkf/ensemble']
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in ens]
@@ -140,6 +171,13 @@ def measure(name, spec, d: Path, log: str):
         'pressure_received': len(pressure),
         'pressure_lost': lost,
     }
+    if 'restart' in spec:
+        end = int((d / 'fault_end').read_text())
+        after = [t for t, u in zip(stamps, used) if u and t > end]
+        row['recovery_s'] = (after[0] - end) * 1e-9 if after else None
+        first = [t for t in stamps if t > end]
+        row['first_pose_s'] = (first[0] - end) * 1e-9 if first else None
+        row['time_jumps'] = int(number_after(log, 'time_jumps:'))
     if 'partition_s' in spec:
         end = int((d / 'partition_end').read_text())
         start = int((d / 'partition_start').read_text())
@@ -174,12 +212,19 @@ def markdown(rows, duration):
         ratio = (f'{r["position_mae_mm"] / clean["position_mae_mm"]:.2f}x' if clean else 'n/a')
         rec = r.get('recovery_s')
         diag = r.get('diagnostics')
+        fmt = lambda v: 'none' if v is None else f'{v:.2f} s'
+        if 'recovery_s' not in r:
+            recovery = 'n/a'
+        elif 'first_pose_s' in r:
+            recovery = f'{fmt(r["first_pose_s"])} to a pose, {fmt(rec)} to a corrected one'
+        else:
+            recovery = fmt(rec)
         out.append(
             f'| {r["scenario"]} | {r["pose_rate_hz"]:.1f} | {100 * r["predict_only_share"]:.1f}% '
             f'| {r["partial_observations"]} | {r["ensembles_dropped"]} '
             f'| {r["position_mae_mm"]:.1f} mm | {ratio} '
             f'| {r["pressure_lost"]} of {r["pressure_received"]} '
-            f'| {"n/a" if "recovery_s" not in r else (f"{rec:.2f} s" if rec is not None else "none")} '
+            f'| {recovery} '
             f'| {"n/a" if not diag else " / ".join(",".join(LEVEL.get(v, str(v)) for v in diag[k]) or "-" for k in ("during", "after"))} |')
     out.append('')
     out.append('Loss starts once the node has published its first estimate (the graph is up, '
@@ -188,7 +233,8 @@ def markdown(rows, duration):
                'that used no observation. Partial observations: steps corrected with the IMUs '
                'that did arrive (`sync.partial_min_imus`). Pressure lost: gaps in the recorded '
                'command stamps after the first one the node received. Recovery: from the link\'s '
-               'return to the first corrected pose. /diagnostics: the levels the node published '
+               'return, the publisher\'s restart or the node\'s restart to the first '
+               '(corrected) pose; after a node restart the row is the new node\'s. /diagnostics: the levels the node published '
                'during the fault (and the second after it), and from 2 s after it to the end of '
                'the input.')
     return '\n'.join(out) + '\n'

@@ -1,7 +1,7 @@
 //! The fault suite's short version (`benches/faults.py`, which runs each scenario in its own
 //! loopback-only network namespace with iptables dropping packets there): the node beside the
-//! simulator rides through 20% packet loss and a 2 s partition, measured against the same run
-//! without the fault.
+//! simulator rides through 20% packet loss, a 2 s partition and a restart of the publisher,
+//! measured against the same run without the fault, and a restarted node publishes again soon.
 
 mod common;
 
@@ -15,7 +15,7 @@ fn row<'a>(rows: &'a [Value], name: &str) -> &'a Value {
 }
 
 #[test]
-fn the_node_rides_through_packet_loss_and_a_partition() {
+fn the_node_rides_through_packet_loss_a_partition_and_restarts() {
     let root = common::root();
     let netns = root.join("scripts/loopback-netns");
     if !Command::new(&netns)
@@ -37,7 +37,7 @@ fn the_node_rides_through_packet_loss_and_a_partition() {
         "--exe",
         env!("CARGO_BIN_EXE_denkf"),
         "--scenarios",
-        "clean,loss-20,partition-2",
+        "clean,loss-20,partition-2,publisher-restart,node-restart",
         "--duration",
         "10",
         "--domain",
@@ -78,4 +78,11 @@ fn the_node_rides_through_packet_loss_and_a_partition() {
         "{cut}"
     );
     assert_eq!(cut["diagnostics"]["after"], Value::from(vec![0]), "{cut}");
+    // A driver restart (its stamps start over: a time jump) is ridden through within 1 s; a
+    // node killed and started again publishes within 2 s.
+    let driver = row(&rows, "publisher-restart");
+    assert!(f(driver, "recovery_s") < 1.0, "{driver}");
+    let node = row(&rows, "node-restart");
+    assert!(f(node, "first_pose_s") < 2.0, "{node}");
+    assert!(f(node, "recovery_s") < 2.0, "{node}");
 }

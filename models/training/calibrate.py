@@ -18,7 +18,7 @@ import numpy as np
 from .evaluate import AFTER_PUSH_S, bag_truth, read_topics, replay, roc_auc
 
 WINDOWS_S = (0.1, 0.3, 0.6, 1.0)
-INFLATIONS_PER_S = (1.0, 10.0, 100.0, 1000.0, 10000.0)
+INFLATIONS_PER_S = (1.0, 10.0, 1e2, 1e3, 1e4, 1e5, 1e6, 1e8, 1e10)
 FALSE_ALARM_RATE = 0.01
 
 

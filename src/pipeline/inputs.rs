@@ -283,7 +283,7 @@ impl InputStage {
         self.time_jump_pending = true;
         self.last_stamp.iter_mut().for_each(|s| *s = None);
         self.observed_up_to = None;
-        self.drop_waiting_set();
+        self.drop_unused_inputs();
         self.rebuild_sync();
     }
 
@@ -465,9 +465,15 @@ impl InputStage {
     }
 
     /// Drops the waiting set, if any (counted as superseded), and the IMU messages heard
-    /// since the last observation (no partial observation is made of them).
-    pub fn drop_waiting_set(&mut self) {
+    /// since the last observation (no partial observation is made of them): a reset, a
+    /// `set_pose`, a time jump.
+    pub fn drop_unused_inputs(&mut self) {
         self.unobserved.iter_mut().for_each(|u| *u = [None; 2]);
+        self.drop_waiting_set();
+    }
+
+    /// Drops the waiting set, if any (counted as superseded).
+    fn drop_waiting_set(&mut self) {
         if self.latest.take().is_some() {
             self.counters.superseded_sets += 1;
         }

@@ -414,7 +414,7 @@ impl<M: PipelineModels> Pipeline<M> {
     /// re-initialises the filter. Counted as `resets`.
     pub fn reset(&mut self) {
         self.filter.reset();
-        self.inputs.drop_waiting_set();
+        self.inputs.drop_unused_inputs();
         self.pending_pose = None;
         self.inputs.counters_mut().resets += 1;
     }
@@ -429,7 +429,7 @@ impl<M: PipelineModels> Pipeline<M> {
     ) -> Result<(), SetPoseError> {
         match self.check_pose(now_ns, pose) {
             Ok(p) => {
-                self.inputs.drop_waiting_set();
+                self.inputs.drop_unused_inputs();
                 self.pending_pose = Some(p);
                 self.inputs.counters_mut().set_pose_calls += 1;
                 Ok(())

@@ -1,0 +1,135 @@
+#!/usr/bin/env python3
+"""Learning curve of the sensor module alone: how far training length takes it.
+
+    .venv/bin/python models/tools/sensor_learning_curve.py --steps 30000 --rate 30hz \
+        --out out/sensor-curve            # writes curve.log, curve.json, curve.png there
+    .venv/bin/python models/tools/sensor_learning_curve.py --plot out/sensor-curve/curve.log
+
+The sanity check beside the staged trainer (models/training/train.py): the pipeline's own
+`nets.Sensor` (the shipped architecture: the last 12 observations of each IMU with its label's
+positional embedding through one shared encoder, the newest pressure command) fitted to the tip
+position only, on the push runs `P*_<rate>` of `out/arrays/train` (python -m models.training
+prepare), with a placement drawn per sample (never a held-out one). Validation is the last 10%
+of every run, as in the trainer; no test or calibration bag is read. Every 1000 steps it logs
+the position MAE (mm) on 8192 validation ticks and on 8192 training ticks (no augmentation),
+one thread, AdamW with the trainer's cosine decay.
+"""
+import argparse
+import glob
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+LINE = re.compile(r'step (\d+) loss \S+ val MAE ([\d.]+) train ([\d.]+) mm (\d+)s')
+
+
+def plot(log: Path, png: Path):
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    rows = [tuple(float(v) for v in m.groups()) for m in map(LINE.search, log.read_text()
+                                                              .splitlines()) if m]
+    steps, val, train, _ = zip(*rows)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(steps, val, 'o-', label='validation (last 10% of each run)')
+    ax.plot(steps, train, 's--', label='training ticks')
+    ax.set_xlabel('steps (batch 512)')
+    ax.set_ylabel('tip position MAE (mm)')
+    ax.set_yscale('log')
+    ax.grid(True, which='both', alpha=0.3)
+    ax.set_title(f'sensor module alone: {log.parent.name}')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    print(f'wrote {png}')
+
+
+def train(args):
+    import torch
+    from models.training import nets
+    from models.training.data import Normalisation, Samples, load_runs, split_run
+    torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
+    dirs = sorted(glob.glob(str(args.data / f'P*_{args.rate}')))
+    if not dirs:
+        raise SystemExit(f'no runs {args.data}/P*_{args.rate} (python -m models.training prepare)')
+    split = [split_run(r, 0.1) for r in load_runs(dirs, True)]
+    train_runs, val_runs = [t for t, _ in split], [v for _, v in split]
+    norm = Normalisation.fit(train_runs)
+    w = args.window
+    s_train, s_val = Samples(train_runs, norm, 8, None, w), Samples(val_runs, norm, 8, None, w)
+
+    def batch(s, rng, size, augment):
+        x, y, present, labels, rate, action = s.ticks_batch(
+            rng, size, 0.15 * augment, 0.03 * augment, 0.05 * augment)
+        return x[:, :3], y, present, labels, rate, action
+
+    model = nets.Sensor(obs_dim=3, window=w, mask_p=0.0)
+    rng, fixed = np.random.default_rng(args.seed), np.random.default_rng(args.seed + 8)
+    val, trv = batch(s_val, fixed, 8192, 0), batch(s_train, fixed, 8192, 0)
+    opt = torch.optim.AdamW(model.parameters(), args.lr, weight_decay=1e-4)
+    std = torch.tensor(norm.state_std[:3], dtype=torch.float32)
+
+    def mae(b):
+        with torch.no_grad():
+            out, _ = model(b[1], b[3], b[2], b[4], b[5], None, None)
+        return float(((out - b[0]) * std).norm(dim=1).mean() * 1000.0)
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    log = (args.out / 'curve.log').open('w')
+    print(f'{len(dirs)} runs, {len(s_train.all_ticks)} training ticks, '
+          f'{sum(p.numel() for p in model.parameters())} parameters', file=log, flush=True)
+    t0, curve = time.time(), []
+    for step in range(args.steps + 1):
+        lr = args.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * step / args.steps)))
+        for g in opt.param_groups:
+            g['lr'] = lr
+        x, y, present, labels, rate, action = batch(s_train, rng, 512, int(args.augment))
+        out, _ = model(y, labels, present, rate, action, None, None)
+        loss = ((out - x) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % 1000 == 0:
+            row = (step, mae(val), mae(trv), time.time() - t0)
+            curve.append(row)
+            line = (f'step {row[0]} loss {float(loss.detach()):.4f} val MAE {row[1]:.2f} '
+                    f'train {row[2]:.2f} mm {row[3]:.0f}s')
+            print(line, file=log, flush=True)
+            print(line, flush=True)
+    log.close()
+    (args.out / 'curve.json').write_text(json.dumps(
+        {'rate': args.rate, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
+         'curve': [dict(zip(('step', 'val_mae_mm', 'train_mae_mm', 'seconds'), r))
+                   for r in curve]}, indent=1) + '\n')
+    plot(args.out / 'curve.log', args.out / 'curve.png')
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--data', type=Path, default=ROOT / 'out' / 'arrays' / 'train')
+    ap.add_argument('--rate', default='30hz', help='which P*_<rate> runs (a glob: *hz for all)')
+    ap.add_argument('--steps', type=int, default=30000)
+    ap.add_argument('--lr', type=float, default=1e-3)
+    ap.add_argument('--window', type=int, default=12)
+    ap.add_argument('--augment', action='store_true',
+                    help="the trainer's IMU drop-outs and cut windows")
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'sensor-curve')
+    ap.add_argument('--plot', type=Path, help='only plot an existing curve.log')
+    args = ap.parse_args()
+    if args.plot:
+        plot(args.plot, args.plot.with_suffix('.png'))
+    else:
+        train(args)
+
+
+if __name__ == '__main__':
+    main()
