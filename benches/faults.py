@@ -11,7 +11,8 @@ dropped: the best-effort IMU topics lose messages, the reliable pressure topic m
 `loss-20-sets-only` (the same with `sync.partial_min_imus: 0`: complete sets only);
 `partition-2` (every packet dropped for 2 s mid-run, then restored); `publisher-restart` (the
 simulator stopped mid-run and started again 1 s later); `node-restart` (the node killed with
-SIGKILL mid-run and started again under the running publisher). Per scenario, from the
+SIGKILL mid-run and started again under the running publisher); `cpu-starved` (the node pinned
+to one core with three busy processes on it from its first estimate on). Per scenario, from the
 node's own summary and its `--record` bag: the pose rate over the run, the share of steps that
 predicted only, the steps corrected with a partial observation (the IMUs that did arrive),
 ensembles dropped, the position MAE against the simulator's MoCap and its ratio to the clean
@@ -55,14 +56,22 @@ SCENARIOS = {
     'publisher-restart': {'restart': 'publisher'},
     # The node killed (SIGKILL) mid-run and started again under the running publisher.
     'node-restart': {'restart': 'node'},
+    # The node's core shared with three busy processes from its first estimate on (a planner
+    # on the same CPU).
+    'cpu-starved': {'busy': 3},
 }
 
 RUN = r'''
 set -euo pipefail
 export ROS_DOMAIN_ID=$DOMAIN
-"$EXE" run --params-file "$PARAMS" --record "$DIR/node.mcap" \
+$PIN "$EXE" run --params-file "$PARAMS" --record "$DIR/node.mcap" \
   --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/node.log" 2>&1 &
 node=$!
+if [ "$BUSY" -gt 0 ]; then
+  ( until grep -q "first estimate published" "$DIR/node.log"; do sleep 0.05; done
+    date +%s%N > "$DIR/fault_start"
+    for _ in $(seq "$BUSY"); do $PIN bash -c 'while :; do :; done' & echo $! >> "$DIR/busy.pids"; done ) &
+fi
 
 sleep 1
 # Loss from the node's first estimate on (the graph is up, then the link degrades).
@@ -91,6 +100,7 @@ else
   "$EXE" sim --publish --duration "$DURATION" --seed "$SEED" > "$DIR/sim.log" 2>&1
 fi
 sleep 0.5
+[ ! -f "$DIR/busy.pids" ] || kill $(cat "$DIR/busy.pids")
 if [ "$RESTART" = node ]; then
   wait $node || true
   pkill -TERM -f "$DIR/node2.mcap"
@@ -111,9 +121,18 @@ def run_scenario(exe: Path, name, spec, duration, domain, work: Path):
                PARTITION_S=str(spec.get('partition_s', '')),
                PARTITION_AT=str(duration / 2 - spec.get('partition_s', 0) / 2),
                CUT_RULE=' '.join(drop_rule(1.0)), NODE_ARGS=' '.join(spec.get('node_args', [])),
-               RESTART=spec.get('restart', ''), HALF=str(duration / 2))
-    r = subprocess.run([str(NETNS), 'bash', '-c', RUN], env=env, capture_output=True, text=True,
-                       timeout=duration + 60)
+               RESTART=spec.get('restart', ''), HALF=str(duration / 2),
+               BUSY=str(spec.get('busy', 0)), PIN='taskset -c 0' if 'busy' in spec else '')
+    # Its own session: on a timeout the whole scenario (node, simulator, busy loops) goes.
+    proc = subprocess.Popen([str(NETNS), 'bash', '-c', RUN], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        _, stderr = proc.communicate(timeout=duration + 60)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, 9)
+        proc.communicate()
+        raise SystemExit(f'{name}: no end after {duration + 60:g} s (killed)')
+    r = subprocess.CompletedProcess(proc.args, proc.returncode, '', stderr)
     # After a node restart the figures are the second node's.
     node = 'node2' if spec.get('restart') == 'node' else 'node'
     log = (d / f'{node}.log').read_text() if (d / f'{node}.log').is_file() else ''
@@ -168,6 +187,7 @@ def measure(name, spec, d: Path, node: str, log: str):
         'partial_observations': int(number_after(log, 'partial_observations:')),
         'ensembles_dropped': int(number_after(log, '(ensembles dropped')),
         'position_mae_mm': number_after(log, 'position MAE'),
+        'step_latency_ms': number_after(log, 'mean step latency:'),
         'pressure_received': len(pressure),
         'pressure_lost': lost,
     }
@@ -205,9 +225,10 @@ def markdown(rows, duration):
            f'`denkf sim --publish --seed {SEED}` per scenario, `denkf run --params-file '
            'launch_configs/sim_demo.yaml` at 30 Hz, IMUs at 50 Hz; faults by iptables on the '
            'loopback link of a private network namespace).', '',
-           '| scenario | poses/s | predict-only | partial observations | ensembles dropped '
-           '| position MAE | vs clean | pressure lost | recovery | /diagnostics during / after |',
-           '|---|---|---|---|---|---|---|---|---|---|']
+           '| scenario | poses/s | step ms | predict-only | partial observations '
+           '| ensembles dropped | position MAE | vs clean | pressure lost | recovery '
+           '| /diagnostics during / after |',
+           '|---|---|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         ratio = (f'{r["position_mae_mm"] / clean["position_mae_mm"]:.2f}x' if clean else 'n/a')
         rec = r.get('recovery_s')
@@ -220,7 +241,8 @@ def markdown(rows, duration):
         else:
             recovery = fmt(rec)
         out.append(
-            f'| {r["scenario"]} | {r["pose_rate_hz"]:.1f} | {100 * r["predict_only_share"]:.1f}% '
+            f'| {r["scenario"]} | {r["pose_rate_hz"]:.1f} | {r["step_latency_ms"]:.2f} '
+            f'| {100 * r["predict_only_share"]:.1f}% '
             f'| {r["partial_observations"]} | {r["ensembles_dropped"]} '
             f'| {r["position_mae_mm"]:.1f} mm | {ratio} '
             f'| {r["pressure_lost"]} of {r["pressure_received"]} '
