@@ -178,9 +178,37 @@ fn faults_bag_reports_rejections_and_estimates_through_the_silent_window() {
         out.to_str().unwrap(),
     ]);
     assert!(number_after(&stdout, "non_finite=") > 0, "{stdout}");
-    assert!(number_after(&stdout, "sensor timeouts") > 0, "{stdout}");
-    assert!(number_after(&stdout, "predicted-only") > 0, "{stdout}");
+    // The ticks whose set a refused (NaN) or missing message broke are corrected with the IMUs
+    // that did arrive: none predicts only.
+    assert!(
+        number_after(&stdout, "partial_observations:") > 0,
+        "{stdout}"
+    );
+    assert_eq!(number_after(&stdout, "predicted-only"), 0, "{stdout}");
     assert_eq!(number_after(&stdout, "filter errors"), 0, "{stdout}");
+    // With complete sets only (message_filters' behaviour) those ticks predict only.
+    let sets_only = replay_ok(&[
+        "bags/faults_50hz.mcap",
+        "--params-file",
+        params.to_str().unwrap(),
+        "--",
+        "--ros-args",
+        "-p",
+        "sync.partial_min_imus:=0",
+    ]);
+    assert_eq!(
+        number_after(&sets_only, "partial_observations:"),
+        0,
+        "{sets_only}"
+    );
+    assert!(
+        number_after(&sets_only, "sensor timeouts") > 0,
+        "{sets_only}"
+    );
+    assert!(
+        number_after(&sets_only, "predicted-only") > 0,
+        "{sets_only}"
+    );
 
     // The silent IMU: the longest gap between its messages.
     let stamps: Vec<i64> =
