@@ -160,12 +160,28 @@ def read_bag(path: Path, topics):
     return out
 
 
+def stamp_ns(msg):
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def seconds_after(end, stamps):
+    """Seconds from `end` to the first of `stamps` after it (None if none)."""
+    later = [t for t in stamps if t > end]
+    return (later[0] - end) * 1e-9 if later else None
+
+
+def level(status):
+    """A DiagnosticStatus level as an int (the ROS `byte` may decode as bytes)."""
+    v = status.level
+    return int.from_bytes(v, 'little') if isinstance(v, bytes) else int(v)
+
+
 def measure(name, spec, d: Path, node: str, log: str):
     imu_topics = [f'/arm/imu/mount_{z:02d}' for z in (1, 5, 9, 14, 18)]
     bag = read_bag(d / f'{node}.mcap',
                    ['/denkf/ensemble', '/arm/pressure/command', '/diagnostics', *imu_topics])
     ens = bag['/denkf/ensemble']
-    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, m in ens]
+    stamps = [stamp_ns(m) for _, m in ens]
     used = [m.used_observation for _, m in ens]
     # While the robot publishes under the fault: from its start (loss) or the first estimate
     # to the last IMU message.
@@ -174,8 +190,7 @@ def measure(name, spec, d: Path, node: str, log: str):
     fault_start = int(fault_file.read_text()) if fault_file.is_file() else stamps[0]
     flowing = [u for t, u in zip(stamps, used) if fault_start <= t <= inputs_end]
     span_s = (stamps[-1] - stamps[0]) * 1e-9 if len(stamps) > 1 else float('nan')
-    pressure = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                for _, m in bag['/arm/pressure/command']]
+    pressure = [stamp_ns(m) for _, m in bag['/arm/pressure/command']]
     gaps = [b - a for a, b in zip(pressure, pressure[1:])]
     period = 1e9 / PRESSURE_HZ
     lost = sum(max(0, round(g / period) - 1) for g in gaps)
@@ -191,28 +206,23 @@ def measure(name, spec, d: Path, node: str, log: str):
         'pressure_received': len(pressure),
         'pressure_lost': lost,
     }
+    corrected = [t for t, u in zip(stamps, used) if u]
     if 'restart' in spec:
         end = int((d / 'fault_end').read_text())
-        after = [t for t, u in zip(stamps, used) if u and t > end]
-        row['recovery_s'] = (after[0] - end) * 1e-9 if after else None
-        first = [t for t in stamps if t > end]
-        row['first_pose_s'] = (first[0] - end) * 1e-9 if first else None
+        row['recovery_s'] = seconds_after(end, corrected)
+        row['first_pose_s'] = seconds_after(end, stamps)
         row['time_jumps'] = int(number_after(log, 'time_jumps:'))
     if 'partition_s' in spec:
         end = int((d / 'partition_end').read_text())
         start = int((d / 'partition_start').read_text())
-        after = [t for t, u in zip(stamps, used) if u and t > end]
-        row['recovery_s'] = (after[0] - end) * 1e-9 if after else None
-        levels = {'during': set(), 'after': set()}
+        row['recovery_s'] = seconds_after(end, corrected)
+        during, after = set(), set()
         for log_time, m in bag['/diagnostics']:
-            for s in m.status:
-                if start < log_time <= end + 1_000_000_000:
-                    levels['during'].add(int.from_bytes(s.level, 'little')
-                                         if isinstance(s.level, bytes) else int(s.level))
-                elif end + 2_000_000_000 < log_time <= inputs_end:
-                    levels['after'].add(int.from_bytes(s.level, 'little')
-                                        if isinstance(s.level, bytes) else int(s.level))
-        row['diagnostics'] = {k: sorted(v) for k, v in levels.items()}
+            if start < log_time <= end + 1_000_000_000:
+                during.update(map(level, m.status))
+            elif end + 2_000_000_000 < log_time <= inputs_end:
+                after.update(map(level, m.status))
+        row['diagnostics'] = {'during': sorted(during), 'after': sorted(after)}
     return row
 
 

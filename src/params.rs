@@ -32,10 +32,10 @@ pub struct SyncParams {
     pub age_penalty: f64,
     /// Inter-message lower bound per input (IMUs in order, then pressure), seconds; empty: none.
     pub inter_message_lower_bound: Vec<f64>,
-    /// At a tick with no complete set: the IMUs heard since the last observation (within
-    /// `max_interval` of the newest of them) are the observation, the others absent, when at
-    /// least this many are (capped at the number of IMUs; a lossy link still feeds the
-    /// filter); 0: complete sets only.
+    /// At a tick with no complete set: the IMU messages a set would have been made of by then
+    /// are the observation, the others absent, when at least this many IMUs are among them
+    /// (capped at the number of IMUs; a lossy link still feeds the filter; the rule is in
+    /// [`crate::pipeline::InputStage`]); 0: complete sets only.
     pub partial_min_imus: usize,
 }
 

@@ -511,6 +511,9 @@ impl InputStage {
     /// `sync.partial_min_imus` IMUs qualify (or it is 0).
     pub fn take_partial_observation(&mut self, at_ns: Nanos) -> bool {
         let min = self.params.sync.partial_min_imus.min(self.unobserved.len());
+        if min == 0 {
+            return false;
+        }
         let window = seconds_to_ns(self.params.sync.max_interval);
         let after = self.observed_up_to.unwrap_or(Nanos::MIN);
         let heard =
@@ -553,7 +556,7 @@ impl InputStage {
             .filter_map(pick)
             .filter(|u| u.stamp_ns >= group_start)
             .count();
-        if min == 0 || count < min {
+        if count < min {
             return false;
         }
         for (i, pair) in self.unobserved.iter_mut().enumerate() {
