@@ -93,3 +93,59 @@ fn bad_arguments_are_refused_clearly() {
     assert!(!r.status.success());
     assert!(String::from_utf8_lossy(&r.stderr).contains("/nope"));
 }
+
+/// With `step_on: set` extract ticks on the sets, as replay does: one tick per set, at its
+/// arrival, each with its observation (the timer's grid of the same bag is 1800 ticks).
+#[test]
+fn extract_ticks_as_replay_does_with_step_on_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("arrays");
+    let summary = dir.path().join("replay.json");
+    let params = "launch_configs/replay_test_models.yaml";
+    let set = ["--", "--ros-args", "-p", "step_on:=set"];
+    let mut args = vec!["extract", "bags/demo_30hz.mcap", "--params-file", params];
+    args.extend(["--out", out.to_str().unwrap()]);
+    args.extend(set);
+    let run = denkf(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let mut args = vec!["replay", "bags/demo_30hz.mcap", "--params-file", params];
+    args.extend(["--summary-json", summary.to_str().unwrap()]);
+    args.extend(set);
+    let run = denkf(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let replay: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    let run_dir = out.join("demo_30hz");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["ticks"], replay["ticks"]);
+    assert_eq!(meta["ticks"], meta["sets"]);
+    assert_eq!(meta["ticks_with_obs"], meta["ticks"]);
+    assert_ne!(meta["ticks"], 1800, "the timer's schedule, not the sets'");
+    // Stamped with the sets' arrivals: not the timer's grid from the first message.
+    let check = r#"
+import numpy as np, sys
+t = np.load(sys.argv[1] + '/stamp_ns.npy')
+assert np.all(np.diff(t) > 0)
+period = np.diff(t).astype(float)
+assert abs(np.median(period) - 1e9 / 30) < 2e6, np.median(period)
+print('ok', len(t))
+"#;
+    let py = Command::new(common::python())
+        .args(["-c", check, run_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+}

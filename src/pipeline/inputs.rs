@@ -29,6 +29,7 @@ use crate::msg::PressureCommand;
 use crate::params::{DenkfParams, SyncPolicyName};
 use crate::pipeline::counters::PipelineCounters;
 use crate::pipeline::error::{PipelineError, Rejection};
+use crate::pipeline::schedule::{Schedule, TickCause};
 use crate::pipeline::{pascal_factor, VALUES_PER_IMU};
 use crate::sync::{
     ApproximateTime, ApproximateTimeOptions, ExactTime, ExactTimeOptions, MatchedSet, Nanos,
@@ -64,11 +65,14 @@ fn forget_up_to(pair: &mut [Option<Unobserved>; 2], stamp: Nanos) {
 /// ([`InputStage::obs`], [`InputStage::present`], [`InputStage::action`]) until the next one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DueTick {
-    /// The scheduled tick time (ns on the caller's clock).
+    /// The tick's stamp (ns on the caller's clock).
     pub stamp_ns: Nanos,
-    /// A new set arrived since the previous tick: [`InputStage::obs`] holds it.
+    /// What made it due.
+    pub cause: TickCause,
+    /// [`InputStage::obs`] holds an observation for it (a set, or a partial observation).
     pub has_observation: bool,
-    /// No new set, and none for more than `sensor_timeout` (or never).
+    /// No observation, and a timeout tick or no set for more than `sensor_timeout` (or
+    /// never); false for a pose tick.
     pub stale: bool,
 }
 
@@ -107,8 +111,9 @@ pub struct InputStage {
     obs: Vec<f64>,
     present: Vec<bool>,
     labels: Vec<u8>,
-    t0_ns: Option<Nanos>,
-    period_ns: f64,
+    /// When ticks are due.
+    schedule: Schedule,
+    /// `sensor_timeout` in ns.
     timeout_ns: Nanos,
     counters: PipelineCounters,
 }
@@ -171,7 +176,11 @@ impl InputStage {
             ..PipelineCounters::default()
         };
         Ok(Self {
-            period_ns: 1e9 / params.rate_hz,
+            schedule: Schedule::new(
+                params.step_on,
+                params.rate_hz,
+                seconds_to_ns(params.sensor_timeout_s()),
+            ),
             timeout_ns: seconds_to_ns(params.sensor_timeout_s()),
             labels: params.imu_labels.clone(),
             obs: vec![0.0; VALUES_PER_IMU * n_imu],
@@ -190,7 +199,6 @@ impl InputStage {
             unobserved: vec![[None; 2]; n_imu],
             observed_up_to: None,
             last_set_arrival_ns: None,
-            t0_ns: None,
             counters,
             sync,
             params,
@@ -216,9 +224,27 @@ impl InputStage {
         self.params.imu_topics.len()
     }
 
-    /// Clock time of the next due tick, once the first tick has fixed the schedule.
+    /// Clock time at which the next tick is due: with `step_on: timer`, the next scheduled one
+    /// once the first [`Self::take_due_tick`] call has fixed the schedule; with `step_on: set`,
+    /// the earliest of a waiting set's arrival, a pose tick's call and the timeout, `None`
+    /// before the first set or pose.
     pub fn next_tick_ns(&self) -> Option<Nanos> {
-        self.t0_ns.map(|_| self.tick_time(self.counters.ticks))
+        self.schedule
+            .next_due(self.waiting_set_arrival_ns())
+            .map(|(t, _)| t)
+    }
+
+    /// Makes the next tick a pose tick ([`TickCause::Pose`]; with `step_on: set` due at
+    /// `at_ns`), dropping the inputs not yet used: a `set_pose` call.
+    pub fn request_pose_tick(&mut self, at_ns: Nanos) {
+        self.drop_unused_inputs();
+        self.schedule.request_pose(at_ns);
+    }
+
+    /// Drops the inputs not yet used and a pose tick not yet taken: a reset.
+    pub fn restart(&mut self) {
+        self.drop_unused_inputs();
+        self.schedule.cancel_pose();
     }
 
     /// The raw observation of the last due tick's set: 6 values per IMU slot (accel m/s^2,
@@ -240,10 +266,6 @@ impl InputStage {
     /// The newest accepted command in the action unit, once one has arrived.
     pub fn action(&self) -> Option<&[f64]> {
         self.have_action.then_some(&self.action[..])
-    }
-
-    fn tick_time(&self, k: u64) -> Nanos {
-        self.t0_ns.unwrap_or(0) + (k as f64 * self.period_ns).round() as Nanos
     }
 
     /// Counts the arrival and checks the stamp; the value checks are the caller's. A time jump
@@ -283,7 +305,7 @@ impl InputStage {
         self.time_jump_pending = true;
         self.last_stamp.iter_mut().for_each(|s| *s = None);
         self.observed_up_to = None;
-        self.drop_unused_inputs();
+        self.restart();
         self.rebuild_sync();
     }
 
@@ -450,24 +472,15 @@ impl InputStage {
         Ok(())
     }
 
-    /// The time of the next scheduled tick at `rate_hz` (`t0 + round(k * 1e9 / rate_hz)`, `k`
-    /// the ticks counted so far), `t0` being fixed by the first call to `now_ns`.
-    pub fn scheduled_tick_ns(&mut self, now_ns: Nanos) -> Nanos {
-        if self.t0_ns.is_none() {
-            self.t0_ns = Some(now_ns);
-        }
-        self.tick_time(self.counters.ticks)
-    }
-
     /// Arrival of the newest set not yet used by a tick, if one waits.
-    pub fn waiting_set_arrival_ns(&self) -> Option<Nanos> {
+    fn waiting_set_arrival_ns(&self) -> Option<Nanos> {
         self.latest.as_ref().and(self.last_set_arrival_ns)
     }
 
     /// Drops the waiting set, if any (counted as superseded), and the IMU messages heard
     /// since the last observation (no partial observation is made of them): a reset, a
     /// `set_pose`, a time jump.
-    pub fn drop_unused_inputs(&mut self) {
+    fn drop_unused_inputs(&mut self) {
         self.unobserved.iter_mut().for_each(|u| *u = [None; 2]);
         self.drop_waiting_set();
     }
@@ -481,7 +494,7 @@ impl InputStage {
 
     /// Moves the waiting set, if any, into [`Self::obs`] / [`Self::present`]; false if none
     /// (or if it is no newer than the last observation: dropped, counted as superseded).
-    pub fn take_waiting_set(&mut self) -> bool {
+    fn take_waiting_set(&mut self) -> bool {
         let Some(set) = self.latest.take() else {
             return false;
         };
@@ -509,7 +522,7 @@ impl InputStage {
     /// A partial observation (see the [module docs](self)) of the messages arrived by `at_ns`
     /// into [`Self::obs`] / [`Self::present`]: false, changing nothing, when fewer than
     /// `sync.partial_min_imus` IMUs qualify (or it is 0).
-    pub fn take_partial_observation(&mut self, at_ns: Nanos) -> bool {
+    fn take_partial_observation(&mut self, at_ns: Nanos) -> bool {
         let min = self.params.sync.partial_min_imus.min(self.unobserved.len());
         if min == 0 {
             return false;
@@ -574,32 +587,39 @@ impl InputStage {
 
     /// The observation of a tick at `at_ns`: the waiting complete set, else a partial
     /// observation.
-    pub fn take_observation(&mut self, at_ns: Nanos) -> bool {
+    fn take_observation(&mut self, at_ns: Nanos) -> bool {
         self.take_waiting_set() || self.take_partial_observation(at_ns)
     }
 
     /// No set has arrived for more than `sensor_timeout` before `stamp_ns` (or none ever).
-    pub fn stale_at(&self, stamp_ns: Nanos) -> bool {
+    fn stale_at(&self, stamp_ns: Nanos) -> bool {
         self.last_set_arrival_ns
             .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns)
     }
 
-    /// The `step_on: timer` rule alone: takes the earliest scheduled tick due at `now_ns`, if
-    /// any, counts it and moves its observation ([`Self::take_observation`]) into [`Self::obs`]
-    /// / [`Self::present`].
-    /// Call in a loop until `None`. (`denkf extract` ticks this way; the pipeline adds
-    /// `set_pose` and `step_on: set`.)
+    /// Takes the earliest tick due at `now_ns` (the tick rule of the [pipeline docs](super)),
+    /// if any, counts it and, unless it is a pose tick, moves its observation into
+    /// [`Self::obs`] / [`Self::present`]: the waiting set, else a partial observation. Call in
+    /// a loop until `None`. The pipeline steps the filter on it; `denkf extract` writes it.
     pub fn take_due_tick(&mut self, now_ns: Nanos) -> Option<DueTick> {
-        let stamp_ns = self.scheduled_tick_ns(now_ns);
-        if now_ns < stamp_ns {
-            return None;
-        }
+        let (stamp_ns, cause) = self.schedule.take(now_ns, self.waiting_set_arrival_ns())?;
         self.counters.ticks += 1;
-        let has_observation = self.take_observation(stamp_ns);
+        let has_observation = match cause {
+            TickCause::Pose => false,
+            TickCause::Timeout => self.take_partial_observation(stamp_ns),
+            TickCause::Schedule | TickCause::Set => self.take_observation(stamp_ns),
+        };
+        let stale = !has_observation
+            && match cause {
+                TickCause::Pose => false,
+                TickCause::Timeout => true,
+                TickCause::Schedule | TickCause::Set => self.stale_at(stamp_ns),
+            };
         Some(DueTick {
             stamp_ns,
+            cause,
             has_observation,
-            stale: !has_observation && self.stale_at(stamp_ns),
+            stale,
         })
     }
 }

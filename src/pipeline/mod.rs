@@ -104,12 +104,14 @@
 mod counters;
 mod error;
 mod inputs;
+mod schedule;
 #[cfg(test)]
 mod tests;
 
 pub use counters::{InputCounters, PipelineCounters};
 pub use error::{PipelineError, RejectReason, Rejection, SetPoseError};
 pub use inputs::{DueTick, InputStage};
+pub use schedule::{Schedule, TickCause};
 
 use crate::filter::{
     normalise_quaternion, DenkfFilter, Estimate, FilterConfig, FilterError, Models, Observation,
@@ -123,7 +125,7 @@ use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Header;
 use crate::msg::{EnsembleState, PressureCommand, Time, VirtualForce};
 use crate::onnx::{OnnxModels, OnnxOptions};
-use crate::params::{DenkfParams, StepOn};
+use crate::params::DenkfParams;
 use crate::sync::Nanos;
 
 /// Values per IMU in the observation: accel xyz (m/s^2), then gyro xyz (rad/s).
@@ -224,25 +226,10 @@ pub struct StepOutput {
 /// A checked `set_pose` request, applied at the next tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct PendingPose {
-    /// When the call came (the tick is due then with `step_on: set`).
-    at_ns: Nanos,
     position: [f64; 3],
     orientation: [f64; 4],
     position_std: [f64; 3],
     rotation_std: [f64; 3],
-}
-
-/// What made a tick due.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Due {
-    /// The rate timer (`step_on: timer`): the newest set since the last tick, if any.
-    Schedule,
-    /// A complete set (`step_on: set`).
-    Set,
-    /// No set within the timeout (`step_on: set`): predict only.
-    Timeout,
-    /// A `set_pose` call.
-    Pose,
 }
 
 /// The estimator pipeline (see the [module docs](self) for the rules): the [`InputStage`]
@@ -250,12 +237,6 @@ enum Due {
 pub struct Pipeline<M: PipelineModels> {
     inputs: InputStage,
     filter: DenkfFilter<M>,
-    period_ns: f64,
-    timeout_ns: Nanos,
-    /// Stamp of the last tick.
-    last_tick_ns: Option<Nanos>,
-    /// Whether the last tick was a timeout tick (`step_on: set`).
-    last_tick_timeout: bool,
     pending_pose: Option<PendingPose>,
     last_filter_error: Option<FilterError>,
     /// The contact score's threshold in use (the params' or the model's).
@@ -317,8 +298,6 @@ impl<M: PipelineModels> Pipeline<M> {
         if params.inflation > 0.0 {
             config = config.with_inflation(params.inflation);
         }
-        let period_ns = 1e9 / params.rate_hz;
-        let timeout_ns = (params.sensor_timeout_s() * 1e9).round() as Nanos;
         let inputs = InputStage::new(params, &units)?;
         let contact_threshold = config.contact_threshold;
         let filter = DenkfFilter::new(config, models)?;
@@ -326,10 +305,6 @@ impl<M: PipelineModels> Pipeline<M> {
             contact_threshold,
             inputs,
             filter,
-            period_ns,
-            timeout_ns,
-            last_tick_ns: None,
-            last_tick_timeout: false,
             pending_pose: None,
             last_filter_error: None,
         })
@@ -365,48 +340,9 @@ impl<M: PipelineModels> Pipeline<M> {
         self.inputs.pressure_input()
     }
 
-    /// Clock time at which the next tick is due: with `step_on: timer`, the next scheduled one
-    /// once the first `tick` call has fixed the schedule; with `step_on: set`, the earliest of
-    /// a waiting set's arrival, a `set_pose` call and the timeout, `None` before the first set
-    /// or pose.
+    /// Clock time at which the next tick is due ([`InputStage::next_tick_ns`]).
     pub fn next_tick_ns(&self) -> Option<Nanos> {
-        match self.params().step_on {
-            StepOn::Timer => self.inputs.next_tick_ns(),
-            StepOn::Set => self.set_mode_due().map(|(t, _)| t),
-        }
-    }
-
-    /// `t`, or 1 ns after the previous tick's stamp if not later: stamps strictly increase.
-    fn after_last_tick(&self, t: Nanos) -> Nanos {
-        match self.last_tick_ns {
-            Some(last) => t.max(last.saturating_add(1)),
-            None => t,
-        }
-    }
-
-    /// The earliest tick due with `step_on: set`: when it is due, and why.
-    fn set_mode_due(&self) -> Option<(Nanos, Due)> {
-        let mut due: Option<(Nanos, Due)> = None;
-        let mut consider = |t: Nanos, why: Due| {
-            if due.is_none_or(|(best, _)| t < best) {
-                due = Some((t, why));
-            }
-        };
-        if let Some(p) = &self.pending_pose {
-            consider(p.at_ns, Due::Pose);
-        }
-        if let Some(arrival) = self.inputs.waiting_set_arrival_ns() {
-            consider(arrival, Due::Set);
-        }
-        if let Some(last) = self.last_tick_ns {
-            let wait = if self.last_tick_timeout {
-                (self.period_ns.round() as Nanos).max(1)
-            } else {
-                self.timeout_ns.max(1)
-            };
-            consider(last.saturating_add(wait), Due::Timeout);
-        }
-        due
+        self.inputs.next_tick_ns()
     }
 
     /// Drops the ensemble now (the filter's RNG and the models' masks restart from the seed)
@@ -414,7 +350,7 @@ impl<M: PipelineModels> Pipeline<M> {
     /// re-initialises the filter. Counted as `resets`.
     pub fn reset(&mut self) {
         self.filter.reset();
-        self.inputs.drop_unused_inputs();
+        self.inputs.restart();
         self.pending_pose = None;
         self.inputs.counters_mut().resets += 1;
     }
@@ -427,9 +363,9 @@ impl<M: PipelineModels> Pipeline<M> {
         now_ns: Nanos,
         pose: &PoseWithCovarianceStamped,
     ) -> Result<(), SetPoseError> {
-        match self.check_pose(now_ns, pose) {
+        match self.check_pose(pose) {
             Ok(p) => {
-                self.inputs.drop_unused_inputs();
+                self.inputs.request_pose_tick(now_ns);
                 self.pending_pose = Some(p);
                 self.inputs.counters_mut().set_pose_calls += 1;
                 Ok(())
@@ -441,11 +377,7 @@ impl<M: PipelineModels> Pipeline<M> {
         }
     }
 
-    fn check_pose(
-        &self,
-        now_ns: Nanos,
-        pose: &PoseWithCovarianceStamped,
-    ) -> Result<PendingPose, SetPoseError> {
+    fn check_pose(&self, pose: &PoseWithCovarianceStamped) -> Result<PendingPose, SetPoseError> {
         let frame = &pose.header.frame_id;
         let base = &self.params().frames.base;
         if !frame.is_empty() && frame != base {
@@ -488,7 +420,6 @@ impl<M: PipelineModels> Pipeline<M> {
             }
         }
         Ok(PendingPose {
-            at_ns: now_ns,
             position,
             orientation,
             position_std,
@@ -531,30 +462,10 @@ impl<M: PipelineModels> Pipeline<M> {
     /// Performs the earliest tick due at `now_ns` (see the tick rule in the module docs), or
     /// returns `None` when none is due. Call in a loop until `None`.
     pub fn tick(&mut self, now_ns: Nanos) -> Option<StepOutput> {
-        let (due_ns, due) = match self.params().step_on {
-            StepOn::Timer => {
-                let stamp = self.inputs.scheduled_tick_ns(now_ns);
-                let due = if self.pending_pose.is_some() {
-                    Due::Pose
-                } else {
-                    Due::Schedule
-                };
-                (stamp, due)
-            }
-            StepOn::Set => self.set_mode_due()?,
-        };
-        if now_ns < due_ns {
-            return None;
-        }
-        let stamp_ns = self.after_last_tick(due_ns);
-        self.inputs.counters_mut().ticks += 1;
-        self.last_tick_ns = Some(stamp_ns);
-        self.last_tick_timeout = due == Due::Timeout;
-        let (outcome, messages, sensor_timeout) = if due == Due::Pose {
-            let (outcome, messages) = self.pose_tick(stamp_ns);
-            (outcome, messages, false)
-        } else {
-            self.filter_tick(stamp_ns, due)
+        let due = self.inputs.take_due_tick(now_ns)?;
+        let (outcome, messages) = match due.cause {
+            TickCause::Pose => self.pose_tick(due.stamp_ns),
+            _ => self.filter_tick(due.stamp_ns, due.has_observation),
         };
         let c = self.inputs.counters_mut();
         match outcome {
@@ -566,12 +477,12 @@ impl<M: PipelineModels> Pipeline<M> {
             TickOutcome::FilterError => c.filter_errors += 1,
             TickOutcome::PoseSet => c.pose_set += 1,
         }
-        let sensor_timeout = sensor_timeout && outcome == TickOutcome::PredictedOnly;
+        let sensor_timeout = due.stale && outcome == TickOutcome::PredictedOnly;
         if sensor_timeout {
             c.timeouts += 1;
         }
         Some(StepOutput {
-            stamp_ns,
+            stamp_ns: due.stamp_ns,
             outcome,
             sensor_timeout,
             messages,
@@ -606,17 +517,12 @@ impl<M: PipelineModels> Pipeline<M> {
         }
     }
 
-    /// One filter step: with the waiting set unless the tick is a timeout.
+    /// One filter step, corrected with the tick's observation when it has one.
     fn filter_tick(
         &mut self,
         stamp_ns: Nanos,
-        due: Due,
-    ) -> (TickOutcome, Option<OutputMessages>, bool) {
-        let have_obs = match due {
-            Due::Timeout => self.inputs.take_partial_observation(stamp_ns),
-            _ => self.inputs.take_observation(stamp_ns),
-        };
-        let sensor_timeout = !have_obs && (due == Due::Timeout || self.inputs.stale_at(stamp_ns));
+        have_obs: bool,
+    ) -> (TickOutcome, Option<OutputMessages>) {
         let inputs = &self.inputs;
         let obs =
             have_obs.then(|| Observation::new(inputs.obs(), inputs.labels(), inputs.present()));
@@ -648,7 +554,7 @@ impl<M: PipelineModels> Pipeline<M> {
                 )
             }
         };
-        (outcome, messages, sensor_timeout)
+        (outcome, messages)
     }
 }
 
