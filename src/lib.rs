@@ -20,6 +20,8 @@ pub mod msg;
 pub mod node;
 /// Locating and loading the ONNX Runtime shared library.
 pub mod onnx;
+/// Where the estimates go: a bag or DDS, under the node's topic names.
+pub mod outputs;
 /// The estimator's parameters from a ROS 2 params file, validated.
 pub mod params;
 /// The sans-io estimator pipeline (validate, synchronise, tick the filter) that live and replay share.

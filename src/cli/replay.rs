@@ -9,37 +9,29 @@
 //! against the truth interpolated at its stamp). The bag is streamed (memory stays flat over
 //! long bags); a damaged bag is replayed up to the damage, then the command fails.
 
-use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
-use tensegrity_denkf::bag::{BagWriter, BagWriterOptions, QosProfile, TopicId};
+use tensegrity_denkf::bag::{BagWriter, BagWriterOptions};
 use tensegrity_denkf::filter::FilterMode;
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::std_msgs::Empty;
-use tensegrity_denkf::msg::tf2_msgs::TFMessage;
-use tensegrity_denkf::msg::{EnsembleState, PressureCommand, VirtualForce};
-use tensegrity_denkf::node::{NodeSetup, RosArgs, DEFAULT_NODE_NAME};
+use tensegrity_denkf::msg::PressureCommand;
+use tensegrity_denkf::node::{InputLog, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
+use tensegrity_denkf::outputs::{BagEstimates, EstimateTopics};
 
 use super::bag_feed::{check_inputs, configure_from_bag, survey, truth_topic, OrderedFeed, Role};
 use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
 use super::replay_publish::{LivePublisher, PublishOptions};
 use tensegrity_denkf::accuracy::{Scorer, StampedPose};
-use tensegrity_denkf::pipeline::{onnx_options, Pipeline, RejectReason, StepOutput, TickOutcome};
+use tensegrity_denkf::filter::FilterError;
+use tensegrity_denkf::pipeline::{onnx_options, Input, Pipeline, StepOutput};
 
-/// Output topics, in the node's namespace (`/denkf/pose` for the default name).
-pub const POSE_TOPIC: &str = "~/pose";
-/// The ensemble (mean, covariance, members).
-pub const ENSEMBLE_TOPIC: &str = "~/ensemble";
-/// The virtual force.
-pub const VIRTUAL_FORCE_TOPIC: &str = "~/virtual_force";
-/// The base -> tip transform.
-pub const TF_TOPIC: &str = "/tf";
 /// `set_pose` calls (`geometry_msgs/PoseWithCovarianceStamped`), replayed as such.
 pub const SET_POSE_TOPIC: &str = tensegrity_denkf::node::RECORD_SET_POSE_TOPIC;
 /// `reset` calls (`std_msgs/Empty`), replayed as such.
@@ -142,66 +134,19 @@ fn untrained(m: &Manifest) -> bool {
 
 struct Writer {
     bag: BagWriter,
-    pose: TopicId,
-    ensemble: TopicId,
-    virtual_force: TopicId,
-    tf: Option<TopicId>,
-}
-
-/// The estimates' topic names: the node's, resolved and remapped by `--ros-args` as `denkf run`
-/// does (`~/pose` is `/denkf/pose` for the default name and namespace).
-struct OutputTopics {
-    pose: String,
-    ensemble: String,
-    virtual_force: String,
-    tf: String,
-}
-
-impl OutputTopics {
-    fn new(ros: &RosArgs) -> Self {
-        let names = ros.names(DEFAULT_NODE_NAME);
-        let topic = |t: &str| ros.remap(&names, t);
-        Self {
-            pose: topic(POSE_TOPIC),
-            ensemble: topic(ENSEMBLE_TOPIC),
-            virtual_force: topic(VIRTUAL_FORCE_TOPIC),
-            tf: topic(TF_TOPIC),
-        }
-    }
+    estimates: BagEstimates,
 }
 
 impl Writer {
-    fn create(path: &Path, tf: bool, topics: &OutputTopics) -> anyhow::Result<Self> {
+    fn create(path: &Path, topics: &EstimateTopics) -> anyhow::Result<Self> {
         let mut bag = BagWriter::create(path, BagWriterOptions::default())
             .with_context(|| format!("creating {}", path.display()))?;
-        let q = QosProfile::reliable(10);
-        Ok(Self {
-            pose: bag.add_topic::<PoseWithCovarianceStamped>(&topics.pose, &q)?,
-            ensemble: bag.add_topic::<EnsembleState>(&topics.ensemble, &q)?,
-            virtual_force: bag.add_topic::<VirtualForce>(&topics.virtual_force, &q)?,
-            tf: if tf {
-                Some(bag.add_topic::<TFMessage>(&topics.tf, &QosProfile::reliable(100))?)
-            } else {
-                None
-            },
-            bag,
-        })
+        let estimates = BagEstimates::add_to(&mut bag, topics)?;
+        Ok(Self { bag, estimates })
     }
 
     fn write(&mut self, out: &StepOutput) -> anyhow::Result<()> {
-        let Some(m) = &out.messages else {
-            return Ok(());
-        };
-        let t = out.stamp_ns.max(0) as u64;
-        self.bag.write(self.pose, t, t, &m.pose)?;
-        self.bag.write(self.ensemble, t, t, &m.ensemble)?;
-        self.bag.write(self.virtual_force, t, t, &m.virtual_force)?;
-        if let (Some(topic), Some(tf)) = (self.tf, &m.tf) {
-            let msg = TFMessage {
-                transforms: vec![tf.clone()],
-            };
-            self.bag.write(topic, t, t, &msg)?;
-        }
+        self.estimates.write(&mut self.bag, out)?;
         Ok(())
     }
 }
@@ -212,42 +157,60 @@ struct Sinks {
     scorer: Scorer,
     live: Option<LivePublisher>,
     latency: LatencyHistogram,
-}
-
-/// Performs the ticks due at `now`, as the node does, scoring, writing and publishing each.
-fn tick_all(
-    pipeline: &mut Pipeline<OnnxModels>,
-    now: i64,
-    sinks: &mut Sinks,
-) -> anyhow::Result<()> {
-    loop {
-        let t = Instant::now();
-        let Some(out) = pipeline.tick(now) else {
-            return Ok(());
-        };
-        sinks.latency.record(t.elapsed());
-        if out.outcome == TickOutcome::FilterError {
-            if let Some(e) = pipeline.last_filter_error() {
-                tracing::warn!(error = %e, stamp_ns = out.stamp_ns, "filter step failed; the next set re-initialises");
-            }
-        }
-        sinks.handle(out)?;
-    }
+    /// When the pipeline was last handed work or gave an output: the next output's latency
+    /// runs from there.
+    mark: Instant,
 }
 
 impl Sinks {
-    /// Scores, writes and publishes one tick's output.
-    fn handle(&mut self, out: StepOutput) -> anyhow::Result<()> {
+    /// The ticks due at `now` ([`Pipeline::advance`]), each output taken by [`Self::take`].
+    fn advance(
+        &mut self,
+        pipeline: &mut Pipeline<OnnxModels>,
+        log: &mut InputLog,
+        now: i64,
+    ) -> anyhow::Result<()> {
+        self.mark = Instant::now();
+        pipeline.advance(now, &mut |out, error| self.take(log, out, error))
+    }
+
+    /// One input at `now` with the ticks due around it ([`Pipeline::handle`]), as the node
+    /// hands it over; what it did is logged.
+    fn handle(
+        &mut self,
+        pipeline: &mut Pipeline<OnnxModels>,
+        log: &mut InputLog,
+        now: i64,
+        input: Input<'_>,
+    ) -> anyhow::Result<()> {
+        self.mark = Instant::now();
+        let report = pipeline.handle(now, input, &mut |out, error| self.take(log, out, error))?;
+        log.report(now, &report);
+        Ok(())
+    }
+
+    /// One tick's output: timed, logged, scored, written and published.
+    fn take(
+        &mut self,
+        log: &mut InputLog,
+        out: StepOutput,
+        error: Option<&FilterError>,
+    ) -> anyhow::Result<()> {
+        self.latency.record(self.mark.elapsed());
+        if let Some(e) = error {
+            log.filter_error(out.stamp_ns, e);
+        }
         if let Some(m) = &out.messages {
             let pose = StampedPose::from_pose(out.stamp_ns, &m.pose.pose.pose);
             self.scorer.estimate(pose);
         }
-        if let Some(live) = &mut self.live {
-            live.estimates(&out);
-        }
         if let Some(w) = &mut self.writer {
             w.write(&out)?;
         }
+        if let Some(live) = &mut self.live {
+            live.estimates(out);
+        }
+        self.mark = Instant::now();
         Ok(())
     }
 }
@@ -323,21 +286,17 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let step_on = params.step_on;
     let imu_labels = params.imu_labels.clone();
     let sync_topics = params.sync_topics();
-    let n_imu = params.imu_topics.len();
     check_inputs(&args.bag, &topics, &params)?;
     let truth_topic = truth_topic(&topics, args.truth_topic.as_deref());
     let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?
         .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
+    // The node's wiring: the estimates go out under its resolved and remapped names.
+    let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model_name);
     let writer = match &args.out {
-        Some(path) => Some(Writer::create(
-            path,
-            params.publish_tf,
-            &OutputTopics::new(&ros),
-        )?),
+        Some(path) => Some(Writer::create(path, &EstimateTopics::of(&setup))?),
         None => None,
     };
     let live = if args.publish {
-        let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model_name);
         let options = PublishOptions {
             speed: args.speed,
             delay_s: args.delay,
@@ -359,14 +318,15 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         scorer: Scorer::new((3e9 / rate_hz) as i64),
         live,
         latency: LatencyHistogram::default(),
+        mark: Instant::now(),
     };
+    let mut log = InputLog::new(sync_topics.clone());
     let bar = ProgressBar::new_spinner();
     bar.set_style(
         ProgressStyle::with_template("replay {spinner} {pos} msgs ({per_sec}) {elapsed}")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
     let mut decode_errors = 0u64;
-    let mut logged: BTreeSet<(usize, RejectReason)> = BTreeSet::new();
     let mut damaged = None;
     let mut used = 0u64;
     let started = Instant::now();
@@ -384,33 +344,29 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         if let Some(live) = &mut sinks.live {
             live.advance_to(now);
         }
-        tick_all(&mut pipeline, now, &mut sinks)?;
-        let live = &mut sinks.live;
-        let result = match role {
+        // The ticks due before the message, whatever it is, as the node's clock would.
+        sinks.advance(&mut pipeline, &mut log, now)?;
+        let decoded = match role {
             Role::Imu(i) => m.decode::<Imu>().map(|imu| {
-                if let Some(l) = live {
+                if let Some(l) = &mut sinks.live {
                     l.imu(i, &imu);
                 }
-                pipeline.push_imu(i, now, &imu)
+                sinks.handle(&mut pipeline, &mut log, now, Input::Imu(i, &imu))
             }),
             Role::Pressure => m.decode::<PressureCommand>().map(|c| {
-                if let Some(l) = live {
+                if let Some(l) = &mut sinks.live {
                     l.pressure(&c);
                 }
-                pipeline.push_pressure(now, &c)
+                sinks.handle(&mut pipeline, &mut log, now, Input::Pressure(&c))
             }),
-            Role::SetPose => m.decode::<PoseWithCovarianceStamped>().map(|pose| {
-                if let Err(e) = pipeline.set_pose(now, &pose) {
-                    tracing::warn!(log_time_ns = m.log_time_ns, "set_pose refused: {e}");
-                }
-                Ok(())
-            }),
-            Role::Reset => m.decode::<Empty>().map(|_| {
-                pipeline.reset();
-                Ok(())
-            }),
+            Role::SetPose => m
+                .decode::<PoseWithCovarianceStamped>()
+                .map(|pose| sinks.handle(&mut pipeline, &mut log, now, Input::SetPose(&pose))),
+            Role::Reset => m
+                .decode::<Empty>()
+                .map(|_| sinks.handle(&mut pipeline, &mut log, now, Input::Reset)),
             Role::Truth => m.decode::<PoseStamped>().map(|p| {
-                if let Some(l) = live {
+                if let Some(l) = &mut sinks.live {
                     l.truth(&p);
                 }
                 let stamp_ns = p.header.stamp.as_nanos();
@@ -420,26 +376,13 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
                 Ok(())
             }),
         };
-        match result {
+        match decoded {
+            Ok(written) => written?,
             Err(e) => {
                 decode_errors += 1;
                 tracing::warn!(topic = %m.topic.name, error = %e, "undecodable message skipped");
             }
-            Ok(Err(why)) => {
-                let input = match role {
-                    Role::Imu(i) => i,
-                    _ => n_imu,
-                };
-                // The first rejection per input and reason is a warning, the rest debug.
-                if logged.insert((input, why.reason())) {
-                    tracing::warn!(topic = %m.topic.name, log_time_ns = m.log_time_ns, %why, "message rejected (further ones of this kind: RUST_LOG=debug)");
-                } else {
-                    tracing::debug!(topic = %m.topic.name, log_time_ns = m.log_time_ns, %why, "message rejected");
-                }
-            }
-            Ok(Ok(())) => {}
         }
-        tick_all(&mut pipeline, now, &mut sinks)?;
         if used % 512 == 0 {
             bar.set_position(used);
         }
@@ -451,6 +394,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         mut scorer,
         live,
         latency,
+        ..
     } = sinks;
     let written = match writer {
         Some(w) => Some(w.bag.finish()?),

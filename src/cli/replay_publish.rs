@@ -16,14 +16,14 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use tensegrity_denkf::bag::QosProfile;
-use tensegrity_denkf::dds::{DdsError, RosContext, RosNode, RosPublisher};
+use tensegrity_denkf::dds::{DdsError, RosContext, RosNode, RosPublisher, DEFAULT_WHEN_FULL};
 use tensegrity_denkf::msg::builtin_interfaces::Time;
-use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
+use tensegrity_denkf::msg::geometry_msgs::PoseStamped;
 use tensegrity_denkf::msg::rosgraph_msgs::Clock;
 use tensegrity_denkf::msg::sensor_msgs::Imu;
-use tensegrity_denkf::msg::tf2_msgs::TFMessage;
-use tensegrity_denkf::msg::{EnsembleState, PressureCommand, RosMessage, VirtualForce};
+use tensegrity_denkf::msg::{PressureCommand, RosMessage};
 use tensegrity_denkf::node::NodeSetup;
+use tensegrity_denkf::outputs::{DdsEstimates, EstimateTopics};
 use tensegrity_denkf::params::DenkfParams;
 use tensegrity_denkf::pipeline::StepOutput;
 use tensegrity_denkf::qos_overrides::Endpoint;
@@ -52,10 +52,7 @@ pub struct LivePublisher {
     imus: Vec<RosPublisher<Imu>>,
     pressure: RosPublisher<PressureCommand>,
     truth: Option<RosPublisher<PoseStamped>>,
-    pose: RosPublisher<PoseWithCovarianceStamped>,
-    ensemble: RosPublisher<EnsembleState>,
-    virtual_force: RosPublisher<VirtualForce>,
-    tf: Option<RosPublisher<TFMessage>>,
+    estimates: DdsEstimates,
     clock: RosPublisher<Clock>,
     speed: f64,
     /// The wall instant and bag time of the first message.
@@ -128,14 +125,11 @@ impl LivePublisher {
             truth: truth_topic
                 .map(|t| node.publisher(t, &qos(t, QosProfile::reliable(10))))
                 .transpose()?,
-            pose: node.publisher(&setup.pose_topic, &setup.pose_qos)?,
-            ensemble: node.publisher(&setup.ensemble_topic, &setup.ensemble_qos)?,
-            virtual_force: node.publisher(&setup.virtual_force_topic, &setup.virtual_force_qos)?,
-            tf: setup
-                .tf_topic
-                .as_deref()
-                .map(|t| node.publisher(t, &setup.tf_qos))
-                .transpose()?,
+            estimates: DdsEstimates::create(
+                &mut node,
+                &EstimateTopics::of(setup),
+                DEFAULT_WHEN_FULL,
+            )?,
             clock: node.publisher(CLOCK_TOPIC, &QosProfile::reliable(1))?,
             imus,
             speed: options.speed,
@@ -214,23 +208,16 @@ impl LivePublisher {
     }
 
     /// Sends a step's estimates, `/clock` at their stamp first.
-    pub fn estimates(&mut self, out: &StepOutput) {
-        let Some(m) = &out.messages else {
+    pub fn estimates(&mut self, out: StepOutput) {
+        if out.messages.is_none() {
             return;
-        };
+        }
         if out.stamp_ns > self.last_clock_ns {
             self.send_clock(out.stamp_ns);
         }
-        let (s, f) = (&mut self.sent, &mut self.failed);
-        record(s, f, &self.pose, m.pose.clone());
-        record(s, f, &self.ensemble, m.ensemble.clone());
-        record(s, f, &self.virtual_force, m.virtual_force.clone());
-        if let (Some(p), Some(tf)) = (&self.tf, &m.tf) {
-            let msg = TFMessage {
-                transforms: vec![tf.clone()],
-            };
-            record(s, f, p, msg);
-        }
+        let (sent, failed) = (&mut self.sent, &mut self.failed);
+        self.estimates
+            .publish(out, &mut |topic, r| count(sent, failed, topic, r));
     }
 
     /// Stops the spinner and leaves DDS; returns the counts.
@@ -265,15 +252,22 @@ fn record<T: RosMessage>(
     p: &RosPublisher<T>,
     msg: T,
 ) {
-    match p.publish(msg) {
-        Ok(()) => *sent.entry(p.topic().to_string()).or_default() += 1,
+    count(sent, failed, p.topic(), p.publish(msg));
+}
+
+/// Counts a send as sent or failed under its topic; the first failure per topic is logged.
+fn count(
+    sent: &mut BTreeMap<String, u64>,
+    failed: &mut BTreeMap<String, u64>,
+    topic: &str,
+    result: Result<(), DdsError>,
+) {
+    match result {
+        Ok(()) => *sent.entry(topic.to_string()).or_default() += 1,
         Err(e) => {
-            let n = failed.entry(p.topic().to_string()).or_default();
+            let n = failed.entry(topic.to_string()).or_default();
             if *n == 0 {
-                tracing::warn!(
-                    topic = p.topic(),
-                    "publishing failed: {e} (further failures counted)"
-                );
+                tracing::warn!(topic, "publishing failed: {e} (further failures counted)");
             }
             *n += 1;
         }

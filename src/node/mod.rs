@@ -73,17 +73,19 @@
 //!
 //! # Robustness
 //! Undecodable samples are counted per input ([`RosSubscription`]); refused inputs
-//! ([`Rejection`](crate::pipeline::Rejection)) are counted by the pipeline and logged at most
-//! once per [`REJECTION_LOG_PERIOD`] per input and reason; filter errors likewise. Nothing
-//! here panics on input.
+//! ([`Rejection`](crate::pipeline::Rejection)) are counted by the pipeline and logged by
+//! [`InputLog`], as `denkf replay` logs them: at most once per [`REJECTION_LOG_PERIOD`] of the
+//! pipeline's clock per input and reason; filter errors likewise. Nothing here panics on input.
 
 pub mod diagnostics;
+pub mod input_log;
 pub mod mocap;
 
 use mocap::{LiveAccuracy, MocapSummary};
 pub mod ros_args;
 
 pub use diagnostics::{diagnostics_message, DiagnosticsInput, NodeStats};
+pub use input_log::{InputLog, REJECTION_LOG_PERIOD};
 pub use ros_args::{NodeNames, RosArgs, RosArgsError};
 
 use crate::bag::QosProfile;
@@ -91,23 +93,22 @@ use crate::dds::{
     service_qos, DdsError, RequestError, RequestMapping, RosContext, RosNode, RosPublisher,
     RosServer, RosSubscription, SubscriptionError, WhenFull,
 };
+use crate::filter::FilterError;
 use crate::msg::diagnostic_msgs::DiagnosticArray;
 use crate::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Empty;
 use crate::msg::std_srvs::{Trigger, TriggerResponse};
-use crate::msg::tf2_msgs::TFMessage;
-use crate::msg::{
-    EnsembleState, PressureCommand, RosMessage, SetPose, SetPoseResponse, VirtualForce,
-};
+use crate::msg::{PressureCommand, SetPose, SetPoseResponse};
+use crate::outputs::{BagEstimates, DdsEstimates, EstimateTopics};
 use crate::params::ServiceMappingName;
 use crate::pipeline::{
-    Pipeline, PipelineCounters, PipelineModels, RejectReason, StepOutput, TickOutcome,
+    Input as PipelineInput, InputReport, Pipeline, PipelineCounters, PipelineModels, StepOutput,
 };
 use crate::qos_overrides::Endpoint;
 use crate::sync::Nanos;
 use ros2_client::ParameterValue;
-use std::collections::HashMap;
+use std::convert::Infallible;
 use std::future::Future;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -119,8 +120,6 @@ use tokio::time::Instant;
 pub const DEFAULT_NODE_NAME: &str = "denkf";
 /// How often `/diagnostics` is published.
 pub const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
-/// At most one log line per input and rejection reason in this period.
-pub const REJECTION_LOG_PERIOD: Duration = Duration::from_secs(5);
 /// The widest gap between two MoCap samples the live error figures interpolate across.
 pub const MOCAP_MAX_GAP: Duration = Duration::from_millis(250);
 /// How long a reliable output publisher waits for a full send window before dropping.
@@ -473,10 +472,7 @@ where
 }
 
 struct Outputs {
-    pose: RosPublisher<PoseWithCovarianceStamped>,
-    ensemble: RosPublisher<EnsembleState>,
-    virtual_force: RosPublisher<VirtualForce>,
-    tf: Option<RosPublisher<TFMessage>>,
+    estimates: DdsEstimates,
     diagnostics: RosPublisher<DiagnosticArray>,
     failures: u64,
 }
@@ -484,22 +480,7 @@ struct Outputs {
 impl Outputs {
     fn create(node: &mut RosNode, setup: &NodeSetup) -> Result<Self, DdsError> {
         Ok(Self {
-            pose: node.publisher_with(&setup.pose_topic, &setup.pose_qos, OUTPUT_WHEN_FULL)?,
-            ensemble: node.publisher_with(
-                &setup.ensemble_topic,
-                &setup.ensemble_qos,
-                OUTPUT_WHEN_FULL,
-            )?,
-            virtual_force: node.publisher_with(
-                &setup.virtual_force_topic,
-                &setup.virtual_force_qos,
-                OUTPUT_WHEN_FULL,
-            )?,
-            tf: setup
-                .tf_topic
-                .as_deref()
-                .map(|t| node.publisher_with(t, &setup.tf_qos, OUTPUT_WHEN_FULL))
-                .transpose()?,
+            estimates: DdsEstimates::create(node, &EstimateTopics::of(setup), OUTPUT_WHEN_FULL)?,
             diagnostics: node.publisher_with(
                 &setup.diagnostics_topic,
                 &QosProfile::reliable(10),
@@ -509,68 +490,32 @@ impl Outputs {
         })
     }
 
-    fn send<T: RosMessage>(failures: &mut u64, p: &RosPublisher<T>, m: T) {
-        match p.publish(m) {
+    /// Counts and logs a failed send.
+    fn sent(failures: &mut u64, topic: &str, result: Result<(), DdsError>) {
+        match result {
             Ok(()) => {}
             Err(DdsError::WouldBlock { .. }) => {
                 *failures += 1;
-                tracing::debug!(topic = p.topic(), "send window full: output dropped");
+                tracing::debug!(topic, "send window full: output dropped");
             }
             Err(e) => {
                 *failures += 1;
-                tracing::warn!(topic = p.topic(), "publishing failed: {e}");
+                tracing::warn!(topic, "publishing failed: {e}");
             }
         }
     }
 
     /// Publishes a step's messages; true when there were any.
     fn publish(&mut self, out: StepOutput) -> bool {
-        let Some(m) = out.messages else {
-            return false;
-        };
-        let f = &mut self.failures;
-        Self::send(f, &self.pose, m.pose);
-        Self::send(f, &self.ensemble, m.ensemble);
-        Self::send(f, &self.virtual_force, m.virtual_force);
-        if let (Some(p), Some(tf)) = (&self.tf, m.tf) {
-            Self::send(
-                f,
-                p,
-                TFMessage {
-                    transforms: vec![tf],
-                },
-            );
-        }
-        true
+        let failures = &mut self.failures;
+        self.estimates
+            .publish(out, &mut |topic, r| Self::sent(failures, topic, r))
     }
-}
 
-/// Rate-limited warnings, one key at a time.
-#[derive(Debug, Default)]
-struct RateLimited {
-    last: HashMap<(usize, RejectReason), (Instant, u64)>,
-}
-
-impl RateLimited {
-    /// `Some(suppressed since the last line)` when a line may be logged now.
-    fn allow(&mut self, key: (usize, RejectReason), now: Instant) -> Option<u64> {
-        match self.last.get_mut(&key) {
-            None => {
-                self.last.insert(key, (now, 0));
-                Some(0)
-            }
-            Some((at, suppressed)) => {
-                if now.duration_since(*at) >= REJECTION_LOG_PERIOD {
-                    let n = *suppressed;
-                    *at = now;
-                    *suppressed = 0;
-                    Some(n)
-                } else {
-                    *suppressed += 1;
-                    None
-                }
-            }
-        }
+    /// Publishes a `/diagnostics` message.
+    fn diagnostics(&mut self, msg: DiagnosticArray) {
+        let topic = self.diagnostics.topic().to_string();
+        Self::sent(&mut self.failures, &topic, self.diagnostics.publish(msg));
     }
 }
 
@@ -752,17 +697,20 @@ where
     };
     let mut state = LoopState {
         pipeline,
-        outputs,
         queue: std::collections::VecDeque::new(),
-        logged: RateLimited::default(),
-        latency_window: (0.0, 0.0, 0),
-        latency_total: (0.0, 0),
-        published: 0,
-        first_output: true,
+        log: InputLog::new(inputs.clone()),
         inputs,
-        recorder,
-        time_floor: Nanos::MIN,
-        mocap,
+        sink: OutputSide {
+            outputs,
+            recorder,
+            mocap,
+            latency_window: (0.0, 0.0, 0),
+            latency_total: (0.0, 0),
+            mark: Instant::now(),
+            published: 0,
+            first_output: true,
+            time_floor: Nanos::MIN,
+        },
     };
     let mut stop = std::pin::pin!(stop);
     let mut diag_before = *state.pipeline.counters();
@@ -785,13 +733,13 @@ where
             _ = tokio::time::sleep_until(next_diag) => {
                 let now_i = Instant::now();
                 let now = *state.pipeline.counters();
-                let (sum, max, n) = state.latency_window;
+                let (sum, max, n) = state.sink.latency_window;
                 let stats = NodeStats {
                     latency_mean_s: if n > 0 { sum / n as f64 } else { 0.0 },
                     latency_max_s: max,
-                    latency_total_mean_s: state.latency_total_mean_s(),
+                    latency_total_mean_s: state.sink.latency_total_mean_s(),
                     decode_errors: decode_counters.iter().map(|c| c.load(Ordering::Relaxed)).collect(),
-                    publish_failures: state.outputs.failures,
+                    publish_failures: state.sink.outputs.failures,
                 };
                 let msg = diagnostics_message(clock.now_ns(), &DiagnosticsInput {
                     node: &fq,
@@ -805,22 +753,22 @@ where
                     stats: &stats,
                 });
                 let mut msg = msg;
-                if let (Some(m), Some(status)) = (&mut state.mocap, msg.status.first_mut()) {
+                if let (Some(m), Some(status)) = (&mut state.sink.mocap, msg.status.first_mut()) {
                     status.values.extend(m.diagnostics());
                 }
-                if let Some(r) = &mut state.recorder {
+                if let Some(r) = &mut state.sink.recorder {
                     r.diagnostics(clock.now_ns(), &msg);
                 }
-                Outputs::send(&mut state.outputs.failures, &state.outputs.diagnostics, msg);
+                state.sink.outputs.diagnostics(msg);
                 diag_before = now;
                 diag_at = now_i;
-                state.latency_window = (0.0, 0.0, 0);
+                state.sink.latency_window = (0.0, 0.0, 0);
                 while next_diag <= now_i {
                     next_diag += DIAGNOSTICS_PERIOD;
                 }
             }
             Some((pose, arrival)) = mocap_rx.recv() => {
-                if let Some(m) = &mut state.mocap {
+                if let Some(m) = &mut state.sink.mocap {
                     m.truth(&pose, arrival);
                 }
             }
@@ -846,17 +794,17 @@ where
     let stats = NodeStats {
         latency_mean_s: 0.0,
         latency_max_s: 0.0,
-        latency_total_mean_s: state.latency_total_mean_s(),
+        latency_total_mean_s: state.sink.latency_total_mean_s(),
         decode_errors: decode_counters
             .iter()
             .map(|c| c.load(Ordering::Relaxed))
             .collect(),
-        publish_failures: state.outputs.failures,
+        publish_failures: state.sink.outputs.failures,
     };
-    if let Some(r) = state.recorder.take() {
+    if let Some(r) = state.sink.recorder.take() {
         r.finish();
     }
-    drop(state.outputs);
+    drop(state.sink.outputs);
     drop(node);
     if tokio::time::timeout(Duration::from_secs(1), spinner)
         .await
@@ -866,39 +814,48 @@ where
     }
     drop(context);
     Ok(NodeSummary {
-        mocap: state.mocap.as_ref().map(LiveAccuracy::summary),
+        mocap: state.sink.mocap.as_ref().map(LiveAccuracy::summary),
         counters: *state.pipeline.counters(),
         stats,
-        published: state.published,
+        published: state.sink.published,
         wall_s: started.elapsed().as_secs_f64(),
         stopped_by,
     })
 }
 
-/// The main loop's state: the pipeline and everything around it.
+/// The main loop's state: the pipeline, the inputs waiting for it, and where outputs go.
 struct LoopState<M: PipelineModels> {
     pipeline: Pipeline<M>,
-    outputs: Outputs,
     /// Inputs taken from the channel, not yet handed to the pipeline (arrival order).
     queue: std::collections::VecDeque<Input>,
-    logged: RateLimited,
+    log: InputLog,
+    /// The input topics' names (IMUs, then the pressure command).
+    inputs: Vec<String>,
+    sink: OutputSide,
+}
+
+/// Where the node's outputs go, and what it measures of them.
+struct OutputSide {
+    outputs: Outputs,
+    recorder: Option<Recorder>,
+    /// Live error figures, with `mocap_topic` set.
+    mocap: Option<LiveAccuracy>,
     /// Step latency in the diagnostics window: sum, max (s), count.
     latency_window: (f64, f64, u64),
     /// Since the start: sum (s), count.
     latency_total: (f64, u64),
+    /// When the pipeline was last handed work or gave an output: the next output's latency
+    /// runs from there.
+    mark: Instant,
     published: u64,
     first_output: bool,
-    inputs: Vec<String>,
-    recorder: Option<Recorder>,
     /// No input is given an arrival time before this: the previous input's, or the previous
     /// tick's stamp. So arrival times increase in push order and no input lands before a tick
     /// already performed, which is the order replay rebuilds from log times.
     time_floor: Nanos,
-    /// Live error figures, with `mocap_topic` set.
-    mocap: Option<LiveAccuracy>,
 }
 
-impl<M: PipelineModels> LoopState<M> {
+impl OutputSide {
     fn latency_total_mean_s(&self) -> f64 {
         if self.latency_total.1 > 0 {
             self.latency_total.0 / self.latency_total.1 as f64
@@ -907,134 +864,17 @@ impl<M: PipelineModels> LoopState<M> {
         }
     }
 
-    /// An input taken from the channel, its arrival time raised to the floor if below it.
-    fn admit(&mut self, mut input: Input) -> Input {
-        if input.arrival_ns() < self.time_floor {
-            input.set_arrival_ns(self.time_floor);
-        }
-        self.time_floor = input.arrival_ns();
-        input
-    }
-
-    /// Hands one input to the pipeline (and the recording); logs a refusal, rate-limited.
-    fn push(&mut self, input: Input) {
-        if let Some(r) = &mut self.recorder {
-            r.input(&input);
-        }
-        let n_imu = self.inputs.len() - 1;
-        let before = *self.pipeline.counters();
-        let (index, result) = match input {
-            Input::Imu(i, imu, t) => (i, self.pipeline.push_imu(i, t, &imu)),
-            Input::Pressure(c, t) => (n_imu, self.pipeline.push_pressure(t, &c)),
-            Input::Reset(_, reply) => {
-                self.pipeline.reset();
-                tracing::info!(
-                    "reset: the ensemble is dropped; the next synchronised set re-initialises it"
-                );
-                if let Some(reply) = reply {
-                    let _ = reply.send(Ok(
-                        "ensemble dropped; the next synchronised set re-initialises it".into(),
-                    ));
-                }
-                return;
-            }
-            Input::SetPose(pose, t, reply) => {
-                let answer = match self.pipeline.set_pose(t, &pose) {
-                    Ok(()) => {
-                        let p = &pose.pose.pose.position;
-                        tracing::info!(
-                            x = p.x,
-                            y = p.y,
-                            z = p.z,
-                            "set_pose: the next step draws the ensemble around this pose"
-                        );
-                        Ok("pose taken: the next step draws the ensemble around it".to_string())
-                    }
-                    Err(e) => {
-                        tracing::warn!("set_pose refused: {e}");
-                        Err(e.to_string())
-                    }
-                };
-                if let Some(reply) = reply {
-                    let _ = reply.send(answer);
-                }
-                return;
-            }
-        };
-        let after = self.pipeline.counters();
-        if after.time_jumps > before.time_jumps {
-            tracing::warn!(
-                topic = %self.inputs[index],
-                "time jump: the stamps went back by more than time_jump; the inputs and the filter restart"
-            );
-        }
-        if after.silent_imus != before.silent_imus {
-            let names: Vec<&str> = (0..n_imu)
-                .filter(|i| after.silent_imus & (1 << i) != 0)
-                .map(|i| self.inputs[i].as_str())
-                .collect();
-            tracing::warn!(silent = ?names, "IMUs silent for sensor_timeout are left out of the sets");
-        }
-        if let Err(why) = result {
-            if let Some(suppressed) = self.logged.allow((index, why.reason()), Instant::now()) {
-                tracing::warn!(
-                    topic = %self.inputs[index],
-                    suppressed,
-                    "input rejected: {why} (at most one line per {} s per topic and reason)",
-                    REJECTION_LOG_PERIOD.as_secs()
-                );
-            }
-        }
-    }
-
-    /// Takes what the channel holds, then hands the inputs over and performs the ticks due in
-    /// the order replay does with log times: before each input, the ticks due by its arrival
-    /// (a tick due exactly at it comes first); after it, the ticks it made due (`step_on: set`:
-    /// the set it completed, or a `set_pose`); at the end, the ticks due now. With
-    /// `step_on: timer` the schedule starts at the first input's arrival (tick 0, which only
-    /// waits).
-    fn advance(&mut self, clock: &NodeClock, rx: &mut mpsc::Receiver<Input>) {
-        while let Ok(input) = rx.try_recv() {
-            let input = self.admit(input);
-            self.queue.push_back(input);
-        }
-        // Read after the channel: every queued arrival is at or before `now`.
-        let now = clock.now_ns();
-        while let Some(input) = self.queue.pop_front() {
-            let at = input.arrival_ns();
-            self.ticks_until(at);
-            self.push(input);
-            self.ticks_until(at);
-        }
-        self.ticks_until(now);
-    }
-
-    /// Every tick due at `now`; publishes and records their outputs.
-    fn ticks_until(&mut self, now: Nanos) {
-        while self.tick(now) {}
-    }
-
-    /// The pipeline's earliest tick due at `now` (with `step_on: timer`, the first call fixes
-    /// the schedule there), published and recorded; false when none was due.
-    fn tick(&mut self, now: Nanos) -> bool {
-        let t = std::time::Instant::now();
-        let Some(out) = self.pipeline.tick(now) else {
-            return false;
-        };
-        let dt = t.elapsed().as_secs_f64();
+    /// One tick's output: measured, logged, recorded, scored and published.
+    fn take(&mut self, log: &mut InputLog, out: StepOutput, error: Option<&FilterError>) {
+        let dt = self.mark.elapsed().as_secs_f64();
         self.time_floor = self.time_floor.max(out.stamp_ns);
         self.latency_window.0 += dt;
         self.latency_window.1 = self.latency_window.1.max(dt);
         self.latency_window.2 += 1;
         self.latency_total.0 += dt;
         self.latency_total.1 += 1;
-        if out.outcome == TickOutcome::FilterError {
-            if let Some(e) = self.pipeline.last_filter_error() {
-                let key = (usize::MAX, RejectReason::NonFinite);
-                if self.logged.allow(key, Instant::now()).is_some() {
-                    tracing::warn!(error = %e, "filter step failed; the next set re-initialises");
-                }
-            }
+        if let Some(e) = error {
+            log.filter_error(out.stamp_ns, e);
         }
         if let Some(r) = &mut self.recorder {
             r.output(&out);
@@ -1049,7 +889,98 @@ impl<M: PipelineModels> LoopState<M> {
                 tracing::info!("first estimate published");
             }
         }
-        true
+        self.mark = Instant::now();
+    }
+}
+
+impl<M: PipelineModels> LoopState<M> {
+    /// An input taken from the channel, its arrival time raised to the floor if below it.
+    fn admit(&mut self, mut input: Input) -> Input {
+        if input.arrival_ns() < self.sink.time_floor {
+            input.set_arrival_ns(self.sink.time_floor);
+        }
+        self.sink.time_floor = input.arrival_ns();
+        input
+    }
+
+    /// Hands one input to the pipeline (recorded first) with the ticks due around it
+    /// ([`Pipeline::handle`]); logs what it did and answers a service call.
+    fn push(&mut self, input: Input) {
+        if let Some(r) = &mut self.sink.recorder {
+            r.input(&input);
+        }
+        let at = input.arrival_ns();
+        match input {
+            Input::Imu(i, imu, _) => {
+                self.handle(at, PipelineInput::Imu(i, &imu));
+            }
+            Input::Pressure(c, _) => {
+                self.handle(at, PipelineInput::Pressure(&c));
+            }
+            Input::Reset(_, reply) => {
+                self.handle(at, PipelineInput::Reset);
+                tracing::info!(
+                    "reset: the ensemble is dropped; the next synchronised set re-initialises it"
+                );
+                if let Some(reply) = reply {
+                    let _ = reply.send(Ok(
+                        "ensemble dropped; the next synchronised set re-initialises it".into(),
+                    ));
+                }
+            }
+            Input::SetPose(pose, _, reply) => {
+                let answer = match self.handle(at, PipelineInput::SetPose(&pose)).result {
+                    Ok(()) => {
+                        let p = &pose.pose.pose.position;
+                        tracing::info!(
+                            x = p.x,
+                            y = p.y,
+                            z = p.z,
+                            "set_pose: the next step draws the ensemble around this pose"
+                        );
+                        Ok("pose taken: the next step draws the ensemble around it".to_string())
+                    }
+                    Err(e) => Err(e.to_string()),
+                };
+                if let Some(reply) = reply {
+                    let _ = reply.send(answer);
+                }
+            }
+        }
+    }
+
+    /// [`Pipeline::handle`] with the outputs going to the sink; the report logged.
+    fn handle(&mut self, at: Nanos, input: PipelineInput<'_>) -> InputReport {
+        let (sink, log) = (&mut self.sink, &mut self.log);
+        sink.mark = Instant::now();
+        let Ok(report) = self.pipeline.handle(at, input, &mut |out, error| {
+            sink.take(log, out, error);
+            Ok::<(), Infallible>(())
+        });
+        self.log.report(at, &report);
+        report
+    }
+
+    /// Takes what the channel holds, then hands the inputs over in arrival order (each with
+    /// the ticks due around it, [`Pipeline::handle`]) and performs the ticks due now: the order
+    /// replay follows with log times. With `step_on: timer` the schedule starts at the first
+    /// input's arrival (tick 0, which only waits).
+    fn advance(&mut self, clock: &NodeClock, rx: &mut mpsc::Receiver<Input>) {
+        while let Ok(input) = rx.try_recv() {
+            let input = self.admit(input);
+            self.queue.push_back(input);
+        }
+        // Read after the channel: every queued arrival is at or before `now`.
+        let now = clock.now_ns();
+        while let Some(input) = self.queue.pop_front() {
+            self.push(input);
+        }
+        let (sink, log) = (&mut self.sink, &mut self.log);
+        sink.mark = Instant::now();
+        let Ok(()) = self.pipeline.advance(now, &mut |out, error| {
+            sink.take(log, out, error);
+            Ok::<(), Infallible>(())
+        });
     }
 }
 
@@ -1061,9 +992,7 @@ struct Recorder {
     bag: crate::bag::BagWriter,
     imus: Vec<crate::bag::TopicId>,
     pressure: crate::bag::TopicId,
-    pose: crate::bag::TopicId,
-    ensemble: crate::bag::TopicId,
-    virtual_force: crate::bag::TopicId,
+    estimates: BagEstimates,
     diagnostics: crate::bag::TopicId,
     reset: crate::bag::TopicId,
     set_pose: crate::bag::TopicId,
@@ -1087,15 +1016,7 @@ impl Recorder {
             pressure: bag
                 .add_topic::<PressureCommand>(&params.pressure_topic, &setup.pressure_qos)
                 .map_err(fail)?,
-            pose: bag
-                .add_topic::<PoseWithCovarianceStamped>(&setup.pose_topic, &setup.pose_qos)
-                .map_err(fail)?,
-            ensemble: bag
-                .add_topic::<EnsembleState>(&setup.ensemble_topic, &setup.ensemble_qos)
-                .map_err(fail)?,
-            virtual_force: bag
-                .add_topic::<VirtualForce>(&setup.virtual_force_topic, &setup.virtual_force_qos)
-                .map_err(fail)?,
+            estimates: BagEstimates::add_to(&mut bag, &EstimateTopics::of(setup)).map_err(fail)?,
             diagnostics: bag
                 .add_topic::<DiagnosticArray>(&setup.diagnostics_topic, &QosProfile::reliable(10))
                 .map_err(fail)?,
@@ -1138,16 +1059,10 @@ impl Recorder {
     }
 
     fn output(&mut self, out: &StepOutput) {
-        let Some(m) = &out.messages else { return };
         if self.failed {
             return;
         }
-        let t = out.stamp_ns.max(0) as u64;
-        let r = self
-            .bag
-            .write(self.pose, t, t, &m.pose)
-            .and_then(|()| self.bag.write(self.ensemble, t, t, &m.ensemble))
-            .and_then(|()| self.bag.write(self.virtual_force, t, t, &m.virtual_force));
+        let r = self.estimates.write(&mut self.bag, out).map(|_| ());
         self.check(r);
     }
 
@@ -1191,18 +1106,6 @@ mod tests {
             y("[/a, /b]"),
             ParameterValue::StringArray(vec!["/a".into(), "/b".into()])
         );
-    }
-
-    #[test]
-    fn rejection_logs_are_rate_limited() {
-        let mut r = RateLimited::default();
-        let t0 = Instant::now();
-        let key = (0, RejectReason::NonFinite);
-        assert_eq!(r.allow(key, t0), Some(0));
-        assert_eq!(r.allow(key, t0 + Duration::from_secs(1)), None);
-        assert_eq!(r.allow(key, t0 + Duration::from_secs(2)), None);
-        assert_eq!(r.allow((1, RejectReason::NonFinite), t0), Some(0));
-        assert_eq!(r.allow(key, t0 + REJECTION_LOG_PERIOD), Some(2));
     }
 
     #[test]

@@ -103,6 +103,7 @@
 
 mod counters;
 mod error;
+mod event;
 mod inputs;
 mod schedule;
 #[cfg(test)]
@@ -110,6 +111,7 @@ mod tests;
 
 pub use counters::{InputCounters, PipelineCounters};
 pub use error::{PipelineError, RejectReason, Rejection, SetPoseError};
+pub use event::{Input, InputRefused, InputReport, OnTick};
 pub use inputs::{DueTick, InputStage};
 pub use schedule::{Schedule, TickCause};
 
