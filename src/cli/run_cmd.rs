@@ -72,12 +72,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     for topic in &setup.unknown_qos_topics {
         tracing::warn!("qos_overrides names {topic}, which is none of this node's topics: ignored");
     }
-    let inputs: Vec<String> = setup
-        .imu_topics
-        .iter()
-        .chain([&setup.pressure_topic])
-        .cloned()
-        .collect();
+    let inputs = setup.input_topics();
     let rate_hz = params.rate_hz;
     let pipeline = Pipeline::new(params, models).context("building the pipeline")?;
 

@@ -17,6 +17,7 @@ use tensegrity_denkf::dds::{DdsError, RosContext, RosNode, RosPublisher};
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, WrenchStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::{PressureCommand, RosMessage};
+use tensegrity_denkf::node::termination;
 use tensegrity_denkf::recording::{ArmMessage, ArmTraffic};
 use tensegrity_denkf::sim::{SimConfig, Simulator};
 use tokio::sync::watch;
@@ -150,23 +151,6 @@ pub fn run(config: SimConfig, options: PublishOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Resolves on SIGINT or SIGTERM with the signal's name.
-async fn termination() -> std::io::Result<&'static str> {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        let mut term = signal(SignalKind::terminate())?;
-        tokio::select! {
-            r = tokio::signal::ctrl_c() => r.map(|()| "SIGINT"),
-            _ = term.recv() => Ok("SIGTERM"),
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        tokio::signal::ctrl_c().await.map(|()| "SIGINT")
-    }
-}
-
 async fn publish(sim: Simulator, options: PublishOptions) -> anyhow::Result<PublishSummary> {
     let (stop_tx, mut stop_rx) = watch::channel(None::<&'static str>);
     tokio::spawn(async move {
@@ -297,12 +281,7 @@ async fn publish(sim: Simulator, options: PublishOptions) -> anyhow::Result<Publ
     // that it leaves.
     drop(publishers);
     drop(node);
-    if tokio::time::timeout(Duration::from_secs(1), spinner)
-        .await
-        .is_err()
-    {
-        tracing::debug!("the spinner did not stop within 1 s");
-    }
+    RosNode::stop_spinner(spinner).await;
     drop(context);
     Ok(summary)
 }

@@ -225,6 +225,17 @@ impl RosNode {
         }))
     }
 
+    /// Waits up to 1 s for the spinner of [`Self::start_spinner`] to end, once the node is
+    /// dropped (a debug line if it does not).
+    pub async fn stop_spinner(spinner: tokio::task::JoinHandle<()>) {
+        if tokio::time::timeout(std::time::Duration::from_secs(1), spinner)
+            .await
+            .is_err()
+        {
+            tracing::debug!("the spinner did not stop within 1 s");
+        }
+    }
+
     /// A publisher of `T` on `topic` (absolute, or relative to the node's namespace) with `qos`;
     /// reliable ones wait up to [`DEFAULT_WHEN_FULL`] for a full send window.
     pub fn publisher<T: RosMessage>(

@@ -4,6 +4,7 @@ use super::*;
 use crate::filter::ModelError;
 use crate::msg::geometry_msgs::Vector3;
 use nalgebra::{DMatrix, DVector};
+use proptest::prelude::*;
 
 /// x' = x, the sensor reports the identity pose shifted by the first IMU value on x; it records
 /// what it was given.
@@ -745,4 +746,167 @@ fn with_approximate_time_a_partial_observation_has_the_latency_of_a_set() {
     assert_eq!(p.filter().models().last_obs0, 0.3);
     assert!(p.inputs().present().iter().all(|b| *b));
     assert_eq!(p.counters().partial_observations, 1);
+}
+
+/// What the node's loop meets, in the order it meets it.
+#[derive(Debug, Clone, Copy)]
+enum LiveEvent {
+    /// An input whose arrival was read `lag` before the loop took it (a wake-up may have come
+    /// in between: the node then raises it to its time floor).
+    Input {
+        taken: Nanos,
+        lag: Nanos,
+        what: Given,
+    },
+    /// The loop wakes at this clock value; it ticks when a tick is due by then.
+    Wake(Nanos),
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Given {
+    Imu(usize, Nanos),
+    Pressure(Nanos),
+    Reset,
+    SetPose,
+}
+
+fn hand(p: &mut Pipeline<Toy>, at: Nanos, what: Given, outs: &mut Vec<StepOutput>) {
+    let (m_imu, m_pressure, m_pose);
+    let input = match what {
+        Given::Imu(i, stamp) => {
+            m_imu = imu(stamp, 0.01 * i as f64 + stamp as f64 * 1e-10);
+            Input::Imu(i, &m_imu)
+        }
+        Given::Pressure(stamp) => {
+            m_pressure = pressure(stamp, 40);
+            Input::Pressure(&m_pressure)
+        }
+        Given::Reset => Input::Reset,
+        Given::SetPose => {
+            m_pose = pose_request("", [0.1, 0.0, 0.0], 0.0);
+            Input::SetPose(&m_pose)
+        }
+    };
+    let Ok(_) = p.handle(at, input, &mut |out, _| {
+        outs.push(out);
+        Ok::<(), std::convert::Infallible>(())
+    });
+}
+
+fn advance(p: &mut Pipeline<Toy>, now: Nanos, outs: &mut Vec<StepOutput>) {
+    let Ok(()) = p.advance(now, &mut |out, _| {
+        outs.push(out);
+        Ok::<(), std::convert::Infallible>(())
+    });
+}
+
+/// The node's way: arrivals raised to the time floor (the last input's arrival or the last
+/// tick's stamp), each input handed over as taken, the ticks due at each wake-up. Returns the
+/// outputs and the recording (raised arrival, input).
+fn drive_live(params: DenkfParams, events: &[LiveEvent]) -> (Vec<StepOutput>, Vec<(Nanos, Given)>) {
+    let mut p = Pipeline::new(params, Toy::default()).unwrap();
+    let (mut outs, mut recorded) = (Vec::new(), Vec::new());
+    let mut floor = Nanos::MIN;
+    for e in events {
+        match *e {
+            LiveEvent::Input { taken, lag, what } => {
+                let at = (taken - lag).max(floor);
+                floor = at;
+                recorded.push((at, what));
+                hand(&mut p, at, what, &mut outs);
+            }
+            // The loop sleeps until the next tick is due (none before the first input).
+            LiveEvent::Wake(now) => {
+                if p.next_tick_ns().is_some_and(|t| t <= now) {
+                    advance(&mut p, now.max(floor), &mut outs);
+                }
+            }
+        }
+        floor = floor.max(outs.last().map_or(Nanos::MIN, |o| o.stamp_ns));
+    }
+    (outs, recorded)
+}
+
+/// Replay's way: the recording in log-time order, the ticks due before each message, then it.
+fn drive_replay(params: DenkfParams, recorded: &[(Nanos, Given)], end: Nanos) -> Vec<StepOutput> {
+    let mut p = Pipeline::new(params, Toy::default()).unwrap();
+    let mut outs = Vec::new();
+    for &(at, what) in recorded {
+        advance(&mut p, at, &mut outs);
+        hand(&mut p, at, what, &mut outs);
+    }
+    advance(&mut p, end, &mut outs);
+    outs
+}
+
+/// 30 Hz sets of five IMUs and a command over 1.5 s, each message delayed by up to 25 ms and
+/// some lost, wake-ups between, a reset and a set_pose somewhere: in the order a loop takes
+/// them.
+fn live_events() -> impl Strategy<Value = Vec<LiveEvent>> {
+    let message = (0..6usize, 0u64..25, 0u64..100, 0u64..6);
+    (
+        proptest::collection::vec(proptest::collection::vec(message, 6), 45),
+        proptest::collection::vec(0u64..1600, 0..40),
+        0u64..1600,
+        0u64..1600,
+    )
+        .prop_map(|(sets, wakes, reset_at, pose_at)| {
+            let t0 = 1_000 * MS;
+            let mut timed: Vec<(Nanos, LiveEvent)> = Vec::new();
+            for (k, set) in sets.into_iter().enumerate() {
+                let stamp = t0 + k as Nanos * 33_333_333;
+                for (input, delay_ms, keep, lag_ms) in set {
+                    if keep < 5 {
+                        continue; // lost
+                    }
+                    let taken = stamp + delay_ms as Nanos * MS;
+                    let what = match input {
+                        5 => Given::Pressure(stamp),
+                        i => Given::Imu(i, stamp),
+                    };
+                    let lag = lag_ms as Nanos * MS;
+                    timed.push((taken, LiveEvent::Input { taken, lag, what }));
+                }
+            }
+            for w in wakes {
+                timed.push((t0 + w as Nanos * MS, LiveEvent::Wake(t0 + w as Nanos * MS)));
+            }
+            for (at, what) in [(reset_at, Given::Reset), (pose_at, Given::SetPose)] {
+                let taken = t0 + at as Nanos * MS;
+                timed.push((
+                    taken,
+                    LiveEvent::Input {
+                        taken,
+                        lag: 0,
+                        what,
+                    },
+                ));
+            }
+            timed.sort_by_key(|(t, _)| *t);
+            timed.into_iter().map(|(_, e)| e).collect()
+        })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Live and replay are one pipeline: for any interleaving of the inputs with the loop's
+    /// wake-ups, replaying what the node recorded gives the node's estimates, under both tick
+    /// rules and both synchronisers.
+    #[test]
+    fn replay_of_a_recording_gives_the_live_estimates(
+        events in live_events(),
+        step_on in prop_oneof![Just("timer"), Just("set")],
+        policy in prop_oneof![Just("approximate"), Just("exact")],
+    ) {
+        let params = params_with(policy, step_on);
+        let (live, recorded) = drive_live(params.clone(), &events);
+        let end = live.last().map_or(0, |o| o.stamp_ns);
+        let replayed = drive_replay(params, &recorded, end);
+        prop_assert!(live.iter().any(|o| o.messages.is_some()), "no estimate at all");
+        prop_assert_eq!(live.len(), replayed.len());
+        for (l, r) in live.iter().zip(&replayed) {
+            prop_assert_eq!(l, r);
+        }
+    }
 }
