@@ -27,8 +27,8 @@ pub mod params;
 /// The sans-io estimator pipeline (validate, synchronise, tick the filter) that live and replay share.
 pub mod pipeline;
 
-/// Per-topic QoS overrides (`qos_overrides.<topic>.<endpoint>.<policy>`).
-pub mod qos_overrides;
+/// ROS 2 QoS: profiles, policy words, the params file's per-topic overrides.
+pub mod qos;
 /// The simulated arm's samples as the ROS 2 messages of the arm, in delivery order.
 pub mod recording;
 /// The simulated tensegrity arm (sans-io, deterministic).

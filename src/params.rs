@@ -170,7 +170,7 @@ pub struct DenkfParams {
     /// Per-topic QoS, as ROS 2's `qos_overrides.<topic>.<publisher|subscription>.<policy>`
     /// (see [`crate::qos_overrides`]). Default: none (IMUs sensor data, the rest reliable).
     #[serde(default)]
-    pub qos_overrides: crate::qos_overrides::QosOverrides,
+    pub qos_overrides: crate::qos::QosOverrides,
     /// A MoCap pose topic (geometry_msgs/PoseStamped, base frame) for live error figures in
     /// `/diagnostics` and the end summary (`mocap.*`); empty (the default): none. It never
     /// feeds the filter.

@@ -5,11 +5,10 @@ mod common;
 
 use common::samples::{samples, Sample};
 use std::path::Path;
-use tensegrity_denkf::bag::{
-    BagCompression, BagError, BagReader, BagWriter, BagWriterOptions, QosProfile,
-};
+use tensegrity_denkf::bag::{BagCompression, BagError, BagReader, BagWriter, BagWriterOptions};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::RosMessage;
+use tensegrity_denkf::qos::QosProfile;
 
 fn write_imu_bag(path: &Path, n: usize, compression: BagCompression) -> Vec<Imu> {
     let options = BagWriterOptions::default()

@@ -6,10 +6,9 @@ mod common;
 use common::samples::{samples, Sample};
 use std::collections::HashMap;
 use std::path::Path;
-use tensegrity_denkf::bag::{
-    BagCompression, BagReader, BagWriter, BagWriterOptions, QosProfile, TopicId,
-};
+use tensegrity_denkf::bag::{BagCompression, BagReader, BagWriter, BagWriterOptions, TopicId};
 use tensegrity_denkf::msg::RosMessage;
+use tensegrity_denkf::qos::QosProfile;
 
 fn add_topic_for<T: RosMessage>(writer: &mut BagWriter, _: &T, topic: &str) -> TopicId {
     writer

@@ -1,10 +1,11 @@
 //! `denkf sync-report` as a user runs it: on a bag with jittered IMU and pressure topics.
 
 use std::process::Command;
-use tensegrity_denkf::bag::{BagWriter, QosProfile};
+use tensegrity_denkf::bag::BagWriter;
 use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::std_msgs::Header;
 use tensegrity_denkf::msg::{PressureCommand, Time};
+use tensegrity_denkf::qos::QosProfile;
 
 /// Three IMUs at 50 Hz with a few ms of stamp jitter and a pressure topic at 50 Hz; IMU 2 loses
 /// every 10th message.

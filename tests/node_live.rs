@@ -411,8 +411,8 @@ fn run_serves_its_parameters() {
     }
     use ros2_client::rcl_interfaces::{ListParametersRequest, ListParametersResponse};
     use ros2_client::{Name, ServiceMapping, ServiceTypeName};
-    use tensegrity_denkf::bag::QosProfile;
     use tensegrity_denkf::dds::{to_ros2_qos, RosContext, DEFAULT_WHEN_FULL};
+    use tensegrity_denkf::qos::QosProfile;
 
     const DOMAIN: u16 = 68;
     let dir = tempfile::tempdir().unwrap();

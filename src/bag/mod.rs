@@ -11,7 +11,8 @@
 //! before the damage, then one [`BagError::Damaged`] naming the file and the byte offset.
 //!
 //! ```
-//! use tensegrity_denkf::bag::{BagReader, BagWriter, QosProfile};
+//! use tensegrity_denkf::bag::{BagReader, BagWriter};
+//! use tensegrity_denkf::qos::QosProfile;
 //! use tensegrity_denkf::msg::geometry_msgs::Point;
 //! let dir = tempfile::tempdir().unwrap();
 //! let path = dir.path().join("demo.mcap");
@@ -33,7 +34,6 @@ mod reader;
 mod writer;
 
 pub use metadata::BagMetadata;
-pub use qos::{Durability, History, QosProfile, Reliability};
 pub use reader::{BagMessage, BagReader, TopicInfo};
 pub use writer::{BagCompression, BagSummary, BagWriter, BagWriterOptions, TopicId};
 

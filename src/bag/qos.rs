@@ -1,78 +1,6 @@
 //! QoS profiles as rosbag2 records them in `offered_qos_profiles`.
 
-use serde::{Deserialize, Serialize};
-
-/// DDS reliability.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Reliability {
-    Reliable,
-    BestEffort,
-}
-
-/// DDS durability.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Durability {
-    Volatile,
-    TransientLocal,
-}
-
-/// DDS history.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum History {
-    KeepLast,
-    KeepAll,
-}
-
-/// The parts of a ROS 2 QoS profile the estimator sets; the rest are ROS 2's defaults
-/// (infinite deadline, lifespan and lease, automatic liveliness).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct QosProfile {
-    /// Reliable or best effort.
-    pub reliability: Reliability,
-    /// Volatile or transient local.
-    pub durability: Durability,
-    /// Keep last `depth`, or keep all.
-    pub history: History,
-    /// The history depth.
-    pub depth: u32,
-}
-
-impl QosProfile {
-    /// rclcpp's default: reliable, volatile, keep last `depth`.
-    pub fn reliable(depth: u32) -> Self {
-        Self {
-            reliability: Reliability::Reliable,
-            durability: Durability::Volatile,
-            history: History::KeepLast,
-            depth,
-        }
-    }
-
-    /// rclcpp's sensor-data profile: best effort, volatile, keep last `depth` (5 in rclcpp).
-    pub fn sensor_data(depth: u32) -> Self {
-        Self {
-            reliability: Reliability::BestEffort,
-            ..Self::reliable(depth)
-        }
-    }
-
-    /// Same, transient local (latched), as for static topics.
-    pub fn transient_local(depth: u32) -> Self {
-        Self {
-            durability: Durability::TransientLocal,
-            ..Self::reliable(depth)
-        }
-    }
-}
-
-impl Default for QosProfile {
-    fn default() -> Self {
-        Self::reliable(10)
-    }
-}
+use crate::qos::{Durability, History, QosProfile, Reliability};
 
 /// rosbag2's "infinite" duration, written as seconds and nanoseconds.
 const INFINITE: (i64, u32) = (9_223_372_036, 854_775_807);
@@ -131,22 +59,6 @@ pub(crate) fn from_rosbag2_yaml(text: &str) -> Vec<QosProfile> {
         })
         .collect()
 }
-
-macro_rules! policy_words {
-    ($ty:ident { $($variant:ident => $word:literal),* $(,)? }) => {
-        impl $ty {
-            /// The lower-case word rosbag2 writes for this value.
-            pub fn as_str(&self) -> &'static str {
-                match self {
-                    $($ty::$variant => $word),*
-                }
-            }
-        }
-    };
-}
-policy_words!(Reliability { Reliable => "reliable", BestEffort => "best_effort" });
-policy_words!(Durability { Volatile => "volatile", TransientLocal => "transient_local" });
-policy_words!(History { KeepLast => "keep_last", KeepAll => "keep_all" });
 
 #[cfg(test)]
 mod tests {

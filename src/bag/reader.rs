@@ -3,9 +3,10 @@
 
 use super::chunk_check::{first_chunk_overrun, ChunkOverrun};
 use super::metadata::MetadataFile;
-use super::qos::{from_rosbag2_yaml, QosProfile};
+use super::qos::from_rosbag2_yaml;
 use super::BagError;
 use crate::msg::{cdr, RosMessage};
+use crate::qos::QosProfile;
 use mcap::records::{op, Record};
 use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::HashMap;

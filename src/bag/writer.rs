@@ -4,9 +4,10 @@ use super::metadata::{
     BagMetadata, FileInformation, MetadataFile, Nanoseconds, NanosecondsSinceEpoch, TopicMetadata,
     TopicWithCount,
 };
-use super::qos::{to_rosbag2_yaml, QosProfile};
+use super::qos::to_rosbag2_yaml;
 use super::BagError;
 use crate::msg::{cdr, RosMessage};
+use crate::qos::QosProfile;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};

@@ -15,7 +15,6 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use tensegrity_denkf::bag::QosProfile;
 use tensegrity_denkf::dds::{DdsError, RosContext, RosNode, RosPublisher, DEFAULT_WHEN_FULL};
 use tensegrity_denkf::msg::builtin_interfaces::Time;
 use tensegrity_denkf::msg::geometry_msgs::PoseStamped;
@@ -26,7 +25,8 @@ use tensegrity_denkf::node::NodeSetup;
 use tensegrity_denkf::outputs::{DdsEstimates, EstimateTopics};
 use tensegrity_denkf::params::DenkfParams;
 use tensegrity_denkf::pipeline::StepOutput;
-use tensegrity_denkf::qos_overrides::Endpoint;
+use tensegrity_denkf::qos::Endpoint;
+use tensegrity_denkf::qos::QosProfile;
 
 /// `/clock` messages per second of bag time (besides the ones at estimate stamps), as
 /// `ros2 bag play --clock 100`.

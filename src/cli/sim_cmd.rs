@@ -5,12 +5,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use tensegrity_denkf::arm;
-use tensegrity_denkf::bag::{
-    BagCompression, BagSummary, BagWriter, BagWriterOptions, QosProfile, TopicId,
-};
+use tensegrity_denkf::bag::{BagCompression, BagSummary, BagWriter, BagWriterOptions, TopicId};
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, WrenchStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::PressureCommand;
+use tensegrity_denkf::qos::QosProfile;
 use tensegrity_denkf::recording::{ArmMessage, ArmTraffic};
 use tensegrity_denkf::sim::{
     FaultConfig, FaultKind, Placement, PushConfig, RobotSpec, ScriptedPush, SimConfig, Simulator,

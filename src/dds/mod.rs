@@ -1,10 +1,10 @@
 //! A thin ROS 2 shell over [`ros2_client`] (RustDDS underneath): a context that honours the
 //! ROS 2 environment, named nodes, and publishers typed by the crate's [`RosMessage`] mirrors
-//! with QoS given as the crate's own [`QosProfile`](crate::bag::QosProfile).
+//! with QoS given as the crate's own [`QosProfile`](crate::qos::QosProfile).
 //!
 //! ```no_run
 //! # async fn demo() -> Result<(), tensegrity_denkf::dds::DdsError> {
-//! use tensegrity_denkf::bag::QosProfile;
+//! use tensegrity_denkf::qos::QosProfile;
 //! use tensegrity_denkf::dds::RosContext;
 //! use tensegrity_denkf::msg::sensor_msgs::Imu;
 //!
@@ -28,7 +28,7 @@
 //!   ros2-client mangles them to DDS names (`rt/arm/imu/mount_01`). DDS type names come from
 //!   `T::DEF` (`sensor_msgs::msg::dds_::Imu_`), so any ROS 2 peer (rmw_cyclonedds, rmw_fastrtps)
 //!   matches them.
-//! - Every [`QosProfile`](crate::bag::QosProfile) field is mapped explicitly (ros2-client's own
+//! - Every [`QosProfile`](crate::qos::QosProfile) field is mapped explicitly (ros2-client's own
 //!   defaults differ from rclcpp's). Reliable publishers need a [`WhenFull`] policy: what
 //!   `publish` does when the reliable send window is full of unacknowledged samples;
 //!   [`RosNode::publisher`] waits up to [`DEFAULT_WHEN_FULL`] (100 ms) and then fails with

@@ -2,8 +2,8 @@
 
 use super::qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 use super::{localhost_only_from, parse_domain_id, DdsError, WhenFull};
-use crate::bag::QosProfile;
 use crate::msg::RosMessage;
+use crate::qos::QosProfile;
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
 use std::marker::PhantomData;
 use std::net::Ipv4Addr;

@@ -1,6 +1,6 @@
 //! The crate's [`QosProfile`] as ros2-client's, which converts on to RustDDS `QosPolicies`.
 
-use crate::bag::{Durability, History, QosProfile, Reliability};
+use crate::qos::{Durability, History, QosProfile, Reliability};
 use ros2_client::qos as rq;
 use ros2_client::qos::WhenFull;
 use std::time::Duration;

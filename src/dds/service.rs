@@ -22,9 +22,9 @@
 
 use super::qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 use super::{DdsError, RosNode};
-use crate::bag::QosProfile;
 use crate::msg::cdr::{self, CdrError};
 use crate::msg::RosService;
+use crate::qos::QosProfile;
 use ros2_client::{Name, RmwRequestId};
 use serde::de::{DeserializeOwned, SeqAccess, Visitor};
 use serde::ser::SerializeTuple;

@@ -2,8 +2,8 @@
 
 use super::qos::{to_ros2_qos, DEFAULT_WHEN_FULL};
 use super::{RosContext, RosNode};
-use crate::bag::QosProfile;
 use crate::msg::RosMessage;
+use crate::qos::QosProfile;
 use ros2_client::{MessageTypeName, Name, NodeName};
 use std::marker::PhantomData;
 use std::sync::atomic::{AtomicU64, Ordering};

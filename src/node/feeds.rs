@@ -9,13 +9,13 @@ use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
-use crate::bag::QosProfile;
 use crate::dds::{service_qos, RequestError, RosNode, RosServer, RosSubscription};
 use crate::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_srvs::{Trigger, TriggerResponse};
 use crate::msg::{PressureCommand, RosMessage, SetPose, SetPoseResponse};
 use crate::node::{NodeClock, NodeError, NodeSetup};
+use crate::qos::QosProfile;
 use crate::sync::Nanos;
 
 /// A service's answer: `Ok(what was done)` or `Err(why not)`.

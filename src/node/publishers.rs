@@ -1,11 +1,11 @@
 //! The node's publishers.
 
-use crate::bag::QosProfile;
 use crate::dds::{DdsError, RosNode, RosPublisher};
 use crate::msg::diagnostic_msgs::DiagnosticArray;
 use crate::node::{NodeSetup, OUTPUT_WHEN_FULL};
 use crate::outputs::{DdsEstimates, EstimateTopics};
 use crate::pipeline::StepOutput;
+use crate::qos::QosProfile;
 
 /// The node's publishers: the estimates and `/diagnostics`.
 pub(super) struct Outputs {

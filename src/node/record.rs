@@ -1,6 +1,5 @@
 //! `--record`: what the node took and published, into a bag that `denkf replay` reproduces.
 
-use crate::bag::QosProfile;
 use crate::msg::diagnostic_msgs::DiagnosticArray;
 use crate::msg::geometry_msgs::PoseWithCovarianceStamped;
 use crate::msg::sensor_msgs::Imu;
@@ -10,6 +9,7 @@ use crate::node::feeds::Input;
 use crate::node::{NodeError, NodeSetup, RECORD_RESET_TOPIC, RECORD_SET_POSE_TOPIC};
 use crate::outputs::{BagEstimates, EstimateTopics};
 use crate::pipeline::StepOutput;
+use crate::qos::QosProfile;
 use crate::sync::Nanos;
 
 /// Writes what the node took and published to a rosbag2 MCAP bag: the inputs under the params'

@@ -4,11 +4,11 @@
 
 use ros2_client::ParameterValue;
 
-use crate::bag::QosProfile;
 use crate::dds::RequestMapping;
 use crate::node::{NodeNames, RosArgs};
 use crate::params::ServiceMappingName;
-use crate::qos_overrides::Endpoint;
+use crate::qos::Endpoint;
+use crate::qos::QosProfile;
 
 /// Everything about the node's wiring: names, topics (resolved and remapped), QoS, parameters.
 #[derive(Debug, Clone)]

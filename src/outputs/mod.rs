@@ -10,8 +10,8 @@ mod dds;
 pub use bag::BagEstimates;
 pub use dds::DdsEstimates;
 
-use crate::bag::QosProfile;
 use crate::node::NodeSetup;
+use crate::qos::QosProfile;
 
 /// The estimate topics: names as resolved and remapped, and the QoS they are offered with.
 #[derive(Debug, Clone, PartialEq)]

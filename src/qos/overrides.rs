@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 
 use serde::Deserialize;
 
-use crate::bag::{Durability, History, QosProfile, Reliability};
+use crate::qos::{Durability, History, QosProfile, Reliability};
 
 /// The policies one endpoint overrides; absent ones keep the default.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Deserialize)]
