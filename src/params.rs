@@ -258,6 +258,19 @@ fn default_max_stamp_lead() -> f64 {
     1.0
 }
 
+/// The params key of a [`crate::filter::FilterConfig`] field.
+fn param_key(field: &'static str) -> &'static str {
+    match field {
+        "virtual_force_p" => "virtual_force.p",
+        "position_scale" => "virtual_force.position_scale",
+        "contact_threshold" => "virtual_force.contact_threshold",
+        "contact_window_s" => "virtual_force.contact_window",
+        "inflation_per_s" => "inflation",
+        "min_spread/max_spread" => "min_spread",
+        other => other,
+    }
+}
+
 fn default_model_dir() -> String {
     "models/denkf-pe-te".to_string()
 }
@@ -409,28 +422,6 @@ impl DenkfParams {
                 format!("{} is not in 1..=64", self.intra_op_threads),
             );
         }
-        let vf = &self.virtual_force;
-        if vf.p.is_nan() || vf.p < 1.0 {
-            return bad("virtual_force.p", format!("{} is not >= 1", vf.p));
-        }
-        if !(vf.position_scale > 0.0 && vf.position_scale.is_finite()) {
-            return bad(
-                "virtual_force.position_scale",
-                format!("{} is not a positive number", vf.position_scale),
-            );
-        }
-        if !(vf.contact_threshold >= 0.0 && vf.contact_threshold.is_finite()) {
-            return bad(
-                "virtual_force.contact_threshold",
-                format!("{} is not a non-negative number", vf.contact_threshold),
-            );
-        }
-        if !(vf.contact_window >= 0.0 && vf.contact_window.is_finite()) {
-            return bad(
-                "virtual_force.contact_window",
-                format!("{} is not a non-negative number", vf.contact_window),
-            );
-        }
         for (key, v) in [
             ("time_jump", self.time_jump),
             ("max_stamp_lead", self.max_stamp_lead),
@@ -460,31 +451,42 @@ impl DenkfParams {
         if self.frames.base == self.frames.tip {
             return bad("frames.tip", "must differ from frames.base".into());
         }
-        let spread_ok = self.min_spread >= 0.0
-            && self.min_spread < self.max_spread
-            && self.max_spread.is_finite();
-        if !spread_ok {
-            return bad(
-                "min_spread",
-                format!(
-                    "need 0 <= min_spread < max_spread (finite), got {} and {}",
-                    self.min_spread, self.max_spread
-                ),
-            );
-        }
-        if !(self.inflation == 0.0 || (self.inflation >= 1.0 && self.inflation.is_finite())) {
-            return bad(
-                "inflation",
-                format!(
-                    "{} is neither 0 (the model's) nor a finite factor >= 1",
-                    self.inflation
-                ),
-            );
+        // The filter's own section is checked by the filter's rules, the one place they are.
+        if let Err(crate::filter::FilterError::InvalidConfig { field, reason }) = self
+            .filter_config(crate::filter::FilterConfig::default())
+            .validate()
+        {
+            return bad(param_key(field), reason);
         }
         if let Some(why) = self.qos_overrides.problem() {
             return bad("qos_overrides", why);
         }
         Ok(())
+    }
+
+    /// `base` (the models' configuration) with the filter's section of the params: the
+    /// estimator, seed, rate, virtual force, spread bounds; a contact threshold, contact window
+    /// or inflation of 0 keeps `base`'s (the model's calibration).
+    pub fn filter_config(&self, base: crate::filter::FilterConfig) -> crate::filter::FilterConfig {
+        let vf = &self.virtual_force;
+        let mut config = base
+            .with_seed(self.seed)
+            .with_mode(self.estimator)
+            .with_rate_hz(self.rate_hz)
+            .with_virtual_force_p(vf.p)
+            .with_position_scale(vf.position_scale)
+            .with_contact_reference(vf.contact_reference)
+            .with_spread_bounds(self.min_spread, self.max_spread);
+        if vf.contact_threshold != 0.0 {
+            config = config.with_contact_threshold(vf.contact_threshold);
+        }
+        if vf.contact_window != 0.0 {
+            config = config.with_contact_window(vf.contact_window);
+        }
+        if self.inflation != 0.0 {
+            config = config.with_inflation(self.inflation);
+        }
+        config
     }
 
     /// The sensor timeout in seconds: `sensor_timeout`, or 2 / rate_hz when it is 0.

@@ -316,11 +316,14 @@ impl FilterConfig {
         if self.obs_dim == 0 {
             return Err(FilterError::EmptyDimension { what: "obs_dim" });
         }
-        if !(self.min_spread >= 0.0 && self.min_spread < self.max_spread) {
+        if !(self.min_spread >= 0.0
+            && self.min_spread < self.max_spread
+            && self.max_spread.is_finite())
+        {
             return Err(invalid(
                 "min_spread/max_spread",
                 format!(
-                    "need 0 <= min < max, got {} and {}",
+                    "need 0 <= min_spread < max_spread (finite), got {} and {}",
                     self.min_spread, self.max_spread
                 ),
             ));
@@ -379,8 +382,11 @@ impl FilterConfig {
                 format!("{} is not a finite factor >= 1", self.inflation_per_s),
             ));
         }
-        if self.contact_threshold.is_nan() {
-            return Err(invalid("contact_threshold", "is NaN".into()));
+        if !(self.contact_threshold.is_finite() && self.contact_threshold > 0.0) {
+            return Err(invalid(
+                "contact_threshold",
+                format!("{} is not a positive number", self.contact_threshold),
+            ));
         }
         Ok(())
     }

@@ -281,25 +281,7 @@ impl<M: PipelineModels> Pipeline<M> {
                 ),
             });
         }
-        let vf = &params.virtual_force;
-        let mut config = base
-            .with_seed(params.seed)
-            .with_mode(params.estimator)
-            .with_rate_hz(params.rate_hz)
-            .with_virtual_force_p(vf.p)
-            .with_position_scale(vf.position_scale)
-            .with_contact_reference(vf.contact_reference)
-            .with_spread_bounds(params.min_spread, params.max_spread);
-        // 0: the model's calibration (or the filter's default).
-        if vf.contact_threshold > 0.0 {
-            config = config.with_contact_threshold(vf.contact_threshold);
-        }
-        if vf.contact_window > 0.0 {
-            config = config.with_contact_window(vf.contact_window);
-        }
-        if params.inflation > 0.0 {
-            config = config.with_inflation(params.inflation);
-        }
+        let config = params.filter_config(base);
         let inputs = InputStage::new(params, &units)?;
         let contact_threshold = config.contact_threshold;
         let filter = DenkfFilter::new(config, models)?;
