@@ -805,3 +805,64 @@ fn node_estimates_a_bag_played_by_a_cyclone_peer() {
     assert!(report["min_eig_ensemble"].as_f64().unwrap() >= -1e-9);
     assert_replay_reproduces_the_live_run(dir.path(), &recording, DOMAIN);
 }
+
+/// A recording disk that fills up costs the recording, not the estimates: the node warns,
+/// saying what the system said, stops recording and goes on publishing to the end. (The disk
+/// is a 300 KiB tmpfs in a private mount namespace; root, as the loopback namespace is.)
+#[test]
+fn run_keeps_estimating_when_the_recording_disk_fills() {
+    if !in_loopback_netns("run_keeps_estimating_when_the_recording_disk_fills") {
+        return;
+    }
+    const DOMAIN: u16 = 93;
+    let dir = tempfile::tempdir().unwrap();
+    let disk = dir.path().join("disk");
+    std::fs::create_dir(&disk).unwrap();
+    let bin = env!("CARGO_BIN_EXE_denkf");
+    let script = format!(
+        "mount -t tmpfs -o size=300k tmpfs {d} && exec {bin} run --params-file \
+         launch_configs/sim_demo.yaml --record {d}/rec.mcap",
+        d = disk.display()
+    );
+    let mut cmd = Command::new("unshare");
+    cmd.current_dir(common::root())
+        .args(["-m", "sh", "-c", &script])
+        .env("ROS_DOMAIN_ID", DOMAIN.to_string())
+        .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("RUST_LOG", "info,rustdds=error,ros2_client=warn");
+    let mut node = Logged::spawn(cmd, dir.path(), "denkf-run-on-a-small-disk");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let mut sim_cmd = denkf(DOMAIN);
+    sim_cmd.args(["sim", "--publish", "--duration", "6", "--seed", "3"]);
+    sim_cmd.args(["--imu-locations", "1,5,9,14,18"]);
+    let mut sim = Logged::spawn(sim_cmd, dir.path(), "denkf-sim");
+    assert!(
+        sim.finish(Duration::from_secs(30)).success(),
+        "{}",
+        sim.describe()
+    );
+    node.signal("TERM");
+    let status = node.finish(Duration::from_secs(10));
+    assert!(status.success(), "{status}\n{}", node.describe());
+    let err = node.stderr();
+    assert!(
+        err.contains("No space left on device") && err.contains("recording stopped"),
+        "{}",
+        node.describe()
+    );
+    let out = node.stdout();
+    let published: u64 = out
+        .split_whitespace()
+        .skip_while(|w| *w != "published:")
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no published count\n{out}"));
+    // 6 s at 30 Hz: the estimates went on after the disk filled (within about 3 s).
+    assert!(
+        published >= 120,
+        "{published} published\n{}",
+        node.describe()
+    );
+}

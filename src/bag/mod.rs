@@ -50,7 +50,7 @@ pub enum BagError {
         source: std::io::Error,
     },
     /// The MCAP writer refused an operation.
-    #[error("{path}: writing MCAP: {source}")]
+    #[error("{path}: writing MCAP: {}", with_causes(source))]
     Write {
         path: PathBuf,
         #[source]
@@ -101,4 +101,17 @@ pub enum BagError {
     /// A topic id that this writer did not hand out.
     #[error("unknown topic id {0}")]
     UnknownTopic(usize),
+}
+
+/// An error and its causes, `error: cause: cause` (the MCAP writer's I/O errors say what the
+/// operating system said only in their cause, e.g. "No space left on device").
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
 }

@@ -105,6 +105,12 @@ impl Recorder {
     }
 
     pub(super) fn finish(self) {
+        if self.failed {
+            tracing::warn!(
+                "the recording stopped at its first failed write: the file holds only the chunks written before it"
+            );
+            return;
+        }
         match self.bag.finish() {
             Ok(s) => tracing::info!(
                 "recorded {} messages to {}",
