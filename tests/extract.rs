@@ -103,24 +103,20 @@ fn extract_ticks_as_replay_does_with_step_on_set() {
     let summary = dir.path().join("replay.json");
     let params = "launch_configs/replay_test_models.yaml";
     let set = ["--", "--ros-args", "-p", "step_on:=set"];
-    let mut args = vec!["extract", "bags/demo_30hz.mcap", "--params-file", params];
-    args.extend(["--out", out.to_str().unwrap()]);
-    args.extend(set);
-    let run = denkf(&args);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let mut args = vec!["replay", "bags/demo_30hz.mcap", "--params-file", params];
-    args.extend(["--summary-json", summary.to_str().unwrap()]);
-    args.extend(set);
-    let run = denkf(&args);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
+    for (command, flag, path) in [
+        ("extract", "--out", &out),
+        ("replay", "--summary-json", &summary),
+    ] {
+        let mut args = vec![command, "bags/demo_30hz.mcap", "--params-file", params];
+        args.extend([flag, path.to_str().unwrap()]);
+        args.extend(set);
+        let run = denkf(&args);
+        assert!(
+            run.status.success(),
+            "{command}: {}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    }
     let replay: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
     let run_dir = out.join("demo_30hz");
