@@ -170,14 +170,33 @@ fn faults_bag_reports_rejections_and_estimates_through_the_silent_window() {
     let params = dir.path().join("faults.yaml");
     std::fs::write(&params, text).unwrap();
     let out = dir.path().join("faults_est.mcap");
-    let stdout = replay_ok(&[
+    let args = [
         "bags/faults_50hz.mcap",
         "--params-file",
         params.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
-    ]);
+    ];
+    let run = replay(&args);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
     assert!(number_after(&stdout, "non_finite=") > 0, "{stdout}");
+    // Every refusal counted, the log rate-limited as the node's (per topic and reason, on log
+    // time): a line per burst, not one per message.
+    let refused = number_after(&stdout, "rejections:");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    let lines = stderr
+        .lines()
+        .filter(|l| l.contains("input rejected"))
+        .count() as u64;
+    assert!(
+        refused >= 20 && (1..=refused / 4).contains(&lines),
+        "{refused} refused, {lines} lines\n{stderr}"
+    );
     // The ticks whose set a refused (NaN) or missing message broke are corrected with the IMUs
     // that did arrive: none predicts only.
     assert!(

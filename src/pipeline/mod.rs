@@ -7,30 +7,30 @@
 //! use tensegrity_denkf::msg::{sensor_msgs::Imu, PressureCommand};
 //! use tensegrity_denkf::onnx::OnnxModels;
 //! use tensegrity_denkf::params::DenkfParams;
-//! use tensegrity_denkf::pipeline::{onnx_options, Pipeline};
+//! use tensegrity_denkf::pipeline::{onnx_options, Input, Pipeline};
 //!
 //! let text = std::fs::read_to_string("launch_configs/arm_default.yaml")?;
 //! let params = DenkfParams::from_params_file(&text, "denkf")?;
 //! let models = OnnxModels::open(&params.model_dir, onnx_options(&params))?;
 //! let mut pipeline = Pipeline::new(params, models)?;
 //! # let (now_ns, imu, command) = (1_i64, Imu::default(), PressureCommand::default());
-//! let mut publish = |pipeline: &mut Pipeline<_>, now_ns| {
-//!     while let Some(out) = pipeline.tick(now_ns) {
-//!         if let Some(m) = &out.messages {
-//!             println!("{:?}", m.pose.pose.pose.position); // publish m.pose, m.ensemble, ...
-//!         }
+//! // What each tick produced: publish it, write it, score it.
+//! let mut on_tick = |out: tensegrity_denkf::pipeline::StepOutput, _error: Option<&_>| {
+//!     if let Some(m) = &out.messages {
+//!         println!("{:?}", m.pose.pose.pose.position); // m.pose, m.ensemble, m.virtual_force
 //!     }
+//!     Ok::<(), std::convert::Infallible>(())
 //! };
-//! // For each message, as it arrives (`now_ns` on the pipeline's clock): the ticks due
-//! // before it, the message, the ticks it made due (`step_on: set`).
-//! publish(&mut pipeline, now_ns);
-//! if let Err(why) = pipeline.push_imu(0, now_ns, &imu) {
+//! // Each input as it arrives (`now_ns` on the pipeline's clock): the ticks due by then, the
+//! // input, the ticks it made due; the report says whether it was taken.
+//! let report = pipeline.handle(now_ns, Input::Imu(0, &imu), &mut on_tick)?;
+//! if let Err(why) = report.result {
 //!     eprintln!("IMU 0 refused: {why}");
 //! }
-//! publish(&mut pipeline, now_ns);
-//! pipeline.push_pressure(now_ns, &command).ok();
-//! publish(&mut pipeline, now_ns);
-//! // And when the clock reaches pipeline.next_tick_ns() with no input: publish(&mut pipeline, t).
+//! pipeline.handle(now_ns, Input::Pressure(&command), &mut on_tick)?;
+//! // And when the clock reaches pipeline.next_tick_ns() with no input:
+//! # let t = now_ns;
+//! pipeline.advance(t, &mut on_tick)?;
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
@@ -44,10 +44,11 @@
 //! the rate counters and the timeout.
 //!
 //! # The tick rule
-//! Call [`Pipeline::tick`] with the clock value in a loop until it returns `None`, **before and
-//! after** handing each input (or a [`Pipeline::reset`] / [`Pipeline::set_pose`] call) over: a
-//! call performs the earliest due tick, if any, and returns its output (a caller that fell
-//! behind catches up tick by tick; a clock that goes backwards just makes no tick due).
+//! [`Pipeline::handle`] hands an input over with the ticks due before and after it, and
+//! [`Pipeline::advance`] performs the ticks due by a clock value (`src/pipeline/event.rs` has
+//! the rule); both come down to [`Pipeline::tick`], which performs the earliest due tick, if
+//! any, and returns its output (a caller that fell behind catches up tick by tick; a clock that
+//! goes backwards just makes no tick due).
 //! [`Pipeline::next_tick_ns`] says when the next tick is due. Outputs are stamped with the
 //! tick time. What makes a tick due is `step_on`:
 //!
