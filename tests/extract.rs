@@ -13,6 +13,20 @@ fn denkf(args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// Runs the Python `code` with numpy on the arrays in `dir` (its `sys.argv[1]`); it must pass.
+fn check_with_numpy(code: &str, dir: &std::path::Path) {
+    let py = Command::new(common::python())
+        .args(["-c", code, dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&py.stdout),
+        String::from_utf8_lossy(&py.stderr)
+    );
+}
+
 #[test]
 fn the_demo_bag_becomes_arrays_numpy_reads() {
     let dir = tempfile::tempdir().unwrap();
@@ -56,16 +70,7 @@ q = s[ok, 3:]; assert np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-6)
 assert (np.sum(q[1:] * q[:-1], axis=1) > 0).all()  # one hemisphere along the run
 print('ok', n)
 "#;
-    let py = Command::new(common::python())
-        .args(["-c", check, run_dir.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        py.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&py.stdout),
-        String::from_utf8_lossy(&py.stderr)
-    );
+    check_with_numpy(check, &run_dir);
 }
 
 #[test]
@@ -135,13 +140,5 @@ period = np.diff(t).astype(float)
 assert abs(np.median(period) - 1e9 / 30) < 2e6, np.median(period)
 print('ok', len(t))
 "#;
-    let py = Command::new(common::python())
-        .args(["-c", check, run_dir.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        py.status.success(),
-        "{}",
-        String::from_utf8_lossy(&py.stderr)
-    );
+    check_with_numpy(check, &run_dir);
 }

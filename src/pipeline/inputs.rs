@@ -111,10 +111,8 @@ pub struct InputStage {
     obs: Vec<f64>,
     present: Vec<bool>,
     labels: Vec<u8>,
-    /// When ticks are due.
+    /// When ticks are due (and `sensor_timeout`).
     schedule: Schedule,
-    /// `sensor_timeout` in ns.
-    timeout_ns: Nanos,
     counters: PipelineCounters,
 }
 
@@ -181,7 +179,6 @@ impl InputStage {
                 params.rate_hz,
                 seconds_to_ns(params.sensor_timeout_s()),
             ),
-            timeout_ns: seconds_to_ns(params.sensor_timeout_s()),
             labels: params.imu_labels.clone(),
             obs: vec![0.0; VALUES_PER_IMU * n_imu],
             present: vec![false; n_imu],
@@ -336,7 +333,8 @@ impl InputStage {
     fn update_live(&mut self, input: usize, now_ns: Nanos, previous: Option<Nanos>) {
         let n_imu = self.params.imu_topics.len();
         let since = self.first_arrival_ns.unwrap_or(now_ns);
-        let steady = previous.is_some_and(|p| now_ns.saturating_sub(p) <= self.timeout_ns);
+        let steady =
+            previous.is_some_and(|p| now_ns.saturating_sub(p) <= self.schedule.timeout_ns());
         let mut changed = false;
         for i in 0..n_imu {
             let silent_bit = 1u32 << i;
@@ -350,7 +348,7 @@ impl InputStage {
                 continue;
             }
             let last = self.last_accept_ns[i].unwrap_or(since);
-            if steady && !is_silent && now_ns.saturating_sub(last) > self.timeout_ns {
+            if steady && !is_silent && now_ns.saturating_sub(last) > self.schedule.timeout_ns() {
                 self.counters.silent_imus |= silent_bit;
                 self.counters.imu_silenced += 1;
                 changed = true;
@@ -594,7 +592,7 @@ impl InputStage {
     /// No set has arrived for more than `sensor_timeout` before `stamp_ns` (or none ever).
     fn stale_at(&self, stamp_ns: Nanos) -> bool {
         self.last_set_arrival_ns
-            .is_none_or(|t| stamp_ns.saturating_sub(t) > self.timeout_ns)
+            .is_none_or(|t| stamp_ns.saturating_sub(t) > self.schedule.timeout_ns())
     }
 
     /// Takes the earliest tick due at `now_ns` (the tick rule of the [pipeline docs](super)),

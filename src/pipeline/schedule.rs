@@ -57,6 +57,11 @@ impl Schedule {
         }
     }
 
+    /// `sensor_timeout` in ns.
+    pub fn timeout_ns(&self) -> Nanos {
+        self.timeout_ns
+    }
+
     /// Makes the next tick a pose tick (with `set`: due at `at_ns`).
     pub fn request_pose(&mut self, at_ns: Nanos) {
         self.pose_at_ns = Some(at_ns);
