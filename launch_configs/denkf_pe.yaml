@@ -40,6 +40,10 @@ denkf:
       base: base
       tip: tip
     publish_tf: true             # base -> tip on /tf
-    # The estimator: denkf (the filter), or a baseline for comparisons: sensor_only (the sensor
-    # model alone) or open_loop (the transition model alone after the first set).
+    # The estimator: denkf (the filter), or a baseline for comparisons on the same modules:
+    # dekf (extended Kalman filter, Jacobians by central differences; ensemble_size >= 2S + 1),
+    # dpf (particle filter, ensemble_size particles), sensor_only (the sensor model alone) or
+    # open_loop (the transition model alone after the first set). Each takes the inflation its
+    # model calibrated for it (manifest filter block); ~/ensemble carries the dEKF's sigma points
+    # (their mean and covariance are the EKF's) and the DPF's resampled particles.
     estimator: denkf

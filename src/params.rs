@@ -163,8 +163,11 @@ pub struct DenkfParams {
     /// The `header.frame_id` of each IMU topic, same order; empty: not checked.
     #[serde(default)]
     pub imu_frames: Vec<String>,
-    /// The estimator: `denkf` (the filter), or a baseline for comparisons: `sensor_only` (the
-    /// sensor model alone) or `open_loop` (the transition model alone after the first set).
+    /// The estimator: `denkf` (the filter), or a baseline for comparisons on the same modules:
+    /// `dekf` (the extended Kalman filter, Jacobians by central differences; needs
+    /// `ensemble_size` >= 2S + 1), `dpf` (the particle filter, `ensemble_size` particles),
+    /// `sensor_only` (the sensor model alone) or `open_loop` (the transition model alone after
+    /// the first set). Each takes the inflation its model calibrated for it (manifest `filter`).
     #[serde(default)]
     pub estimator: crate::filter::FilterMode,
     /// Per-topic QoS, as ROS 2's `qos_overrides.<topic>.<publisher|subscription>.<policy>`

@@ -34,6 +34,8 @@ struct Linear {
     resize_hx: bool,
     nan_transition: bool,
     flip_odd_quaternions: bool,
+    /// No process noise while set (the dEKF's deterministic passes).
+    deterministic: bool,
 }
 
 impl Linear {
@@ -48,6 +50,7 @@ impl Linear {
             resize_hx: false,
             nan_transition: false,
             flip_odd_quaternions: false,
+            deterministic: false,
         }
     }
 }
@@ -84,7 +87,12 @@ impl Models for Linear {
         }
         for j in 0..x.ncols() {
             for (i, u) in action.iter().enumerate() {
-                out[(i, j)] = x[(i, j)] + u + self.process.sample(&mut self.rng);
+                let w = if self.deterministic {
+                    0.0
+                } else {
+                    self.process.sample(&mut self.rng)
+                };
+                out[(i, j)] = x[(i, j)] + u + w;
             }
             if self.flip_odd_quaternions && j % 2 == 1 {
                 for i in 3..7 {
@@ -138,6 +146,11 @@ impl Models for Linear {
         r_out: &mut DVector<f64>,
     ) -> Result<(), ModelError> {
         r_out.fill(self.r);
+        Ok(())
+    }
+
+    fn set_deterministic(&mut self, on: bool) -> Result<(), ModelError> {
+        self.deterministic = on;
         Ok(())
     }
 
@@ -1128,7 +1141,14 @@ fn any_ensemble_size_from_two() {
 
 #[test]
 fn step_does_not_allocate_once_warm() {
-    let mut f = filter(5, 5);
+    for mode in FilterMode::ALL {
+        let config = FilterConfig::default().with_seed(5).with_mode(mode);
+        let f = DenkfFilter::new(config, Linear::new(5, 0.01, 0.02, 4e-4)).unwrap();
+        assert_step_does_not_allocate(f, mode);
+    }
+}
+
+fn assert_step_does_not_allocate(mut f: DenkfFilter<Linear>, mode: FilterMode) {
     let still = [0.0; 7];
     f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
     f.step(&still, Some(obs(&IDENTITY_POSE))).unwrap();
@@ -1146,7 +1166,7 @@ fn step_does_not_allocate_once_warm() {
         f.initialise_at_pose([0.0; 3], [0.0, 0.0, 0.0, 1.0])
             .unwrap();
     });
-    assert_eq!(allocs, 0);
+    assert_eq!(allocs, 0, "{}", mode.name());
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1188,6 +1208,110 @@ fn open_loop_ignores_observations_after_the_first() {
     }
     // Ten predictions of +0.05 from 0.1, never pulled towards x = 5.
     assert!((x - 0.6).abs() < 0.05, "{x}");
+}
+
+/// Sample mean and covariance of the columns of `x`.
+fn moments(x: &DMatrix<f64>) -> (DVector<f64>, DMatrix<f64>) {
+    let e = x.ncols() as f64;
+    let mean = x.column_mean();
+    let a = x - &mean * DMatrix::from_element(1, x.ncols(), 1.0);
+    (mean, &a * a.transpose() / (e - 1.0))
+}
+
+#[test]
+fn dekf_is_the_kalman_filter_on_a_linear_model() {
+    // x' = x + u, h(x) = x, a noiseless sensor, R = r I: the dEKF's Jacobians are I, Q = 0, and
+    // its step is the textbook Kalman update of the members' mean and covariance.
+    let r = 4e-4;
+    let config = FilterConfig::default()
+        .with_seed(3)
+        .with_mode(FilterMode::Dekf);
+    let mut f = DenkfFilter::new(config, Linear::new(4, 0.0, 0.0, r)).unwrap();
+    f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    f.initialise_at_pose_with_spread([0.1, -0.2, 0.3], [0.0, 0.0, 0.0, 1.0], [0.02; 3], [0.01; 3])
+        .unwrap();
+    let action = [0.01, 0.0, -0.01, 0.0, 0.0, 0.0, 0.0];
+    for target in [
+        [0.15, -0.18, 0.31, 0.0, 0.0, 0.0, 1.0],
+        [0.17, -0.2, 0.29, 0.01, 0.0, 0.0, 1.0],
+    ] {
+        let (mu0, p0) = moments(f.members_model_units());
+        let mu_pred = &mu0 + DVector::from_row_slice(&action);
+        let k = &p0 * (&p0 + DMatrix::identity(7, 7) * r).try_inverse().unwrap();
+        let y = DVector::from_row_slice(&target);
+        let mu = &mu_pred + &k * (&y - &mu_pred);
+        let p = (DMatrix::identity(7, 7) - &k) * &p0;
+        let est = f.step(&action, Some(obs(&target))).unwrap();
+        assert_eq!(est.kind, StepKind::Updated);
+        let (got_mu, got_p) = moments(f.members_model_units());
+        assert_close(
+            &DMatrix::from_column_slice(7, 1, got_mu.as_slice()),
+            &DMatrix::from_column_slice(7, 1, mu.as_slice()),
+            1e-9,
+        );
+        assert_close(&got_p, &p, 1e-9);
+    }
+    // Without an observation the covariance is carried unchanged (Q = 0, F = I).
+    let (_, before) = moments(f.members_model_units());
+    assert_eq!(f.step(&action, None).unwrap().kind, StepKind::Predicted);
+    let (_, after) = moments(f.members_model_units());
+    assert_close(&after, &before, 1e-12);
+}
+
+#[test]
+fn dekf_process_noise_comes_from_the_stochastic_transition() {
+    // Predict-only steps grow P by Q, the spread of E stochastic transitions from the mean.
+    let config = FilterConfig::default()
+        .with_seed(3)
+        .with_mode(FilterMode::Dekf);
+    let mut f = DenkfFilter::new(config, Linear::new(4, 0.01, 0.02, 4e-4)).unwrap();
+    f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    let (_, p0) = moments(f.members_model_units());
+    for _ in 0..50 {
+        f.step(&[0.0; 7], None).unwrap();
+    }
+    let (_, p) = moments(f.members_model_units());
+    let grown = (p[(0, 0)] - p0[(0, 0)]) / 50.0;
+    // Q_00 ~ 0.01^2 per step (sampled from 32 draws a step, so within a factor of 1.5 over 50).
+    assert!((grown / 1e-4 - 1.0).abs() < 0.5, "{grown}");
+}
+
+#[test]
+fn dekf_needs_room_for_its_jacobian_probes() {
+    let config = FilterConfig::default()
+        .with_ensemble_size(14)
+        .with_mode(FilterMode::Dekf);
+    let err = DenkfFilter::new(config, Linear::new(4, 0.01, 0.02, 4e-4)).unwrap_err();
+    assert!(err.to_string().contains("2S + 1 = 15"), "{err}");
+}
+
+#[test]
+fn dpf_follows_the_observations_reproducibly() {
+    let run = |seed| {
+        let config = FilterConfig::default()
+            .with_seed(seed)
+            .with_ensemble_size(64)
+            .with_mode(FilterMode::Dpf);
+        let mut f = DenkfFilter::new(config, Linear::new(4, 0.01, 0.0, 4e-4)).unwrap();
+        f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+        let action = [0.005, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut truth = IDENTITY_POSE;
+        let mut errors = Vec::new();
+        for _ in 0..60 {
+            truth[0] += 0.005;
+            let est = f.step(&action, Some(obs(&truth))).unwrap();
+            assert_eq!(est.kind, StepKind::Updated);
+            assert!(est.model_spread.iter().all(|s| *s > 1e-6), "collapsed");
+            errors.push((est.mean[0] - truth[0]).abs());
+        }
+        (errors, f.members_model_units().clone())
+    };
+    let (errors, members) = run(3);
+    // The particles stay on the observed pose (sensor 0.02 std, r = 4e-4).
+    let late: f64 = errors[20..].iter().sum::<f64>() / 40.0;
+    assert!(late < 0.02, "{late}");
+    assert_eq!(run(3).1, members, "same seed, same particles");
+    assert_ne!(run(4).1, members, "another seed, other resampling");
 }
 
 #[test]

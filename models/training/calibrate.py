@@ -6,7 +6,9 @@ inflation of the predicted ensemble, keeping the one with the lowest position MA
 the bags (manifest `filter`); then, with it, for each candidate window of the contact score,
 keeping the window with the best median ROC AUC (push steps vs free-motion steps), and the
 threshold is the (1 - rate) quantile of the score over the free-motion steps (manifest
-`contact`). The node reads both from the manifest. The test bags are never used here.
+`contact`); last, the baselines' inflation (dEKF, DPF on the same modules) the same way
+(manifest `filter.estimators`). The node reads all from the manifest. The test bags are never
+used here.
 """
 import json
 import tempfile
@@ -20,6 +22,8 @@ from .evaluate import AFTER_PUSH_S, bag_truth, read_topics, replay, roc_auc
 WINDOWS_S = (0.1, 0.3, 0.6, 1.0)
 INFLATIONS_PER_S = (1.0, 10.0, 1e2, 1e3, 1e4, 1e5, 1e6, 1e8, 1e10)
 FALSE_ALARM_RATE = 0.01
+# The baseline estimators calibrated beside the DEnKF (on the same modules).
+BASELINES = ('dekf', 'dpf')
 
 
 def scores(est: Path, pushes):
@@ -34,7 +38,8 @@ def scores(est: Path, pushes):
     return score[active], score[~active & ~after]
 
 
-def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2):
+def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2,
+              baselines=True):
     bags = sorted(calibration_dir.glob('C*_*hz.mcap'))
     if not bags:
         raise SystemExit(f'no calibration bags in {calibration_dir} (python -m models.training prepare)')
@@ -95,4 +100,45 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
     print(f'{model_dir.name}: inflation {inflation:g}/s, contact threshold {threshold:.3f} '
           f'(window {window} s)')
+    if baselines:
+        calibrate_baselines(exe, model_dir, calibration_dir, jobs)
     return manifest['filter'], manifest['contact'], maes[inflation]
+
+
+def calibrate_baselines(exe: Path, model_dir: Path, calibration_dir: Path, jobs=2,
+                        estimators=BASELINES):
+    """The baselines' inflation on the model's modules, chosen as the DEnKF's is (the lowest
+    pooled position MAE on the calibration bags, E = 32), into the manifest's
+    `filter.estimators.<name>`; the DEnKF's own calibration is left as it is."""
+    bags = sorted(calibration_dir.glob('C*_*hz.mcap'))
+    if not bags:
+        raise SystemExit(f'no calibration bags in {calibration_dir} (python -m models.training prepare)')
+    manifest_path = model_dir / 'manifest.json'
+    manifest = json.loads(manifest_path.read_text())
+    if 'filter' not in manifest:
+        raise SystemExit(f'{model_dir}: calibrate the DEnKF first (no filter block)')
+    manifest['filter'].pop('estimators', None)
+    manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
+    chosen = {}
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
+        for estimator in estimators:
+            maes = {}
+            for inflation in INFLATIONS_PER_S:
+                extra = ('-p', f'inflation:={inflation}')
+                rows = [r[0] for r in pool.map(
+                    lambda bag: replay(exe, bag, model_dir, estimator, Path(tmp), extra=extra),
+                    bags)]
+                n = sum(r['matched'] for r in rows)
+                maes[inflation] = sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n
+                print(f'{model_dir.name} {estimator}: inflation {inflation:g}/s: position MAE '
+                      f'{maes[inflation]:.2f} mm')
+            best = min(maes, key=maes.get)
+            chosen[estimator] = {
+                'inflation_per_s': best,
+                'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap, E = 32: the '
+                                'lowest pooled position MAE of '
+                                + ', '.join(f'{k:g}/s: {v:.2f} mm' for k, v in maes.items())),
+            }
+    manifest['filter']['estimators'] = chosen
+    manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
+    return chosen

@@ -24,13 +24,17 @@ from . import protocol
 ROOT = Path(__file__).resolve().parents[2]
 SEED = 0
 AFTER_PUSH_S = 0.5
-# (label, model directory name, estimator)
+# (label, model directory name, estimator, extra params)
 ESTIMATORS = (
-    ('DEnKF-PE+TE', 'denkf-pe-te', 'denkf'),
-    ('DEnKF-PE', 'denkf-pe', 'denkf'),
-    ('DEnKF-Fix', 'denkf-fix', 'denkf'),
-    ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only'),
-    ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop'),
+    ('DEnKF-PE+TE', 'denkf-pe-te', 'denkf', ()),
+    ('DEnKF-PE', 'denkf-pe', 'denkf', ()),
+    ('DEnKF-Fix', 'denkf-fix', 'denkf', ()),
+    ('dEKF (PE+TE modules)', 'denkf-pe-te', 'dekf', ()),
+    ('DPF, 32 particles (PE+TE modules)', 'denkf-pe-te', 'dpf', ()),
+    ('DPF, 256 particles (PE+TE modules)', 'denkf-pe-te', 'dpf',
+     ('-p', 'ensemble_size:=256')),
+    ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
+    ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop', ()),
 )
 # The same filter with another contact score, for the contact table only: (label, model, params).
 CONTACT_VARIANTS = (
@@ -181,17 +185,18 @@ CONDITIONS = (
 
 def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, keep: Path):
     bags = test_bags(test_dir)
-    for _, model, _ in ESTIMATORS:
+    for _, model, _, _ in ESTIMATORS:
         if not (models_dir / model / 'manifest.json').is_file():
             raise SystemExit(f'{models_dir / model}: no model (python -m models.training all)')
     keep.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(jobs) as pool:
         truths = dict(zip([b for b, _, _ in bags],
                           pool.map(lambda b: bag_truth(b[0]), bags)))
-        work = [(label, model, est, bag, name, rate) for label, model, est in ESTIMATORS
+        work = [(label, model, est, bag, name, rate) for label, model, est, _ in ESTIMATORS
                 for bag, name, rate in bags]
-        futures = [pool.submit(replay, exe, bag, models_dir / model, est, keep)
-                   for _, model, est, bag, _, _ in work]
+        extras = {label: (extra, f'-{k}') for k, (label, _, _, extra) in enumerate(ESTIMATORS)}
+        futures = [pool.submit(replay, exe, bag, models_dir / model, est, keep, *extras[label])
+                   for label, model, est, bag, _, _ in work]
         variants = [(label, model, extra, bag, rate) for label, model, extra in CONTACT_VARIANTS
                     for bag, _, rate in bags]
         variant_futures = [pool.submit(replay, exe, bag, models_dir / model, 'denkf', keep,
@@ -221,7 +226,7 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
                                  'contact': contact_figures(est_bag, truths[bag][1], rate)})
             est_bag.unlink()
     table = {label: {name: pooled([r for r in results if r['estimator'] == label and keep_(r)])
-                     for name, keep_ in CONDITIONS} for label, _, _ in ESTIMATORS}
+                     for name, keep_ in CONDITIONS} for label, _, _, _ in ESTIMATORS}
     report = {'protocol': {
         'held_out_placements': {k: list(v) for k, v in protocol.HELD_OUT_PLACEMENTS.items()},
         'test_rates_hz': list(protocol.TEST_RATES_HZ),
@@ -300,6 +305,7 @@ def render(report, test_dir):
                  if c else 'n/a' for c in row.values()]
         lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     best = ESTIMATORS[0][0]
+    lines += ['', ordering(t, best)]
     lines += ['', f'{best} by bag (position MAE mm, % of spread; rows: placement, columns: rate):',
               '', '| placement | ' + ' | '.join(f'{r} Hz' for r in p['test_rates_hz']) + ' |',
               '|---|' + '---|' * len(p['test_rates_hz'])]
@@ -316,7 +322,7 @@ def render(report, test_dir):
               'ROC AUC contact_score, min / median over bags | delta (paper) | smoothed '
               'correction norm | detection delay median / p90 |',
               '|---|---|---|---|---|---|---|']
-    contact_labels = [label for label, _, est in ESTIMATORS if est == 'denkf'] + [
+    contact_labels = [label for label, _, est, _ in ESTIMATORS if est == 'denkf'] + [
         label for label, _, _ in CONTACT_VARIANTS]
     every = runs + report.get('contact_variants', [])
     for label in contact_labels:
@@ -336,6 +342,25 @@ def render(report, test_dir):
     return '\n'.join(lines) + '\n'
 
 
+def ordering(table, best):
+    """The paper's comparison in one sentence: the DEnKF's position MAE against each baseline
+    filter's over all test bags (the paper: DEnKF 25.78 mm, dEKF 41.96, DPF 34.32, fixed Z)."""
+    ours = table[best]['all']
+    parts = []
+    for label, _, est, _ in ESTIMATORS:
+        other = table[label]['all']
+        if est in ('dekf', 'dpf') and other and ours:
+            gap = 100.0 * (1.0 - ours['pos_mae_mm'] / other['pos_mae_mm'])
+            parts.append(f'{gap:.0f}% {"below" if gap >= 0 else "above"} {label} '
+                         f'({other["pos_mae_mm"]:.1f} mm)')
+    if not parts:
+        return ''
+    return (f'The paper\'s ordering (DEnKF best, at least 24% below the dEKF): {best}\'s '
+            f'position MAE over all test bags ({ours["pos_mae_mm"]:.1f} mm) is ' + ', '.join(parts)
+            + '. The baselines run on the same learned modules, each with its own inflation '
+            'calibrated on the calibration bags (manifest `filter.estimators`).')
+
+
 def plot(report, out: Path):
     import matplotlib
     matplotlib.use('Agg')
@@ -343,7 +368,7 @@ def plot(report, out: Path):
     p = report['protocol']
     rates = p['test_rates_hz']
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for label, _, _ in ESTIMATORS:
+    for label, _, _, _ in ESTIMATORS:
         rows = [r for r in report['runs'] if r['estimator'] == label]
         ys = [pooled([r for r in rows if r['rate_hz'] == hz]) for hz in rates]
         axes[0].plot(rates, [y['pos_pct_spread'] if y else np.nan for y in ys], 'o-', label=label)

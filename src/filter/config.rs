@@ -83,6 +83,16 @@ pub enum FilterMode {
     /// The transition model alone (open loop): initialised from the first observation, then
     /// predicted only; later observations are ignored.
     OpenLoop,
+    /// The differentiable EKF on the same modules (the paper's dEKF baseline): Jacobians of the
+    /// deterministic transition and observation models by central differences, Q from the
+    /// stochastic transition's spread, R from the noise model (see `filter::ekf`). Needs
+    /// E >= 2S + 1 (one batch holds the probes). The members are its sigma points.
+    Dekf,
+    /// The differentiable particle filter on the same modules (the paper's DPF baseline): the
+    /// members are particles through the stochastic transition, weighed by the Gaussian
+    /// likelihood of the sensor's output under h and R, resampled and regularised at every
+    /// update (see `filter::particle`). E is the particle count.
+    Dpf,
 }
 
 /// What the contact score measures the estimate against (see [`crate::filter::ContactScore`]).
@@ -98,20 +108,29 @@ pub enum ContactReference {
 }
 
 impl FilterMode {
+    /// Every mode, the filter first.
+    pub const ALL: [Self; 5] = [
+        Self::Denkf,
+        Self::SensorOnly,
+        Self::OpenLoop,
+        Self::Dekf,
+        Self::Dpf,
+    ];
+
     /// The mode's name in params files and on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Self::Denkf => "denkf",
             Self::SensorOnly => "sensor_only",
             Self::OpenLoop => "open_loop",
+            Self::Dekf => "dekf",
+            Self::Dpf => "dpf",
         }
     }
 
     /// The mode named `name` (see [`Self::name`]).
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Denkf, Self::SensorOnly, Self::OpenLoop]
-            .into_iter()
-            .find(|m| m.name() == name)
+        Self::ALL.into_iter().find(|m| m.name() == name)
     }
 }
 
@@ -334,6 +353,16 @@ impl FilterConfig {
                 format!(
                     "sensor_only needs the observation in state space (obs_dim {} != state_dim {})",
                     self.obs_dim, self.state_dim
+                ),
+            ));
+        }
+        if self.mode == FilterMode::Dekf && self.ensemble_size < 2 * self.state_dim + 1 {
+            return Err(invalid(
+                "ensemble_size",
+                format!(
+                    "dekf probes its Jacobians in one batch of E columns: needs E >= 2S + 1 = {}, got {}",
+                    2 * self.state_dim + 1,
+                    self.ensemble_size
                 ),
             ));
         }

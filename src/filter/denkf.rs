@@ -10,16 +10,20 @@ use crate::filter::config::{
     ContactReference, FilterConfig, FilterMode, POSE_DIM, POSITION_ROWS, QUATERNION_ROW,
 };
 use crate::filter::contact::ContactScore;
+use crate::filter::ekf::EkfWorkspace;
 use crate::filter::ensemble::{check_spread, draw_members};
 use crate::filter::error::{FilterError, ModelError, ModelStage};
 use crate::filter::estimate::{Estimate, StepKind};
 use crate::filter::models::{Models, Observation};
+use crate::filter::particle::ParticleWorkspace;
 use crate::filter::stats::{
     average_quaternions, column_quaternion, covariance_into, normalise_quaternion, pose_covariance,
     quat_mul, rotation_exp, row_means, row_std,
 };
 use crate::filter::update::{all_finite, check_finite, UpdateInfo, UpdateWorkspace};
 use crate::filter::virtual_force::scaled_minkowski_norm;
+
+mod baselines;
 
 /// The filter's lifecycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -64,6 +68,10 @@ pub struct DenkfFilter<M: Models> {
     inflation: f64,
     /// The free-motion reference of the contact score, when the models have one.
     free_motion: Option<FreeMotionReference>,
+    /// The EKF's buffers ([`FilterMode::Dekf`] only).
+    ekf: Option<EkfWorkspace>,
+    /// The particle update's buffers ([`FilterMode::Dpf`] only).
+    particles: Option<ParticleWorkspace>,
 }
 
 /// The contact score's reference when the models have a free-motion model g_phi: the commands
@@ -93,7 +101,14 @@ impl<M: Models> DenkfFilter<M> {
                 residual_std: spec.residual_std,
             }
         });
+        let ekf = match config.mode {
+            FilterMode::Dekf => Some(EkfWorkspace::new(s, o, e)?),
+            _ => None,
+        };
+        let particles = (config.mode == FilterMode::Dpf).then(|| ParticleWorkspace::new(s, e));
         Ok(Self {
+            ekf,
+            particles,
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             models,
             state: FilterState::Uninitialised,
@@ -363,9 +378,23 @@ impl<M: Models> DenkfFilter<M> {
         if self.config.mode == FilterMode::SensorOnly {
             return self.sensor_only_step(obs);
         }
-        let obs = obs.filter(|_| self.config.mode == FilterMode::Denkf);
+        let obs = obs.filter(|_| self.config.mode != FilterMode::OpenLoop);
         check_finite("action", action)?;
+        let (kind, info) = if self.config.mode == FilterMode::Dekf {
+            self.ekf_predict_correct(action, obs)?
+        } else {
+            self.ensemble_predict_correct(action, obs)?
+        };
+        self.finish_step(kind, info)
+    }
 
+    /// Predict every member through the transition model, then (with an observation) inflate
+    /// and correct them: the EnKF update, or for [`FilterMode::Dpf`] the particle update.
+    fn ensemble_predict_correct(
+        &mut self,
+        action: &[f64],
+        obs: Option<Observation<'_>>,
+    ) -> Result<(StepKind, Option<UpdateInfo>), FilterError> {
         // Predict: X <- f(X, a, f_s), member by member inside the model.
         self.models
             .transition(&self.x, action, self.config.rate_hz, &mut self.x_next)
@@ -384,27 +413,39 @@ impl<M: Models> DenkfFilter<M> {
             .inspect_err(|_| self.state = FilterState::Uninitialised)?;
         self.est.prior_mean.copy_from(&self.est.mean);
 
-        let mut kind = StepKind::Predicted;
-        let mut info = None;
-        if let Some(o) = obs {
-            // Inflation widens the prior the update sees (predict-only steps keep theirs).
-            inflate(&mut self.x, self.inflation);
-            match self.correct(&o) {
-                Ok(i) => {
-                    if !all_finite(self.x.as_slice()) {
-                        self.state = FilterState::Uninitialised;
-                        return Err(FilterError::NonFiniteEnsemble { after: "update" });
-                    }
-                    kind = StepKind::Updated;
-                    info = Some(i);
-                    self.last_rejection = None;
+        let Some(o) = obs else {
+            return Ok((StepKind::Predicted, None));
+        };
+        // Inflation widens the prior the update sees (predict-only steps keep theirs).
+        inflate(&mut self.x, self.inflation);
+        let outcome = if self.config.mode == FilterMode::Dpf {
+            self.particle_correct(&o)
+        } else {
+            self.correct(&o)
+        };
+        match outcome {
+            Ok(i) => {
+                if !all_finite(self.x.as_slice()) {
+                    self.state = FilterState::Uninitialised;
+                    return Err(FilterError::NonFiniteEnsemble { after: "update" });
                 }
-                Err(e) => {
-                    kind = StepKind::Rejected;
-                    self.last_rejection = Some(e);
-                }
+                self.last_rejection = None;
+                Ok((StepKind::Updated, Some(i)))
+            }
+            Err(e) => {
+                self.last_rejection = Some(e);
+                Ok((StepKind::Rejected, None))
             }
         }
+    }
+
+    /// After a predict (and update): the estimate's statistics, the spread check, the virtual
+    /// force and the contact score.
+    fn finish_step(
+        &mut self,
+        kind: StepKind,
+        info: Option<UpdateInfo>,
+    ) -> Result<&Estimate, FilterError> {
         self.est.kind = kind;
         self.est.update = info;
         if kind == StepKind::Updated {

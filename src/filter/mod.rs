@@ -83,10 +83,12 @@ mod commands;
 mod config;
 mod contact;
 mod denkf;
+mod ekf;
 mod ensemble;
 mod error;
 mod estimate;
 mod models;
+mod particle;
 mod stats;
 mod update;
 mod virtual_force;
@@ -98,10 +100,12 @@ pub use config::{
 };
 pub use contact::ContactScore;
 pub use denkf::{DenkfFilter, FilterState};
+pub use ekf::{EkfWorkspace, JACOBIAN_STEP};
 pub use ensemble::{check_spread, draw_members, SpreadStatus};
 pub use error::{FilterError, ModelError, ModelStage};
 pub use estimate::{Estimate, StepKind};
 pub use models::{FreeMotionSpec, Models, Observation};
+pub use particle::{ParticleWorkspace, ResampleInfo};
 pub use stats::{
     average_quaternions, covariance_into, normalise_quaternion, pose_covariance, quat_conj,
     quat_mul, rotation_exp, rotation_vector, row_means, row_std, QUATERNION_NORM_EPS,

@@ -113,6 +113,17 @@ pub trait Models {
         })
     }
 
+    /// Switch the stochastic forward passes off (`true`: every mask all ones, the deterministic
+    /// networks, whose Jacobians the dEKF probes) or back on. The default refuses: models that
+    /// cannot run deterministically cannot serve [`crate::filter::FilterMode::Dekf`].
+    fn set_deterministic(&mut self, on: bool) -> Result<(), ModelError> {
+        let _ = on;
+        Err(ModelError::InvalidInput {
+            what: "set_deterministic",
+            reason: "these models cannot switch their randomness off".into(),
+        })
+    }
+
     /// Called by [`DenkfFilter::reset`](crate::filter::DenkfFilter::reset): an implementation
     /// that draws its own masks from a seeded RNG reseeds it here, so a reset run repeats exactly.
     fn reset(&mut self) {}

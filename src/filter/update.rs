@@ -203,26 +203,35 @@ impl UpdateWorkspace {
 
     /// Cholesky of S down the jitter ladder into `self.chol`.
     fn factorise(&mut self) -> Result<UpdateInfo, FilterError> {
-        let n_o = self.obs_dim;
-        let scale = self.s_cov.trace() / n_o as f64;
-        let mut max_jitter = 0.0;
-        for (rung, &eps) in JITTER_LADDER.iter().enumerate() {
-            let jitter = eps * scale;
-            max_jitter = jitter;
-            self.chol.copy_from(&self.s_cov);
-            for p in 0..n_o {
-                self.chol[(p, p)] += jitter;
-            }
-            if cholesky_in_place(&mut self.chol) {
-                return Ok(UpdateInfo {
-                    jitter_eps: eps,
-                    jitter,
-                    attempts: rung as u8 + 1,
-                });
-            }
-        }
-        Err(FilterError::NotPositiveDefinite { max_jitter })
+        cholesky_with_jitter(&self.s_cov, &mut self.chol)
     }
+}
+
+/// `chol` <- the lower Cholesky factor of `m + jitter I` (both n x n), down [`JITTER_LADDER`]
+/// (jitter `eps * trace(m) / n`); [`FilterError::NotPositiveDefinite`] when every rung fails.
+pub(crate) fn cholesky_with_jitter(
+    m: &DMatrix<f64>,
+    chol: &mut DMatrix<f64>,
+) -> Result<UpdateInfo, FilterError> {
+    let n = m.nrows();
+    let scale = m.trace() / n as f64;
+    let mut max_jitter = 0.0;
+    for (rung, &eps) in JITTER_LADDER.iter().enumerate() {
+        let jitter = eps * scale;
+        max_jitter = jitter;
+        chol.copy_from(m);
+        for p in 0..n {
+            chol[(p, p)] += jitter;
+        }
+        if cholesky_in_place(chol) {
+            return Ok(UpdateInfo {
+                jitter_eps: eps,
+                jitter,
+                attempts: rung as u8 + 1,
+            });
+        }
+    }
+    Err(FilterError::NotPositiveDefinite { max_jitter })
 }
 
 /// The EnKF update as a pure function: returns the updated members (S x E).
@@ -282,7 +291,7 @@ pub(crate) fn check_finite(what: &'static str, values: &[f64]) -> Result<(), Fil
     }
 }
 
-fn check_noise(r: &DVector<f64>) -> Result<(), FilterError> {
+pub(crate) fn check_noise(r: &DVector<f64>) -> Result<(), FilterError> {
     match r.iter().position(|&v| v <= 0.0 || v.is_nan()) {
         None => Ok(()),
         Some(index) => Err(FilterError::NonPositiveNoise {
@@ -321,7 +330,7 @@ fn cholesky_in_place(m: &mut DMatrix<f64>) -> bool {
 }
 
 /// Solve L w = b in place for column `col` of `b` (forward substitution).
-fn solve_lower(l: &DMatrix<f64>, b: &mut DMatrix<f64>, col: usize) {
+pub(crate) fn solve_lower(l: &DMatrix<f64>, b: &mut DMatrix<f64>, col: usize) {
     let n = l.nrows();
     for i in 0..n {
         let mut v = b[(i, col)];
@@ -333,7 +342,7 @@ fn solve_lower(l: &DMatrix<f64>, b: &mut DMatrix<f64>, col: usize) {
 }
 
 /// Solve L^T z = w in place for column `col` of `b` (back substitution).
-fn solve_lower_transposed(l: &DMatrix<f64>, b: &mut DMatrix<f64>, col: usize) {
+pub(crate) fn solve_lower_transposed(l: &DMatrix<f64>, b: &mut DMatrix<f64>, col: usize) {
     let n = l.nrows();
     for i in (0..n).rev() {
         let mut v = b[(i, col)];

@@ -7,7 +7,7 @@
 //! contract (see `models/README.md`); [`crate::onnx::OnnxModels`] then checks every ONNX file
 //! against it. Every error names the manifest and the field.
 
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -169,11 +169,40 @@ pub const MAX_FREE_MOTION_LAG_S: f64 = 30.0;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FilterCalibration {
-    /// Per-second multiplicative inflation of the predicted ensemble (>= 1).
+    /// Per-second multiplicative inflation of the predicted ensemble (>= 1): the DEnKF's.
     pub inflation_per_s: f64,
     /// The data it was set on (free text).
     #[serde(default)]
     pub calibration: String,
+    /// The baselines' own calibration, by estimator name (`dekf`, `dpf`); a baseline without
+    /// an entry runs without inflation.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub estimators: BTreeMap<String, EstimatorCalibration>,
+}
+
+/// A baseline estimator's filter settings, set as the DEnKF's are.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorCalibration {
+    /// Per-second multiplicative inflation of its predicted ensemble or covariance (>= 1).
+    pub inflation_per_s: f64,
+    /// The data it was set on (free text).
+    #[serde(default)]
+    pub calibration: String,
+}
+
+impl FilterCalibration {
+    /// The per-second inflation calibrated for `mode`: the DEnKF's, a baseline's own entry, or
+    /// 1 (none) for a baseline without one.
+    pub fn inflation_for(&self, mode: crate::filter::FilterMode) -> f64 {
+        match mode {
+            crate::filter::FilterMode::Denkf => self.inflation_per_s,
+            other => self
+                .estimators
+                .get(other.name())
+                .map_or(1.0, |c| c.inflation_per_s),
+        }
+    }
 }
 
 /// How the contact flag is decided for this model: a threshold on the contact score (see
@@ -371,13 +400,16 @@ pub struct Embeddings {
     pub temporal: TemporalEmbedding,
 }
 
-/// PE: row `label - 1` of a `positions x d_model` sinusoidal table, combined with each IMU's
-/// values inside the sensor graph.
+/// The label's code: row `label - 1` of a `positions x d_model` table (the sinusoidal PE, or
+/// the identity for one-hot labels), combined with each IMU's values inside the sensor graph.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PositionalEmbedding {
-    /// Width of a row: the values per IMU (6).
+    /// Width of a row: the values per IMU (6) for the sinusoidal PE, `positions` one-hot.
     pub d_model: usize,
+    /// The table: `"sinusoidal"` (the paper's PE, the default when absent) or `"one_hot"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub code: Option<String>,
     /// Number of mount labels (20): valid labels are `1..=positions`.
     pub positions: usize,
     /// How the row meets the IMU's values: `"add"` (the paper's, the default when absent) or
@@ -705,10 +737,20 @@ impl Manifest {
             }
         }
         let pe = &self.embeddings.positional;
-        if pe.d_model != VALUES_PER_IMU {
+        let width = match pe.code.as_deref() {
+            None | Some("sinusoidal") => VALUES_PER_IMU,
+            Some("one_hot") => pe.positions,
+            Some(other) => {
+                return Err(bad(
+                    "embeddings.positional.code",
+                    format!("is \"{other}\", expected \"sinusoidal\" or \"one_hot\""),
+                ))
+            }
+        };
+        if pe.d_model != width {
             return Err(bad(
                 "embeddings.positional.d_model",
-                format!("is {}, expected {VALUES_PER_IMU}", pe.d_model),
+                format!("is {}, expected {width}", pe.d_model),
             ));
         }
         if pe.positions == 0 || pe.positions > u8::MAX as usize {
@@ -730,6 +772,23 @@ impl Manifest {
                     "filter.inflation_per_s",
                     format!("is {}, expected a finite factor >= 1", f.inflation_per_s),
                 ));
+            }
+            for (name, c) in &f.estimators {
+                if !matches!(name.as_str(), "dekf" | "dpf") {
+                    return Err(bad(
+                        "filter.estimators",
+                        format!("has \"{name}\", expected \"dekf\" or \"dpf\""),
+                    ));
+                }
+                if !(c.inflation_per_s.is_finite() && c.inflation_per_s >= 1.0) {
+                    return Err(bad(
+                        "filter.estimators.inflation_per_s",
+                        format!(
+                            "is {} for {name}, expected a finite factor >= 1",
+                            c.inflation_per_s
+                        ),
+                    ));
+                }
             }
         }
         if let Some(c) = &self.contact {

@@ -11,7 +11,9 @@ pub mod modules;
 pub mod runtime;
 pub mod session;
 
-pub use manifest::{Manifest, ManifestError, MANIFEST_FILE};
+pub use manifest::{
+    EstimatorCalibration, FilterCalibration, Manifest, ManifestError, MANIFEST_FILE,
+};
 pub use masks::{DropoutRule, MaskSampler};
 pub use modules::{shared_environment, LoadError, OnnxModels, OnnxOptions, RunTiming};
 pub use runtime::{init_runtime, locate_runtime, RuntimeError, RuntimeLocation, RuntimeSource};

@@ -27,7 +27,9 @@ use std::time::Duration;
 use nalgebra::{DMatrix, DVector};
 use ort::environment::Environment;
 
-use crate::filter::{FilterConfig, FreeMotionSpec, ModelError, ModelStage, Models, Observation};
+use crate::filter::{
+    FilterConfig, FilterMode, FreeMotionSpec, ModelError, ModelStage, Models, Observation,
+};
 use crate::onnx::manifest::{stage_key, Manifest, ManifestError, ModuleSpec, Shape, Stats, STAGES};
 use crate::onnx::masks::{DropoutRule, MaskSampler};
 use crate::onnx::runtime::{init_runtime, RuntimeLocation};
@@ -437,16 +439,23 @@ impl OnnxModels {
     }
 
     /// A filter configuration that matches these models: E, S, O, the state normalisation and
-    /// the seed. The other fields keep their defaults.
+    /// the seed, and the DEnKF's calibration. The other fields keep their defaults.
     pub fn filter_config(&self) -> FilterConfig {
+        self.filter_config_for(FilterMode::Denkf)
+    }
+
+    /// [`Self::filter_config`] for the estimator `mode`, with the inflation calibrated for it
+    /// (see [`crate::onnx::FilterCalibration::inflation_for`]).
+    pub fn filter_config_for(&self, mode: FilterMode) -> FilterConfig {
         let d = &self.manifest.dims;
         let config = FilterConfig::default()
+            .with_mode(mode)
             .with_ensemble_size(self.options.ensemble_size)
             .with_dims(d.state, d.obs_latent)
             .with_normalisation(self.manifest.state_normalisation())
             .with_seed(self.options.seed);
         let config = match &self.manifest.filter {
-            Some(f) => config.with_inflation(f.inflation_per_s),
+            Some(f) => config.with_inflation(f.inflation_for(mode)),
             None => config,
         };
         match &self.manifest.contact {
@@ -710,6 +719,13 @@ fn widen_any(dst: &mut [f64], src: &[f32]) {
 }
 
 impl Models for OnnxModels {
+    fn set_deterministic(&mut self, on: bool) -> Result<(), ModelError> {
+        if self.options.stochastic != on {
+            return Ok(());
+        }
+        self.set_stochastic(!on)
+    }
+
     fn feature_dim(&self) -> usize {
         self.manifest.dims.features
     }

@@ -117,8 +117,8 @@ pub use inputs::{DueTick, InputStage};
 pub use schedule::{Schedule, TickCause};
 
 use crate::filter::{
-    normalise_quaternion, DenkfFilter, Estimate, FilterConfig, FilterError, Models, Observation,
-    StepKind,
+    normalise_quaternion, DenkfFilter, Estimate, FilterConfig, FilterError, FilterMode, Models,
+    Observation, StepKind,
 };
 use crate::msg::geometry_msgs::{
     Point, Pose, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Transform,
@@ -137,9 +137,10 @@ pub const VALUES_PER_IMU: usize = 6;
 /// What the pipeline needs from the models beyond [`Models`]: the filter configuration they
 /// fit, and the shapes and units of their raw inputs.
 pub trait PipelineModels: Models {
-    /// A filter configuration matching the models (E, S, O, state normalisation, seed); the
-    /// pipeline sets the rate and the virtual-force fields from the params.
-    fn base_config(&self) -> FilterConfig;
+    /// A filter configuration matching the models (E, S, O, state normalisation, seed, the
+    /// calibration for the estimator `mode`); the pipeline sets the rate and the virtual-force
+    /// fields from the params.
+    fn base_config(&self, mode: FilterMode) -> FilterConfig;
     /// Length of the raw observation the sensor model takes (6 per IMU).
     fn obs_raw_dim(&self) -> usize;
     /// Unit of each action value (`Pa`, `kPa`, `MPa` or `bar`); its length is the action size.
@@ -147,8 +148,8 @@ pub trait PipelineModels: Models {
 }
 
 impl PipelineModels for OnnxModels {
-    fn base_config(&self) -> FilterConfig {
-        self.filter_config()
+    fn base_config(&self, mode: FilterMode) -> FilterConfig {
+        self.filter_config_for(mode)
     }
     fn obs_raw_dim(&self) -> usize {
         self.manifest().dims.obs_raw
@@ -272,7 +273,7 @@ impl<M: PipelineModels> Pipeline<M> {
             });
         }
         let units = models.action_units();
-        let base = models.base_config();
+        let base = models.base_config(params.estimator);
         if base.ensemble_size != params.ensemble_size {
             return Err(PipelineError::Mismatch {
                 key: "ensemble_size",

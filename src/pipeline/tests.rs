@@ -65,7 +65,7 @@ impl Models for Toy {
 }
 
 impl PipelineModels for Toy {
-    fn base_config(&self) -> FilterConfig {
+    fn base_config(&self, _mode: FilterMode) -> FilterConfig {
         FilterConfig::default().with_ensemble_size(8)
     }
     fn obs_raw_dim(&self) -> usize {
