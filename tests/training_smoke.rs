@@ -42,6 +42,9 @@ fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
             .unwrap();
     let mut c: serde_json::Value = serde_json::from_str(&text).unwrap();
     c["name"] = name.into();
+    // The shipped config continues another run (`init_from`); the tiny one trains from scratch.
+    c.as_object_mut().unwrap().remove("init_from");
+    c["label_code"] = "sinusoidal".into();
     c["train_runs"] = serde_json::json!(["*"]);
     c["free_motion_runs"] = serde_json::json!(["*"]);
     c["window"] = 4.into();
@@ -198,4 +201,71 @@ fn train_export_and_replay_a_tiny_model() {
         ]),
     );
     assert!(again.contains("resumed"), "{again}");
+
+    // A run that continues this one with one-hot labels (`init_from`, as the shipped config
+    // does): the conversion keeps the sensor's function, the export says so, the node runs it
+    // with every estimator.
+    let text = std::fs::read_to_string(&config).unwrap();
+    let mut c: serde_json::Value = serde_json::from_str(&text).unwrap();
+    c["name"] = "tiny-onehot".into();
+    c["label_code"] = "one_hot".into();
+    c["init_from"] = serde_json::json!({"config": "tiny", "checkpoint": "checkpoint-modular.pt"});
+    c["steps"] = serde_json::json!({"sensor": 3, "transition": 0, "noise": 2, "end_to_end": 1, "free_motion": 0});
+    let onehot = dir.path().join("tiny-onehot.json");
+    std::fs::write(&onehot, c.to_string()).unwrap();
+    let log = ok(
+        "training from another run",
+        training(&[
+            "train",
+            "--config",
+            onehot.to_str().unwrap(),
+            "--data",
+            &d("arrays"),
+            "--out",
+            &d("train_a"),
+        ]),
+    );
+    let diff: f64 = log
+        .split("sensor output max |diff| ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no conversion figure in {log}"));
+    assert!(diff < 1e-5, "{log}");
+    export(
+        &dir.path().join("train_a/tiny-onehot/checkpoint.pt"),
+        &d("model_onehot"),
+    );
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("model_onehot/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    let pe = &manifest["embeddings"]["positional"];
+    assert_eq!(pe["code"], "one_hot", "{pe}");
+    assert_eq!(pe["d_model"], 20, "{pe}");
+    for estimator in ["denkf", "dekf", "dpf"] {
+        ok(
+            estimator,
+            denkf(&[
+                "replay",
+                &d("bag.mcap"),
+                "--from-bag",
+                "--summary-json",
+                &json,
+                "--",
+                "--ros-args",
+                "-p",
+                &format!("model_dir:={}", d("model_onehot")),
+                "-p",
+                &format!("estimator:={estimator}"),
+            ]),
+        );
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        assert!(s["updated"].as_u64().unwrap() > 100, "{estimator}: {s}");
+        assert!(
+            s["pos_mae_mm"].as_f64().unwrap().is_finite(),
+            "{estimator}: {s}"
+        );
+    }
 }

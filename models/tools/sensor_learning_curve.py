@@ -64,14 +64,16 @@ def train(args):
     train_runs, val_runs = [t for t, _ in split], [v for _, v in split]
     norm = Normalisation.fit(train_runs)
     w = args.window
+    lags = [float(v) for v in args.action_lags.split(',')] if args.action_lags else None
     s_train, s_val = Samples(train_runs, norm, 8, None, w), Samples(val_runs, norm, 8, None, w)
 
     def batch(s, rng, size, augment):
         x, y, present, labels, rate, action = s.ticks_batch(
-            rng, size, 0.15 * augment, 0.03 * augment, 0.05 * augment)
+            rng, size, 0.15 * augment, 0.03 * augment, 0.05 * augment, lags)
         return x[:, :3], y, present, labels, rate, action
 
-    model = nets.Sensor(obs_dim=3, window=w, mask_p=0.0)
+    model = nets.Sensor(obs_dim=3, window=w, mask_p=0.0, label_code=args.label_code,
+                        action_dim=40 * (len(lags) if lags else 1))
     rng, fixed = np.random.default_rng(args.seed), np.random.default_rng(args.seed + 8)
     val, trv = batch(s_val, fixed, 8192, 0), batch(s_train, fixed, 8192, 0)
     opt = torch.optim.AdamW(model.parameters(), args.lr, weight_decay=1e-4)
@@ -107,6 +109,7 @@ def train(args):
     log.close()
     (args.out / 'curve.json').write_text(json.dumps(
         {'rate': args.rate, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
+         'label_code': args.label_code, 'action_lags_s': lags,
          'curve': [dict(zip(('step', 'val_mae_mm', 'train_mae_mm', 'seconds'), r))
                    for r in curve]}, indent=1) + '\n')
     plot(args.out / 'curve.log', args.out / 'curve.png')
@@ -121,6 +124,10 @@ def main():
     ap.add_argument('--window', type=int, default=12)
     ap.add_argument('--augment', action='store_true',
                     help="the trainer's IMU drop-outs and cut windows")
+    ap.add_argument('--label-code', default='sinusoidal', choices=('sinusoidal', 'one_hot'),
+                    help="how the encoder sees a mount's label")
+    ap.add_argument('--action-lags', default='',
+                    help='pressure commands at these lags (s, comma-separated) instead of the newest')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'sensor-curve')
     ap.add_argument('--plot', type=Path, help='only plot an existing curve.log')

@@ -4,7 +4,7 @@
     .venv/bin/python -m models.training train --config models/training/configs/denkf-pe-te.json
     .venv/bin/python -m models.training export --checkpoint out/train/denkf-pe-te/checkpoint.pt \\
         --out models/denkf-pe-te
-    .venv/bin/python -m models.training calibrate --model models/denkf-pe-te  # contact threshold
+    .venv/bin/python -m models.training calibrate --model models/denkf-pe-te  # inflation, contact threshold
     .venv/bin/python -m models.training all       # the three shipped models: train, export, calibrate
     .venv/bin/python -m models.training evaluate  # models/ABLATION.md, measured by the node in replay
 """
@@ -31,7 +31,7 @@ def ship_best(run_dir: Path, model_dir: Path, calibration: Path):
     import shutil
     import tempfile
 
-    from .calibrate import calibrate
+    from .calibrate import calibrate, calibrate_baselines
     from .export import export
     candidates = [run_dir / 'checkpoint-modular.pt', run_dir / 'checkpoint.pt']
     best = None
@@ -39,10 +39,12 @@ def ship_best(run_dir: Path, model_dir: Path, calibration: Path):
         for k, checkpoint in enumerate(c for c in candidates if c.is_file()):
             out = Path(tmp) / f'{k}' / model_dir.name
             export(checkpoint, out)
-            mae = calibrate(denkf_binary(), out, calibration)[2]
+            mae = calibrate(denkf_binary(), out, calibration, baselines=False)[2]
             print(f'{model_dir.name}: {checkpoint.name}: {mae:.2f} mm on the calibration bags')
             if best is None or mae < best[0]:
                 best = (mae, checkpoint, out)
+        # The baselines (dEKF, DPF) are calibrated on the shipped modules only.
+        calibrate_baselines(denkf_binary(), best[2], calibration)
         model_dir.mkdir(parents=True, exist_ok=True)
         for f in best[2].iterdir():
             shutil.copyfile(f, model_dir / f.name)
@@ -80,6 +82,8 @@ def main(argv=None):
     p = sub.add_parser('calibrate', help="set a model's contact threshold on the calibration bags")
     p.add_argument('--model', type=Path, required=True)
     p.add_argument('--calibration', type=Path, default=ROOT / 'out' / 'data' / 'calibration')
+    p.add_argument('--baselines-only', action='store_true',
+                   help="only the baselines' inflation (dEKF, DPF), the DEnKF's calibration kept")
     for name in ('evaluate', 'ablation'):
         p = sub.add_parser(name, help='the evaluation table and plot on the held-out bags, '
                            'measured by `denkf replay`' + (' (alias of evaluate)' if name == 'ablation' else ''))
@@ -101,8 +105,11 @@ def main(argv=None):
         from .export import export
         export(args.checkpoint, args.out)
     elif args.command == 'calibrate':
-        from .calibrate import calibrate
-        calibrate(denkf_binary(), args.model, args.calibration)
+        from .calibrate import calibrate, calibrate_baselines
+        if args.baselines_only:
+            calibrate_baselines(denkf_binary(), args.model, args.calibration)
+        else:
+            calibrate(denkf_binary(), args.model, args.calibration)
     elif args.command == 'all':
         from .calibrate import calibrate
         from .export import export

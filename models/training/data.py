@@ -292,17 +292,21 @@ class Samples:
         step = max(1, len(pairs) // count)
         return pairs[::step][:count]
 
-    def ticks_batch(self, rng, size, drop_window=0.0, drop_tick=0.0, truncate=0.05):
+    def ticks_batch(self, rng, size, drop_window=0.0, drop_tick=0.0, truncate=0.05,
+                    action_lags_s=None):
         """(x [B,S], y [B,W*30], present [B,W*5], labels [B,5], rate [B,1], action [B,A]) of
-        random valid ticks (the action: the newest pressure command at the tick)."""
+        random valid ticks (the action: the newest pressure command at the tick, or with
+        `action_lags_s` the commands in effect at those lags, [B, L*A])."""
         pick = self.all_ticks[self._draw(rng, self._tick_index, size)]
         runs = self.run_of[pick]
         cols = self._draw_columns(rng, runs)
         obs, present = self._observe(rng, pick[:, None], cols, drop_window, drop_tick, truncate)
         labels = self.labels[runs[:, None], cols].astype(np.float32)
         rate = np.array([[self.runs[i].rate_hz] for i in runs], dtype=np.float32)
+        action = self.action[pick] if action_lags_s is None else lagged_commands(
+            self.action, pick, self.run_first[runs], self.rates[runs], action_lags_s)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (
-            self.state[pick], obs[:, 0], present[:, 0], labels, rate, self.action[pick]))
+            self.state[pick], obs[:, 0], present[:, 0], labels, rate, action))
 
     def free_motion_batch(self, rng, size, lags_s):
         """(commands [B, L*A], position [B, 3]) of random valid ticks: the normalised commands in

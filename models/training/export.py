@@ -14,7 +14,7 @@ import onnxruntime as ort
 import torch
 
 from .data import Normalisation
-from .nets import (DenkfNets, Unmasked, PE_D_MODEL, PE_POSITIONS, TE_D_MODEL, TE_HARMONICS, TE_RATE_HIGH_HZ,
+from .nets import (DenkfNets, Unmasked, PE_POSITIONS, TE_D_MODEL, TE_HARMONICS, TE_RATE_HIGH_HZ,
                    TE_RATE_LOW_HZ, draw_masks)
 
 OPSET = 17
@@ -115,6 +115,7 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
     metrics['stages_trained'] = list(ck.get('stages', []))[: ck['stage']]
     metrics['training_compute_s'] = round(ck['seconds'], 1)
     metrics['positional_embedding'] = bool(c['use_pe'])
+    metrics['label_code'] = c.get('label_code', 'sinusoidal')
     metrics['temporal_embedding'] = bool(c['use_te'])
     metrics['runs'] = runs
     metrics['learning_curves'] = ck.get('curves', {})
@@ -143,8 +144,8 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
                   + ['m/s^2'] * 3 + ['rad/s'] * 3,
                   'action': [c.get('action_unit', 'kPa')] * 40},
         'embeddings': {
-            'positional': {'d_model': PE_D_MODEL, 'positions': PE_POSITIONS,
-                           'combine': 'concat'},
+            'positional': {'d_model': nets.sensor.pe_table.shape[1], 'positions': PE_POSITIONS,
+                           'code': c.get('label_code', 'sinusoidal'), 'combine': 'concat'},
             'temporal': {'d_model': TE_D_MODEL,
                          'rates_hz': [TE_RATE_HIGH_HZ, TE_RATE_LOW_HZ],
                          'lookup': 'continuous', 'harmonics': TE_HARMONICS},

@@ -37,6 +37,7 @@ import torch.nn.functional as F
 
 PE_D_MODEL = 6
 PE_POSITIONS = 20
+LABEL_CODES = ('sinusoidal', 'one_hot')
 TE_D_MODEL = 128
 TE_HARMONICS = 3
 # The rate range the continuous TE is scaled to (u = 0 at 5 Hz, 1 at 50 Hz).
@@ -130,7 +131,8 @@ class Sensor(nn.Module):
     twist about the vertical)."""
 
     def __init__(self, imu_slots=5, obs_dim=7, features=64, encoder=(128, 256),
-                 hidden=(512, 256), use_pe=True, window=1, action_dim=40, mask_p=None):
+                 hidden=(512, 256), use_pe=True, window=1, action_dim=40, mask_p=None,
+                 label_code='sinusoidal'):
         super().__init__()
         self.action_dim = action_dim
         self.use_pe = use_pe
@@ -139,14 +141,20 @@ class Sensor(nn.Module):
         self.mask_sizes = tuple(hidden)
         # The sensor's own dropout p when set (0: a deterministic sensor), else the model's.
         self.mask_p = mask_p
-        # Per IMU: W x 6 values, W presence flags, the PE row, the rate's features.
-        self.e1 = nn.Linear(7 * window + PE_D_MODEL + 1 + 2 * TE_HARMONICS, encoder[0])
+        # The label's code: the paper's sinusoidal PE row, or one-hot (a row of the identity:
+        # the encoder's first layer then learns one embedding per mount).
+        if label_code not in LABEL_CODES:
+            raise ValueError(f'label_code {label_code!r}: one of {LABEL_CODES}')
+        table = sinusoidal_table(PE_POSITIONS, PE_D_MODEL) if label_code == 'sinusoidal' \
+            else torch.eye(PE_POSITIONS)
+        # Per IMU: W x 6 values, W presence flags, the label's code, the rate's features.
+        self.e1 = nn.Linear(7 * window + table.shape[1] + 1 + 2 * TE_HARMONICS, encoder[0])
         self.e2 = nn.Linear(encoder[0], encoder[1])
         self.l1 = nn.Linear(imu_slots * encoder[1] + action_dim, hidden[0])
         self.l2 = nn.Linear(hidden[0], hidden[1])
         self.l3 = nn.Linear(hidden[1], features)
         self.out = nn.Linear(features, obs_dim)
-        self.register_buffer('pe_table', sinusoidal_table(PE_POSITIONS, PE_D_MODEL))
+        self.register_buffer('pe_table', table)
 
     def mask_ps(self, p):
         q = p if self.mask_p is None else self.mask_p
@@ -233,14 +241,14 @@ class DenkfNets(nn.Module):
 
     def __init__(self, use_pe=True, use_te=True, velocity_state=True, features=64,
                  encoder=(128, 256), sensor_hidden=(512, 256), obs_window=1,
-                 sensor_mask_p=None, free_motion_lags=None):
+                 sensor_mask_p=None, free_motion_lags=None, label_code='sinusoidal'):
         super().__init__()
         s = POSE_DIM + (3 if velocity_state else 0)
         self.state_dim = s
         self.transition = Transition(state_dim=s, use_te=use_te)
         self.sensor = Sensor(obs_dim=s, use_pe=use_pe, features=features,
                              encoder=tuple(encoder), hidden=tuple(sensor_hidden),
-                             window=obs_window, mask_p=sensor_mask_p)
+                             window=obs_window, mask_p=sensor_mask_p, label_code=label_code)
         self.obs_window = obs_window
         self.observation = Observation(state_dim=s, obs_dim=s)
         self.noise = Noise(features=features, obs_dim=s)
@@ -255,7 +263,23 @@ class DenkfNets(nn.Module):
                          sensor_hidden=c.get('sensor_hidden', (512, 256)),
                          obs_window=c.get('obs_window', 1),
                          sensor_mask_p=c.get('sensor_mask_p'),
-                         free_motion_lags=c.get('free_motion_lags_s'))
+                         free_motion_lags=c.get('free_motion_lags_s'),
+                         label_code=c.get('label_code', 'sinusoidal'))
+
+
+def convert_label_code(state, window):
+    """A state dict of a sinusoidal-PE model as the same function with one-hot labels: the
+    encoder's PE columns W_pe become W_pe @ table^T, one column per label (exact, so training
+    continues from where the other model stopped with the label embedding set free)."""
+    state = dict(state)
+    table = sinusoidal_table(PE_POSITIONS, PE_D_MODEL)
+    w = state['sensor.e1.weight']
+    first = 7 * window                                # W x 6 values, W presence flags
+    pe = w[:, first:first + PE_D_MODEL]
+    state['sensor.e1.weight'] = torch.cat([w[:, :first], pe @ table.T,
+                                           w[:, first + PE_D_MODEL:]], dim=1)
+    state['sensor.pe_table'] = torch.eye(PE_POSITIONS)
+    return state
 
 
 def draw_masks(sizes, batch, p, generator=None, ones=False):

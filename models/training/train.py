@@ -10,6 +10,8 @@ Stages, in order (each resumable from the checkpoint):
   end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
 Before the end-to-end stage the checkpoint is also kept as `checkpoint-modular.pt`: the modules
 as pre-trained one by one, exportable as they are (the end-to-end stage's ablation).
+A config with `init_from` ({config, checkpoint}) starts from that run's checkpoint (trained first
+when missing) and trains on every stage it gives steps (e.g. the sensor with its labels one-hot).
 All in normalised units, AdamW with a cosine learning-rate decay per stage. One seed makes a
 run reproducible (CPU, fixed thread count). The learning curves (training loss, and the
 validation loss every `validate_every` steps) go into the checkpoint and the manifest.
@@ -26,7 +28,7 @@ from tqdm import tqdm
 
 from .data import FreeMotionSamples, Normalisation, Samples, load_runs, split_run
 from .enkf import filter_window
-from .nets import DenkfNets, draw_masks
+from .nets import DenkfNets, convert_label_code, draw_masks
 
 STAGES = ('sensor', 'transition', 'noise', 'free_motion', 'end_to_end')
 
@@ -96,9 +98,11 @@ class Trainer:
         self.stage, self.step = 0, 0
         self.metrics = {'training_windows': self.train.window_count(),
                         'validation_windows': self.val.window_count()}
+        self.seconds = 0.0
+        if config.get('init_from'):
+            self.init_from(init_checkpoint(config, out_dir.parent))
         self.curves = {name: {'step': [], 'train': [], 'val_step': [], 'val': []}
                        for name in STAGES}
-        self.seconds = 0.0
         self.opt = self.make_optimiser()
         # Validation batches drawn once with their own seed: the same every time.
         vrng = np.random.default_rng(self.seed + 7)
@@ -119,6 +123,41 @@ class Trainer:
             else:
                 free_val = self.val
             self.val_free_motion = free_val.free_motion_batch(vrng, 8192, g.lags_s)
+
+    def init_from(self, path: Path):
+        """Start from another run's checkpoint (`init_from` in the config): its weights (a
+        sinusoidal-PE sensor converted exactly to one-hot labels when this config asks for
+        them), its normalisation and free-motion figures; its compute time counts in ours.
+        Every stage this config gives steps then trains on from there."""
+        ck = torch.load(path, weights_only=False)
+        state = ck['nets']
+        if (self.config.get('label_code', 'sinusoidal') == 'one_hot'
+                and ck['config'].get('label_code', 'sinusoidal') == 'sinusoidal'):
+            state = convert_label_code(state, int(self.config.get('obs_window', 1)))
+            before = DenkfNets.from_config(ck['config'])
+            before.load_state_dict(ck['nets'])
+            self.nets.load_state_dict(state)
+            _, y, present, labels, rate, action = self.val_ticks_for_check()
+            with torch.no_grad():
+                a, _ = before.sensor(y, labels, present, rate, action, None, None)
+                b, _ = self.nets.sensor(y, labels, present, rate, action, None, None)
+            diff = float((a - b).abs().max())
+            print(f'init_from {path}: labels one-hot, sensor output max |diff| {diff:.2e} '
+                  'after the conversion')
+            if diff > 1e-4:
+                raise SystemExit(f'{path}: the label conversion changed the sensor ({diff})')
+        self.nets.load_state_dict(state)
+        self.norm = Normalisation.from_json(ck['norm'])
+        for key in ('free_motion', 'free_motion_runs', 'process_noise_sigma'):
+            if key in ck['metrics']:
+                self.metrics[key] = ck['metrics'][key]
+        self.metrics['init_from'] = {'checkpoint': str(path), 'config': ck['config']['name'],
+                                     'steps': ck['config']['steps'],
+                                     'compute_s': round(ck['seconds'], 1)}
+        self.seconds = float(ck['seconds'])
+
+    def val_ticks_for_check(self):
+        return self.val.ticks_batch(np.random.default_rng(self.seed + 11), 256)
 
     def trained_placements(self, runs):
         """Every placement training can draw."""
@@ -380,9 +419,21 @@ class Trainer:
         return self.metrics
 
 
+def init_checkpoint(config, out_root: Path) -> Path:
+    """The checkpoint a config's `init_from` names: `{config, checkpoint}` of a run under the
+    same output root."""
+    init = config['init_from']
+    return out_root / init['config'] / init.get('checkpoint', 'checkpoint-modular.pt')
+
+
 def train(config_path: Path, data_root: Path, out_root: Path, resume: bool, threads: int):
     torch.set_num_threads(threads)
     config = json.loads(Path(config_path).read_text())
+    if config.get('init_from') and not init_checkpoint(config, out_root).is_file():
+        # The run this one continues from is trained first (its config beside this one).
+        base = Path(config_path).with_name(f'{config["init_from"]["config"]}.json')
+        print(f'{config["name"]} starts from {base.stem}: training it first')
+        train(base, data_root, out_root, resume, threads)
     out_dir = out_root / config['name']
     trainer = Trainer(config, data_root, out_dir)
     if resume and trainer.checkpoint_path().is_file():
