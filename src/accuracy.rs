@@ -41,6 +41,16 @@ pub enum TruthAt {
     Unavailable,
 }
 
+/// The shortest gap between truth samples that is still interpolated across, whatever the rate.
+pub const TRUTH_MIN_GAP_NS: i64 = 250_000_000;
+
+/// The widest gap between truth (MoCap) samples interpolated across, for a filter at `rate_hz`:
+/// three periods or [`TRUTH_MIN_GAP_NS`], whichever is longer. One rule for the node's live
+/// figures, replay's and extract's training arrays.
+pub fn truth_max_gap_ns(rate_hz: f64) -> i64 {
+    TRUTH_MIN_GAP_NS.max((3e9 / rate_hz) as i64)
+}
+
 /// The truth samples still needed, in stamp order.
 #[derive(Debug)]
 pub struct TruthTrack {
@@ -263,6 +273,15 @@ mod tests {
             tr.at(100),
             TruthAt::Pose(pose(100, 1.0, [0.0, 0.0, 0.0, -1.0]))
         );
+    }
+
+    #[test]
+    fn one_gap_rule_for_every_rate() {
+        // Three periods at low rates, 250 ms at high ones (where three periods are short).
+        assert_eq!(truth_max_gap_ns(5.0), 600_000_000);
+        assert_eq!(truth_max_gap_ns(10.0), 300_000_000);
+        assert_eq!(truth_max_gap_ns(30.0), TRUTH_MIN_GAP_NS);
+        assert_eq!(truth_max_gap_ns(50.0), TRUTH_MIN_GAP_NS);
     }
 
     #[test]

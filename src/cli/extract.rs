@@ -177,9 +177,11 @@ fn extract_one(
             undecodable += 1;
         }
     }
-    // Truth at each tick, across gaps up to three periods; one hemisphere along the run.
+    // Truth at each tick (gaps as `accuracy::truth_max_gap_ns`); one hemisphere along the run.
     let t_count = rows.stamp_ns.len();
-    let mut track = TruthTrack::new((3e9 / meta_params.rate_hz) as i64);
+    let mut track = TruthTrack::new(tensegrity_denkf::accuracy::truth_max_gap_ns(
+        meta_params.rate_hz,
+    ));
     truth.sort_by_key(|t| t.stamp_ns);
     truth.into_iter().for_each(|t| track.push(t));
     let mut state = Vec::with_capacity(t_count * 7);

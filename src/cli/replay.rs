@@ -314,8 +314,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
 
     let mut sinks = Sinks {
         writer,
-        // Truth is interpolated across gaps up to three periods.
-        scorer: Scorer::new((3e9 / rate_hz) as i64),
+        scorer: Scorer::new(tensegrity_denkf::accuracy::truth_max_gap_ns(rate_hz)),
         live,
         latency: LatencyHistogram::default(),
         mark: Instant::now(),

@@ -116,8 +116,6 @@ use crate::sync::Nanos;
 pub const DEFAULT_NODE_NAME: &str = "denkf";
 /// How often `/diagnostics` is published.
 pub const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
-/// The widest gap between two MoCap samples the live error figures interpolate across.
-pub const MOCAP_MAX_GAP: Duration = Duration::from_millis(250);
 /// How long a reliable output publisher waits for a full send window before dropping.
 pub const OUTPUT_WHEN_FULL: WhenFull = WhenFull::Wait(Duration::from_millis(10));
 /// Where `--record` writes `set_pose` calls (service or topic) and where `denkf replay` reads
@@ -244,14 +242,18 @@ fn create_node(context: &RosContext, setup: &NodeSetup) -> Result<RosNode, NodeE
     Ok(node)
 }
 
-/// The MoCap is interpolated across gaps up to [`MOCAP_MAX_GAP`]; its stamps are trusted
-/// within `max_stamp_lead` (1 s when that check is off) of their arrival.
+/// The MoCap is interpolated across gaps as replay's truth is
+/// ([`crate::accuracy::truth_max_gap_ns`]); its stamps are trusted within `max_stamp_lead` (1 s
+/// when that check is off) of their arrival.
 fn live_accuracy(params: &DenkfParams) -> LiveAccuracy {
     let lead = match params.max_stamp_lead {
         s if s > 0.0 => s,
         _ => 1.0,
     };
-    LiveAccuracy::new(MOCAP_MAX_GAP.as_nanos() as Nanos, (lead * 1e9) as Nanos)
+    LiveAccuracy::new(
+        crate::accuracy::truth_max_gap_ns(params.rate_hz),
+        (lead * 1e9) as Nanos,
+    )
 }
 
 /// The start-up line: what the node listens to, publishes and serves.
