@@ -159,6 +159,7 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
             'metrics': metrics,
         },
         **({'free_motion': free_motion} if nets.free_motion is not None else {}),
+        'checks': {'jacobians': jacobian_check(nets, norm)},
     }
     (out_dir / 'manifest.json').write_text(json.dumps(manifest, indent=2) + '\n')
     curves = Path(checkpoint).parent / 'learning_curves.png'
@@ -167,6 +168,32 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
     worst = parity(nets, out_dir, p)
     print(f'exported {c["name"]} to {out_dir}; torch vs ONNX Runtime max |diff| {worst:.2e}')
     return worst
+
+
+JACOBIAN_CHECK_RATE_HZ = 30.0
+
+
+def jacobian_check(nets: DenkfNets, norm: Normalisation):
+    """torch's autograd Jacobians of the deterministic transition (at the state and action
+    means, 30 Hz) and observation modules, for the node's central differences to be checked
+    against (the dEKF's F and H)."""
+    t = nets.transition
+    n = nets.state_dim
+    x0 = torch.zeros(1, n)                             # the state mean, in model units
+    a0 = torch.zeros(1, 40)                            # the action mean, normalised
+    rate = torch.tensor([[JACOBIAN_CHECK_RATE_HZ]])
+    ones = draw_masks(t.mask_sizes, 1, 0.5, ones=True)
+    f = torch.autograd.functional.jacobian(lambda x: t(x, a0, rate, *ones)[0], x0)[:, 0, :]
+    h = torch.autograd.functional.jacobian(lambda x: nets.observation(x)[0], x0)[:, 0, :]
+    return {
+        'state': x0[0].tolist(),
+        'action': [float(v) for v in norm.action_mean],
+        'rate_hz': JACOBIAN_CHECK_RATE_HZ,
+        'transition': f.tolist(),
+        'observation': h.tolist(),
+        'note': ('torch autograd at the state mean (model units) and the action mean '
+                 '(physical units), deterministic modules; rows: outputs, columns: state'),
+    }
 
 
 def parity(nets: DenkfNets, out_dir: Path, p: float, e: int = 32, seed: int = 11):

@@ -19,7 +19,8 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use crate::filter::error::FilterError;
+use crate::filter::error::{FilterError, ModelStage};
+use crate::filter::models::Models;
 use crate::filter::stats::{covariance_into, row_means};
 use crate::filter::update::{
     all_finite, cholesky_with_jitter, solve_lower, solve_lower_transposed, UpdateInfo,
@@ -271,6 +272,35 @@ impl EkfWorkspace {
     pub fn process_noise(&self) -> &DMatrix<f64> {
         &self.q
     }
+}
+
+/// F = df/dx and H = dh/dx of `models` at the state `x` (model units), by the dEKF's central
+/// differences, one batch of `ensemble_size` columns each (the deterministic passes; the models
+/// are left deterministic). For checks and tools: the filter keeps its own buffers.
+pub fn module_jacobians<M: Models>(
+    models: &mut M,
+    x: &[f64],
+    action: &[f64],
+    rate_hz: f64,
+    obs_dim: usize,
+    ensemble_size: usize,
+) -> Result<(DMatrix<f64>, DMatrix<f64>), FilterError> {
+    let model = |stage| move |source| FilterError::Model { stage, source };
+    let mut ws = EkfWorkspace::new(x.len(), obs_dim, ensemble_size)?;
+    ws.mu.copy_from_slice(x);
+    models
+        .set_deterministic(true)
+        .map_err(model(ModelStage::Transition))?;
+    ws.fill_probe();
+    models
+        .observation(&ws.probe, &mut ws.probe_obs)
+        .map_err(model(ModelStage::Observation))?;
+    ws.observation_jacobian();
+    models
+        .transition(&ws.probe, action, rate_hz, &mut ws.probe_out)
+        .map_err(model(ModelStage::Transition))?;
+    ws.transition_jacobian();
+    Ok((ws.f, ws.h))
 }
 
 /// `jac[:, i] = (out[:, 1 + i] - out[:, 1 + S + i]) / (2 eps)` for the probe layout of

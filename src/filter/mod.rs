@@ -100,7 +100,7 @@ pub use config::{
 };
 pub use contact::ContactScore;
 pub use denkf::{DenkfFilter, FilterState};
-pub use ekf::{EkfWorkspace, JACOBIAN_STEP};
+pub use ekf::{module_jacobians, EkfWorkspace, JACOBIAN_STEP};
 pub use ensemble::{check_spread, draw_members, SpreadStatus};
 pub use error::{FilterError, ModelError, ModelStage};
 pub use estimate::{Estimate, StepKind};

@@ -140,6 +140,9 @@ pub struct Manifest {
     /// update's normalised innovation.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub free_motion: Option<FreeMotionModule>,
+    /// Reference values the node's computations are checked against (the tests read them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub checks: Option<Checks>,
 }
 
 /// The free-motion model g_phi: the tip position the recent pressure commands alone give
@@ -164,6 +167,35 @@ pub struct FreeMotionModule {
 
 /// The longest lag a free-motion model may read, s.
 pub const MAX_FREE_MOTION_LAG_S: f64 = 30.0;
+
+/// Reference values written at export.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Checks {
+    /// The training framework's Jacobians of the deterministic modules at one point, for the
+    /// dEKF's central differences.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub jacobians: Option<JacobianCheck>,
+}
+
+/// Autograd Jacobians of the transition (F = df/dx) and observation (H = dh/dx) modules.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JacobianCheck {
+    /// The state (model units), length S.
+    pub state: Vec<f64>,
+    /// The action (physical units), length A.
+    pub action: Vec<f64>,
+    /// The rate given to the transition.
+    pub rate_hz: f64,
+    /// F, S rows of S.
+    pub transition: Vec<Vec<f64>>,
+    /// H, O rows of S.
+    pub observation: Vec<Vec<f64>>,
+    /// How they were computed (free text).
+    #[serde(default)]
+    pub note: String,
+}
 
 /// Filter settings set for this model on training-side data.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,0 +1,120 @@
+//! The baseline estimators (`estimator: dekf`, `dpf`) on the shipped model `models/denkf-pe-te`:
+//! the dEKF's central-difference Jacobians of the ONNX modules against the training framework's
+//! autograd Jacobians written at export (manifest `checks.jacobians`), and every estimator
+//! through `denkf replay` of the shipped demo bag.
+
+mod common;
+
+use std::process::Command;
+
+use nalgebra::DMatrix;
+use tensegrity_denkf::filter::module_jacobians;
+use tensegrity_denkf::onnx::{OnnxModels, OnnxOptions};
+
+fn shipped() -> std::path::PathBuf {
+    common::root().join("models/denkf-pe-te")
+}
+
+fn rows_to_matrix(rows: &[Vec<f64>]) -> DMatrix<f64> {
+    DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+}
+
+#[test]
+fn dekf_jacobians_match_the_autograd_ones_of_the_export() {
+    let mut models =
+        OnnxModels::open(shipped(), OnnxOptions::default().with_ensemble_size(32)).unwrap();
+    let check = models
+        .manifest()
+        .checks
+        .as_ref()
+        .and_then(|c| c.jacobians.clone())
+        .expect("the shipped manifest carries checks.jacobians (written by the export)");
+    let obs_dim = models.manifest().dims.obs_latent;
+    let (f, h) = module_jacobians(
+        &mut models,
+        &check.state,
+        &check.action,
+        check.rate_hz,
+        obs_dim,
+        32,
+    )
+    .unwrap();
+    for (name, got, want) in [
+        ("transition", f, rows_to_matrix(&check.transition)),
+        ("observation", h, rows_to_matrix(&check.observation)),
+    ] {
+        assert_eq!(got.shape(), want.shape(), "{name}");
+        // f32 modules, step 1e-3: about 1e-4 of rounding; the Jacobians' entries are O(1).
+        let worst = (&got - &want).amax();
+        assert!(
+            worst < 2e-3 * want.amax().max(1.0),
+            "{name}: max |FD - autograd| {worst}\nFD {got}\nautograd {want}"
+        );
+        // Not trivially small: the modules are not the identity.
+        assert!(want.amax() > 0.1, "{name}: {want}");
+    }
+}
+
+fn replay_mae(estimator: &str, extra: &[&str]) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("s.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .current_dir(common::root())
+        .args([
+            "replay",
+            "bags/demo_30hz.mcap",
+            "--summary-json",
+            json.to_str().unwrap(),
+            "--",
+            "--ros-args",
+            "-p",
+            &format!("estimator:={estimator}"),
+        ])
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{estimator}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+#[test]
+fn every_estimator_replays_the_demo_bag() {
+    // The Kalman filters beat the open loop; the particle filter gains with particles (32 in
+    // a 10-d state are too few for it to beat the open loop here) and does at 128.
+    let mae = |estimator: &str, extra: &[&str]| {
+        let s = replay_mae(estimator, extra);
+        assert_eq!(s["estimator"], estimator, "{s}");
+        assert_eq!(s["filter_errors"], 0, "{estimator} {extra:?}: {s}");
+        // Every step but the open loop's an update.
+        let (updated, steps) = (s["updated"].as_u64().unwrap(), s["steps"].as_u64().unwrap());
+        let expected = if estimator == "open_loop" {
+            0
+        } else {
+            steps * 95 / 100
+        };
+        assert!(updated >= expected, "{estimator} {extra:?}: {s}");
+        s["pos_mae_mm"].as_f64().unwrap()
+    };
+    let open_loop = mae("open_loop", &[]);
+    for estimator in ["denkf", "dekf"] {
+        let m = mae(estimator, &[]);
+        assert!(
+            m < open_loop,
+            "{estimator}: {m} mm, open loop {open_loop} mm"
+        );
+    }
+    let dpf_32 = mae("dpf", &[]);
+    let dpf_128 = mae("dpf", &["-p", "ensemble_size:=128"]);
+    assert!(
+        dpf_128 < dpf_32,
+        "dpf: {dpf_128} mm at 128 particles, {dpf_32} at 32"
+    );
+    assert!(
+        dpf_128 < open_loop,
+        "dpf: {dpf_128} mm, open loop {open_loop} mm"
+    );
+}
