@@ -351,7 +351,7 @@ def ordering(table, best):
         other = table[label]['all']
         if est in ('dekf', 'dpf') and other and ours:
             gap = 100.0 * (1.0 - ours['pos_mae_mm'] / other['pos_mae_mm'])
-            parts.append(f'{gap:.0f}% {"below" if gap >= 0 else "above"} {label} '
+            parts.append(f'{abs(gap):.0f}% {"below" if gap >= 0 else "above"} {label} '
                          f'({other["pos_mae_mm"]:.1f} mm)')
     if not parts:
         return ''
