@@ -34,6 +34,7 @@ denkf:
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
     inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
+    noise_scale: 0.0             # factor on the learned R (> 0); 0: 1, R as learned
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
     # What steps the filter: `timer` (every 1 / rate_hz, with the newest set since the last
     # step) or `set` (as soon as a synchronised set completes; with no set for sensor_timeout,

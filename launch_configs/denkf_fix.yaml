@@ -29,6 +29,7 @@ denkf:
     ensemble_size: 32            # E, members
     seed: 0                      # initial draw and dropout masks
     inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
+    noise_scale: 0.0             # factor on the learned R (> 0); 0: 1, R as learned
     sensor_timeout: 0.0          # s without a usable set before predict-only is a timeout; 0: 2 / rate_hz
     intra_op_threads: 1          # ONNX Runtime threads per session
     virtual_force:

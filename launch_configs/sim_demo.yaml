@@ -28,6 +28,7 @@ denkf:
     ensemble_size: 32
     seed: 0
     inflation: 0.0               # per-second ensemble inflation (>= 1); 0: the model's calibrated one
+    noise_scale: 0.0             # factor on the learned R (> 0); 0: 1, R as learned
     sensor_timeout: 0.0
     intra_op_threads: 1
     virtual_force:

@@ -192,6 +192,10 @@ pub struct DenkfParams {
     /// one (its manifest's `filter.inflation_per_s`), else none.
     #[serde(default)]
     pub inflation: f64,
+    /// Factor on the noise module's R before every update (> 0). 0 (the default): 1, R as
+    /// learned.
+    #[serde(default)]
+    pub noise_scale: f64,
 }
 
 /// The virtual force delta = || corrected - predicted ||_p (paper: p = 10, mm), and the
@@ -488,6 +492,9 @@ impl DenkfParams {
         }
         if self.inflation != 0.0 {
             config = config.with_inflation(self.inflation);
+        }
+        if self.noise_scale != 0.0 {
+            config = config.with_noise_scale(self.noise_scale);
         }
         config
     }

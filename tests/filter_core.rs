@@ -1277,6 +1277,37 @@ fn dekf_process_noise_comes_from_the_stochastic_transition() {
 }
 
 #[test]
+fn noise_scale_sets_how_far_each_update_trusts_the_sensor() {
+    // The same prior and observation: a smaller R pulls the mean closer to the observation,
+    // in every estimator that updates; 0 and non-finite scales are refused.
+    let moved = [0.3, -0.2, 0.3, 0.0, 0.0, 0.0, 1.0];
+    for mode in [FilterMode::Denkf, FilterMode::Dekf, FilterMode::Dpf] {
+        let gap = |scale: f64| {
+            let config = FilterConfig::default()
+                .with_seed(3)
+                .with_mode(mode)
+                .with_noise_scale(scale);
+            // A wide prior (r = 0.01 against a 0.1 spread), so R decides the gain.
+            let mut f = DenkfFilter::new(config, Linear::new(4, 0.0, 0.0, 1e-2)).unwrap();
+            f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+            let est = f.step(&[0.0; 7], Some(obs(&moved))).unwrap();
+            (est.mean[0] - moved[0]).abs()
+        };
+        let (tight, learned, loose) = (gap(0.01), gap(1.0), gap(100.0));
+        assert!(
+            tight < learned && learned < loose,
+            "{}: {tight} {learned} {loose}",
+            mode.name()
+        );
+    }
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let config = FilterConfig::default().with_noise_scale(bad);
+        let err = DenkfFilter::new(config, Linear::new(4, 0.01, 0.02, 4e-4)).unwrap_err();
+        assert!(err.to_string().contains("noise_scale"), "{bad}: {err}");
+    }
+}
+
+#[test]
 fn dekf_needs_room_for_its_jacobian_probes() {
     let config = FilterConfig::default()
         .with_ensemble_size(14)

@@ -188,6 +188,9 @@ pub struct FilterConfig {
     /// transition's error that its process noise misses; predict-only steps are not inflated.
     /// Default 1 (none).
     pub inflation_per_s: f64,
+    /// Factor on the noise module's R before every update (> 0, finite): the learned R's scale
+    /// can be off by orders of magnitude (see README), this sets it. Default 1 (as learned).
+    pub noise_scale: f64,
 }
 
 impl Default for FilterConfig {
@@ -210,6 +213,7 @@ impl Default for FilterConfig {
             min_spread: 1e-9,
             max_spread: 100.0,
             inflation_per_s: 1.0,
+            noise_scale: 1.0,
         }
     }
 }
@@ -298,6 +302,12 @@ impl FilterConfig {
     /// Set the per-second inflation of the predicted ensemble (>= 1).
     pub fn with_inflation(mut self, per_s: f64) -> Self {
         self.inflation_per_s = per_s;
+        self
+    }
+
+    /// Set the factor on the noise module's R (> 0).
+    pub fn with_noise_scale(mut self, scale: f64) -> Self {
+        self.noise_scale = scale;
         self
     }
 
@@ -403,6 +413,12 @@ impl FilterConfig {
             return Err(invalid(
                 "contact_window_s",
                 format!("{} is not finite and >= 0", self.contact_window_s),
+            ));
+        }
+        if !(self.noise_scale.is_finite() && self.noise_scale > 0.0) {
+            return Err(invalid(
+                "noise_scale",
+                format!("{} is not a finite factor > 0", self.noise_scale),
             ));
         }
         if !(self.inflation_per_s.is_finite() && self.inflation_per_s >= 1.0) {

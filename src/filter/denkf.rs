@@ -20,7 +20,7 @@ use crate::filter::stats::{
     average_quaternions, column_quaternion, covariance_into, normalise_quaternion, pose_covariance,
     quat_mul, rotation_exp, row_means, row_std,
 };
-use crate::filter::update::{all_finite, check_finite, UpdateInfo, UpdateWorkspace};
+use crate::filter::update::{all_finite, check_finite, check_noise, UpdateInfo, UpdateWorkspace};
 use crate::filter::virtual_force::scaled_minkowski_norm;
 
 mod baselines;
@@ -520,12 +520,21 @@ impl<M: Models> DenkfFilter<M> {
             .map_err(|source| model_err(ModelStage::Observation, source))?;
         check_output(ModelStage::Observation, &mut self.hx, (o, e))?;
         self.run_sensor(obs)?;
+        self.run_noise()?;
+        self.ws
+            .update_in_place(&mut self.x, &self.hx, &self.y, &self.r)
+    }
+
+    /// R = diag(r) from the noise model on the sensor's features, times `noise_scale`.
+    fn run_noise(&mut self) -> Result<(), FilterError> {
         self.models
             .noise(&self.features, &self.y, &mut self.r)
             .map_err(|source| model_err(ModelStage::Noise, source))?;
-        check_output_vec(ModelStage::Noise, &mut self.r, o)?;
-        self.ws
-            .update_in_place(&mut self.x, &self.hx, &self.y, &self.r)
+        check_output_vec(ModelStage::Noise, &mut self.r, self.config.obs_dim)?;
+        if self.config.noise_scale != 1.0 {
+            self.r *= self.config.noise_scale;
+        }
+        check_noise(&self.r)
     }
 
     fn run_sensor(&mut self, obs: &Observation<'_>) -> Result<(), FilterError> {

@@ -1,13 +1,13 @@
 //! The dEKF and DPF steps of [`DenkfFilter`]: the paper's baselines on the same learned modules.
 //! Their algebra is in `filter::ekf` and `filter::particle`; this is the driving of the models.
 
-use super::{check_output, check_output_vec, check_shape_only, model_err, DenkfFilter};
+use super::{check_output, check_shape_only, model_err, DenkfFilter};
 use crate::filter::denkf::FilterState;
 use crate::filter::error::{FilterError, ModelStage};
 use crate::filter::estimate::StepKind;
 use crate::filter::models::{Models, Observation};
 use crate::filter::stats::row_means;
-use crate::filter::update::{check_finite, check_noise, UpdateInfo};
+use crate::filter::update::{check_finite, UpdateInfo};
 
 impl<M: Models> DenkfFilter<M> {
     /// [`crate::filter::FilterMode::Dekf`]: (mu, P) from the members (the last step's sigma
@@ -87,11 +87,7 @@ impl<M: Models> DenkfFilter<M> {
         check_output(ModelStage::Observation, &mut ekf.probe_obs, (o, e))?;
         ekf.observation_jacobian();
         self.run_sensor(obs)?;
-        self.models
-            .noise(&self.features, &self.y, &mut self.r)
-            .map_err(|source| model_err(ModelStage::Noise, source))?;
-        check_output_vec(ModelStage::Noise, &mut self.r, o)?;
-        check_noise(&self.r)?;
+        self.run_noise()?;
         // y: the sensor's mean output (one column each when the sensor is deterministic).
         row_means(&self.y, &mut self.scratch_o);
         let ekf = self
@@ -117,11 +113,7 @@ impl<M: Models> DenkfFilter<M> {
             .map_err(|source| model_err(ModelStage::Observation, source))?;
         check_output(ModelStage::Observation, &mut self.hx, (o, e))?;
         self.run_sensor(obs)?;
-        self.models
-            .noise(&self.features, &self.y, &mut self.r)
-            .map_err(|source| model_err(ModelStage::Noise, source))?;
-        check_output_vec(ModelStage::Noise, &mut self.r, o)?;
-        check_noise(&self.r)?;
+        self.run_noise()?;
         row_means(&self.y, &mut self.scratch_o);
         let particles = self
             .particles
