@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use indicatif::{ProgressBar, ProgressStyle};
-use tensegrity_denkf::bag::{BagWriter, BagWriterOptions};
+use tensegrity_denkf::bag::{BagSummary, BagWriter, BagWriterOptions};
 use tensegrity_denkf::filter::FilterMode;
 use tensegrity_denkf::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use tensegrity_denkf::msg::sensor_msgs::Imu;
@@ -27,10 +27,10 @@ use tensegrity_denkf::outputs::{BagEstimates, EstimateTopics};
 use super::bag_feed::{check_inputs, configure_from_bag, survey, truth_topic, OrderedFeed, Role};
 use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
-use super::replay_publish::{LivePublisher, PublishOptions};
-use tensegrity_denkf::accuracy::{Scorer, StampedPose};
+use super::replay_publish::{LivePublisher, PublishOptions, PublishSummary};
+use tensegrity_denkf::accuracy::{Accuracy, Scorer, StampedPose};
 use tensegrity_denkf::filter::FilterError;
-use tensegrity_denkf::pipeline::{onnx_options, Input, Pipeline, StepOutput};
+use tensegrity_denkf::pipeline::{onnx_options, Input, Pipeline, PipelineCounters, StepOutput};
 
 /// `set_pose` calls (`geometry_msgs/PoseWithCovarianceStamped`), replayed as such.
 pub const SET_POSE_TOPIC: &str = tensegrity_denkf::node::RECORD_SET_POSE_TOPIC;
@@ -320,16 +320,83 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         mark: Instant::now(),
     };
     let mut log = InputLog::new(sync_topics.clone());
+    let fed = replay_messages(&mut feed, &mut pipeline, &mut sinks, &mut log)?;
+    let Sinks {
+        writer,
+        mut scorer,
+        live,
+        latency,
+        ..
+    } = sinks;
+    let written = match writer {
+        Some(w) => Some(w.bag.finish()?),
+        None => None,
+    };
+    let report = Report {
+        bag: &args.bag,
+        model_name: &model_name,
+        model_dir: &model_dir,
+        untrained,
+        estimator,
+        rate_hz,
+        step_on: step_on.name(),
+        seed,
+        imu_labels: &imu_labels,
+        sync_topics: &sync_topics,
+        counters: *pipeline.counters(),
+        out_of_order: feed.out_of_order,
+        accuracy: scorer.finish(),
+        unmatched: scorer.unmatched,
+        truth_topic: truth_topic.as_deref(),
+        latency,
+        written,
+        published: live.map(LivePublisher::finish),
+        fed,
+    };
+    report.print();
+    if let (Some(dir), Some(s)) = (&args.plots, &report.written) {
+        if report.fed.damaged.is_none() {
+            super::plots::plot_estimates(&s.path, &args.bag, dir)?;
+        }
+    }
+    if let Some(path) = &args.summary_json {
+        let text = serde_json::to_string_pretty(&report.summary())?;
+        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(why) = report.fed.damaged {
+        bail!(
+            "{why} (the {} messages before the damage were replayed)",
+            report.fed.used
+        );
+    }
+    Ok(())
+}
+
+/// What feeding the bag to the pipeline did.
+struct Fed {
+    /// Messages read from the bag (inputs, calls and truth).
+    used: u64,
+    decode_errors: u64,
+    /// Why the bag stopped early, if it did.
+    damaged: Option<String>,
+    wall: Duration,
+}
+
+/// Every message of the bag in log-time order into the pipeline, as the node's loop hands them
+/// over: the ticks due before each, then the input; truth to the scorer. Stops at damage.
+fn replay_messages(
+    feed: &mut OrderedFeed,
+    pipeline: &mut Pipeline<OnnxModels>,
+    sinks: &mut Sinks,
+    log: &mut InputLog,
+) -> anyhow::Result<Fed> {
     let bar = ProgressBar::new_spinner();
     bar.set_style(
         ProgressStyle::with_template("replay {spinner} {pos} msgs ({per_sec}) {elapsed}")
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
-    let mut decode_errors = 0u64;
-    let mut damaged = None;
-    let mut used = 0u64;
+    let (mut used, mut decode_errors, mut damaged) = (0u64, 0u64, None);
     let started = Instant::now();
-
     for item in feed.by_ref() {
         let (role, m) = match item {
             Ok(x) => x,
@@ -344,26 +411,26 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             live.advance_to(now);
         }
         // The ticks due before the message, whatever it is, as the node's clock would.
-        sinks.advance(&mut pipeline, &mut log, now)?;
+        sinks.advance(pipeline, log, now)?;
         let decoded = match role {
             Role::Imu(i) => m.decode::<Imu>().map(|imu| {
                 if let Some(l) = &mut sinks.live {
                     l.imu(i, &imu);
                 }
-                sinks.handle(&mut pipeline, &mut log, now, Input::Imu(i, &imu))
+                sinks.handle(pipeline, log, now, Input::Imu(i, &imu))
             }),
             Role::Pressure => m.decode::<PressureCommand>().map(|c| {
                 if let Some(l) = &mut sinks.live {
                     l.pressure(&c);
                 }
-                sinks.handle(&mut pipeline, &mut log, now, Input::Pressure(&c))
+                sinks.handle(pipeline, log, now, Input::Pressure(&c))
             }),
             Role::SetPose => m
                 .decode::<PoseWithCovarianceStamped>()
-                .map(|pose| sinks.handle(&mut pipeline, &mut log, now, Input::SetPose(&pose))),
+                .map(|pose| sinks.handle(pipeline, log, now, Input::SetPose(&pose))),
             Role::Reset => m
                 .decode::<Empty>()
-                .map(|_| sinks.handle(&mut pipeline, &mut log, now, Input::Reset)),
+                .map(|_| sinks.handle(pipeline, log, now, Input::Reset)),
             Role::Truth => m.decode::<PoseStamped>().map(|p| {
                 if let Some(l) = &mut sinks.live {
                     l.truth(&p);
@@ -387,106 +454,139 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         }
     }
     bar.finish_and_clear();
-    let wall = started.elapsed();
-    let Sinks {
-        writer,
-        mut scorer,
-        live,
-        latency,
-        ..
-    } = sinks;
-    let written = match writer {
-        Some(w) => Some(w.bag.finish()?),
-        None => None,
-    };
-    let published = live.map(LivePublisher::finish);
-    let accuracy = scorer.finish();
+    Ok(Fed {
+        used,
+        decode_errors,
+        damaged,
+        wall: started.elapsed(),
+    })
+}
 
-    let c = *pipeline.counters();
-    println!("replay: {} ({used} messages used)", args.bag.display());
-    println!("models: {model_name} ({})", model_dir.display());
-    if untrained {
-        println!(
-            "WARNING: the manifest says these models are untrained (random weights): the \
-             estimates and the accuracy below mean nothing"
-        );
+/// A finished replay's figures: printed, and written by `--summary-json`.
+struct Report<'a> {
+    bag: &'a Path,
+    model_name: &'a str,
+    model_dir: &'a Path,
+    untrained: bool,
+    estimator: FilterMode,
+    rate_hz: f64,
+    step_on: &'static str,
+    seed: u64,
+    imu_labels: &'a [u8],
+    sync_topics: &'a [String],
+    counters: PipelineCounters,
+    out_of_order: u64,
+    accuracy: Accuracy,
+    unmatched: u64,
+    truth_topic: Option<&'a str>,
+    latency: LatencyHistogram,
+    written: Option<BagSummary>,
+    published: Option<PublishSummary>,
+    fed: Fed,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+impl Report<'_> {
+    fn wall_s(&self) -> f64 {
+        self.fed.wall.as_secs_f64().max(1e-9)
     }
-    if estimator != FilterMode::Denkf {
-        println!(
-            "estimator: {} (a baseline, not the filter)",
-            estimator.name()
-        );
-    }
-    println!("rate_hz: {rate_hz}  step_on: {}", step_on.name());
-    println!("ticks: {}", c.ticks);
-    println!("steps: {}", c.steps());
-    super::counters_report::print_step_counters(&c);
-    for (name, ic) in sync_topics.iter().zip(c.inputs()) {
-        println!(
-            "  {name:<28} {:>6} msgs {:>7.2} Hz  rejected {}",
-            ic.received,
-            ic.rate_hz(),
-            ic.rejected_total()
-        );
-    }
-    if decode_errors > 0 {
-        println!("undecodable messages: {decode_errors}");
-    }
-    if feed.out_of_order > 0 {
-        println!(
-            "messages out of log-time order beyond the reorder window: {}",
-            feed.out_of_order
-        );
-    }
-    let secs = wall.as_secs_f64().max(1e-9);
-    let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    let mean_ms = if latency.count() > 0 {
-        ms(latency.sum()) / latency.count() as f64
-    } else {
-        0.0
-    };
-    println!(
-        "wall: {:.3} s  steps/s: {:.1}  step latency: mean {:.3} ms, p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
-        secs,
-        c.steps() as f64 / secs,
-        mean_ms,
-        ms(latency.quantile(0.5)),
-        ms(latency.quantile(0.99)),
-        ms(latency.max())
-    );
-    match (&truth_topic, accuracy.matched) {
-        (Some(topic), 1..) => println!(
-            "accuracy vs {topic} ({} matched, {} without truth around them): position MAE {:.2} mm RMSE {:.2} mm, orientation MAE {:.4} rad RMSE {:.4} rad",
-            accuracy.matched, scorer.unmatched, accuracy.pos_mae_mm(), accuracy.pos_rmse_mm(), accuracy.rot_mae(), accuracy.rot_rmse()
-        ),
-        (Some(topic), 0) => println!("accuracy: no estimate within the span of {topic}"),
-        (None, _) => println!("accuracy: no ground truth in the bag"),
-    }
-    match &written {
-        Some(s) => println!(
-            "estimates: {} ({} messages)",
-            s.path.display(),
-            s.message_count
-        ),
-        None => println!("estimates: not written (no --out)"),
-    }
-    if let Some(p) = &published {
-        super::replay_publish::print_summary(p);
-    }
-    if let (Some(dir), Some(s)) = (&args.plots, &written) {
-        if damaged.is_none() {
-            super::plots::plot_estimates(&s.path, &args.bag, dir)?;
+
+    fn mean_latency_ms(&self) -> f64 {
+        if self.latency.count() > 0 {
+            ms(self.latency.sum()) / self.latency.count() as f64
+        } else {
+            0.0
         }
     }
-    if let Some(path) = &args.summary_json {
-        let summary = Summary {
-            bag: args.bag.display().to_string(),
-            model: &model_name,
-            model_dir: model_dir.display().to_string(),
-            estimator: estimator.name(),
-            rate_hz,
-            imu_labels: &imu_labels,
-            seed,
+
+    fn print(&self) {
+        let c = &self.counters;
+        println!(
+            "replay: {} ({} messages used)",
+            self.bag.display(),
+            self.fed.used
+        );
+        println!("models: {} ({})", self.model_name, self.model_dir.display());
+        if self.untrained {
+            println!(
+                "WARNING: the manifest says these models are untrained (random weights): the \
+                 estimates and the accuracy below mean nothing"
+            );
+        }
+        if self.estimator != FilterMode::Denkf {
+            println!(
+                "estimator: {} (a baseline, not the filter)",
+                self.estimator.name()
+            );
+        }
+        println!("rate_hz: {}  step_on: {}", self.rate_hz, self.step_on);
+        println!("ticks: {}", c.ticks);
+        println!("steps: {}", c.steps());
+        super::counters_report::print_step_counters(c);
+        for (name, ic) in self.sync_topics.iter().zip(c.inputs()) {
+            println!(
+                "  {name:<28} {:>6} msgs {:>7.2} Hz  rejected {}",
+                ic.received,
+                ic.rate_hz(),
+                ic.rejected_total()
+            );
+        }
+        if self.fed.decode_errors > 0 {
+            println!("undecodable messages: {}", self.fed.decode_errors);
+        }
+        if self.out_of_order > 0 {
+            println!(
+                "messages out of log-time order beyond the reorder window: {}",
+                self.out_of_order
+            );
+        }
+        let secs = self.wall_s();
+        println!(
+            "wall: {:.3} s  steps/s: {:.1}  step latency: mean {:.3} ms, p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms",
+            secs,
+            c.steps() as f64 / secs,
+            self.mean_latency_ms(),
+            ms(self.latency.quantile(0.5)),
+            ms(self.latency.quantile(0.99)),
+            ms(self.latency.max())
+        );
+        let a = &self.accuracy;
+        match (self.truth_topic, a.matched) {
+            (Some(topic), 1..) => println!(
+                "accuracy vs {topic} ({} matched, {} without truth around them): position MAE {:.2} mm RMSE {:.2} mm, orientation MAE {:.4} rad RMSE {:.4} rad",
+                a.matched, self.unmatched, a.pos_mae_mm(), a.pos_rmse_mm(), a.rot_mae(), a.rot_rmse()
+            ),
+            (Some(topic), 0) => println!("accuracy: no estimate within the span of {topic}"),
+            (None, _) => println!("accuracy: no ground truth in the bag"),
+        }
+        match &self.written {
+            Some(s) => println!(
+                "estimates: {} ({} messages)",
+                s.path.display(),
+                s.message_count
+            ),
+            None => println!("estimates: not written (no --out)"),
+        }
+        if let Some(p) = &self.published {
+            super::replay_publish::print_summary(p);
+        }
+    }
+
+    fn summary(&self) -> Summary<'_> {
+        let c = &self.counters;
+        let a = &self.accuracy;
+        let secs = self.wall_s();
+        Summary {
+            bag: self.bag.display().to_string(),
+            model: self.model_name,
+            model_dir: self.model_dir.display().to_string(),
+            estimator: self.estimator.name(),
+            rate_hz: self.rate_hz,
+            imu_labels: self.imu_labels,
+            seed: self.seed,
             ticks: c.ticks,
             steps: c.steps(),
             initialised: c.initialised,
@@ -501,29 +601,23 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
             partial_observations: c.partial_observations,
             sync_dropped: c.sync_dropped,
             rejected: c.rejected_total(),
-            undecodable: decode_errors,
-            out_of_order: feed.out_of_order,
+            undecodable: self.fed.decode_errors,
+            out_of_order: self.out_of_order,
             wall_s: secs,
             steps_per_s: c.steps() as f64 / secs,
-            step_latency_mean_ms: mean_ms,
-            step_latency_p50_ms: ms(latency.quantile(0.5)),
-            step_latency_p99_ms: ms(latency.quantile(0.99)),
-            step_latency_max_ms: ms(latency.max()),
-            steps_over_10_ms: latency.over(Duration::from_millis(10)),
-            truth_topic: truth_topic.as_deref(),
-            matched: accuracy.matched,
-            unmatched: scorer.unmatched,
-            pos_mae_mm: finite(accuracy.pos_mae_mm()),
-            pos_rmse_mm: finite(accuracy.pos_rmse_mm()),
-            rot_mae_rad: finite(accuracy.rot_mae()),
-            rot_rmse_rad: finite(accuracy.rot_rmse()),
-            damaged: damaged.clone(),
-        };
-        let text = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))?;
+            step_latency_mean_ms: self.mean_latency_ms(),
+            step_latency_p50_ms: ms(self.latency.quantile(0.5)),
+            step_latency_p99_ms: ms(self.latency.quantile(0.99)),
+            step_latency_max_ms: ms(self.latency.max()),
+            steps_over_10_ms: self.latency.over(Duration::from_millis(10)),
+            truth_topic: self.truth_topic,
+            matched: a.matched,
+            unmatched: self.unmatched,
+            pos_mae_mm: finite(a.pos_mae_mm()),
+            pos_rmse_mm: finite(a.pos_rmse_mm()),
+            rot_mae_rad: finite(a.rot_mae()),
+            rot_rmse_rad: finite(a.rot_rmse()),
+            damaged: self.fed.damaged.clone(),
+        }
     }
-    if let Some(why) = damaged {
-        bail!("{why} (the {used} messages before the damage were replayed)");
-    }
-    Ok(())
 }
