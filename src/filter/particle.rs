@@ -15,9 +15,9 @@
 //! ```
 //!
 //! Without the regularisation one heavy particle would be copied E times and the spread would
-//! collapse to zero. With a sensor much sharper than the prior the weights degenerate (one
-//! particle of 32 takes nearly all) and so does their weighted covariance: V, the per-axis
-//! variance a direct observation of variance r leaves of the prior's, is the kernel's floor.
+//! collapse to zero. With a sensor much sharper than the prior the weights degenerate, and so
+//! does their weighted covariance: V, the per-axis variance a direct observation of variance r
+//! leaves of the prior's, is the kernel's floor.
 
 use nalgebra::{DMatrix, DVector};
 use rand::Rng;
