@@ -806,6 +806,21 @@ fn node_estimates_a_bag_played_by_a_cyclone_peer() {
     assert_replay_reproduces_the_live_run(dir.path(), &recording, DOMAIN);
 }
 
+/// Counts the Message records of an MCAP file (argv[1]) up to where it stops, with the official
+/// MCAP library's stream reader (no summary needed); prints why it stopped, then the count.
+const COUNT_MCAP_MESSAGES: &str = r#"
+import sys
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+n = 0
+try:
+    for record in StreamReader(open(sys.argv[1], "rb")).records:
+        n += isinstance(record, Message)
+except Exception as e:
+    print("stopped:", type(e).__name__)
+print(n)
+"#;
+
 /// A recording disk that fills up costs the recording, not the estimates: the node warns,
 /// saying what the system said, stops recording and goes on publishing to the end. (The disk
 /// is a 300 KiB tmpfs in a private mount namespace; root, as the loopback namespace is.)
@@ -819,10 +834,15 @@ fn run_keeps_estimating_when_the_recording_disk_fills() {
     let disk = dir.path().join("disk");
     std::fs::create_dir(&disk).unwrap();
     let bin = env!("CARGO_BIN_EXE_denkf");
+    // The recording is copied out of the private mount when the node has exited.
+    let kept = dir.path().join("rec.mcap");
     let script = format!(
-        "mount -t tmpfs -o size=300k tmpfs {d} && exec {bin} run --params-file \
-         launch_configs/sim_demo.yaml --record {d}/rec.mcap",
-        d = disk.display()
+        "mount -t tmpfs -o size=300k tmpfs {d} || exit 1; {bin} run --params-file \
+         launch_configs/sim_demo.yaml --record {d}/rec.mcap & pid=$!; \
+         trap 'kill -TERM $pid' TERM; wait $pid; wait $pid; st=$?; \
+         cp {d}/rec.mcap {k}; exit $st",
+        d = disk.display(),
+        k = kept.display()
     );
     let mut cmd = Command::new("unshare");
     cmd.current_dir(common::root())
@@ -864,5 +884,24 @@ fn run_keeps_estimating_when_the_recording_disk_fills() {
         published >= 120,
         "{published} published\n{}",
         node.describe()
+    );
+    // What reached the disk before it filled is readable: every chunk but the one being built
+    // (the official MCAP library's stream reader; the full disk cut off the summary). With
+    // rosbag2's 768 KiB chunks nothing was.
+    let read = Command::new(common::python())
+        .args(["-c", COUNT_MCAP_MESSAGES, kept.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&read.stdout).into_owned();
+    let messages: u64 = text
+        .lines()
+        .last()
+        .and_then(|l| l.trim().parse().ok())
+        .unwrap_or_else(|| panic!("{text}{}", String::from_utf8_lossy(&read.stderr)));
+    let size = std::fs::metadata(&kept).unwrap().len();
+    // About a second of the inputs and estimates at least (some 300 messages).
+    assert!(
+        messages >= 300,
+        "{messages} messages readable of a {size}-byte recording: {text}"
     );
 }

@@ -27,6 +27,12 @@ pub(super) struct Recorder {
     failed: bool,
 }
 
+/// Uncompressed chunk size of `--record` (rosbag2 uses 768 KiB): a chunk is readable once it is
+/// written whole, so on a disk that fills (or a crash) what is lost is the chunk being built, 64
+/// KiB before compression. With 768 KiB a 300 KiB disk kept no readable message; with this, the
+/// 1019 messages (3 s) before the failure (`tests/node_live.rs`).
+pub const RECORDING_CHUNK_SIZE: u64 = 64 * 1024;
+
 impl Recorder {
     pub(super) fn create(
         path: &std::path::Path,
@@ -34,8 +40,8 @@ impl Recorder {
         params: &crate::params::DenkfParams,
     ) -> Result<Self, NodeError> {
         let fail = |e: crate::bag::BagError| NodeError::Record(e.to_string());
-        let mut bag = crate::bag::BagWriter::create(path, crate::bag::BagWriterOptions::default())
-            .map_err(fail)?;
+        let options = crate::bag::BagWriterOptions::default().with_chunk_size(RECORDING_CHUNK_SIZE);
+        let mut bag = crate::bag::BagWriter::create(path, options).map_err(fail)?;
         let mut imus = Vec::new();
         for (t, q) in params.imu_topics.iter().zip(&setup.imu_qos) {
             imus.push(bag.add_topic::<Imu>(t, q).map_err(fail)?);
