@@ -324,6 +324,47 @@ fn unknown_graph_input_is_a_start_up_error() {
 }
 
 #[test]
+fn baseline_calibrations_are_read_per_estimator_and_checked() {
+    use tensegrity_denkf::filter::FilterMode;
+    let tmp = copy_models();
+    let calibration = |estimators: serde_json::Value| {
+        edit_manifest(tmp.path(), |m| {
+            m["filter"] = serde_json::json!({"inflation_per_s": 100.0, "estimators": estimators});
+        })
+    };
+    calibration(serde_json::json!({"dekf": {"inflation_per_s": 1e4}}));
+    let models =
+        OnnxModels::open(tmp.path(), OnnxOptions::default().with_ensemble_size(32)).unwrap();
+    // The DEnKF's own, the dEKF's entry, none for a baseline without one.
+    assert_eq!(
+        models.filter_config_for(FilterMode::Denkf).inflation_per_s,
+        100.0
+    );
+    assert_eq!(
+        models.filter_config_for(FilterMode::Dekf).inflation_per_s,
+        1e4
+    );
+    assert_eq!(
+        models.filter_config_for(FilterMode::Dpf).inflation_per_s,
+        1.0
+    );
+    for (bad, field) in [
+        (
+            serde_json::json!({"sensor_only": {"inflation_per_s": 2.0}}),
+            "filter.estimators",
+        ),
+        (
+            serde_json::json!({"dpf": {"inflation_per_s": 0.5}}),
+            "filter.estimators.inflation_per_s",
+        ),
+    ] {
+        calibration(bad.clone());
+        let err = load_err(tmp.path()).to_string();
+        assert!(err.contains(field), "{bad}: {err}");
+    }
+}
+
+#[test]
 fn manifest_file_mismatch_is_named() {
     // The noise file is put where the observation model should be: its input `features` is not
     // declared for the observation module.

@@ -148,22 +148,26 @@ fn train_export_and_replay_a_tiny_model() {
 
     // The node loads and runs it.
     let json = d("summary.json");
-    ok(
-        "denkf replay",
-        denkf(&[
-            "replay",
-            &d("bag.mcap"),
-            "--from-bag",
-            "--summary-json",
-            &json,
-            "--",
-            "--ros-args",
-            "-p",
-            &format!("model_dir:={}", d("model_a")),
-        ]),
-    );
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let replay = |model: &str, estimator: &str| -> serde_json::Value {
+        ok(
+            &format!("denkf replay, {estimator}"),
+            denkf(&[
+                "replay",
+                &d("bag.mcap"),
+                "--from-bag",
+                "--summary-json",
+                &json,
+                "--",
+                "--ros-args",
+                "-p",
+                &format!("model_dir:={}", d(model)),
+                "-p",
+                &format!("estimator:={estimator}"),
+            ]),
+        );
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+    };
+    let s = replay("model_a", "denkf");
     assert!(s["updated"].as_u64().unwrap() > 100, "{s}");
     assert_eq!(s["filter_errors"], 0, "{s}");
     assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
@@ -244,24 +248,7 @@ fn train_export_and_replay_a_tiny_model() {
     assert_eq!(pe["code"], "one_hot", "{pe}");
     assert_eq!(pe["d_model"], 20, "{pe}");
     for estimator in ["denkf", "dekf", "dpf"] {
-        ok(
-            estimator,
-            denkf(&[
-                "replay",
-                &d("bag.mcap"),
-                "--from-bag",
-                "--summary-json",
-                &json,
-                "--",
-                "--ros-args",
-                "-p",
-                &format!("model_dir:={}", d("model_onehot")),
-                "-p",
-                &format!("estimator:={estimator}"),
-            ]),
-        );
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let s = replay("model_onehot", estimator);
         assert!(s["updated"].as_u64().unwrap() > 100, "{estimator}: {s}");
         assert!(
             s["pos_mae_mm"].as_f64().unwrap().is_finite(),

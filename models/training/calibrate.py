@@ -38,11 +38,34 @@ def scores(est: Path, pushes):
     return score[active], score[~active & ~after]
 
 
-def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2,
-              baselines=True):
+def calibration_bags(calibration_dir: Path):
     bags = sorted(calibration_dir.glob('C*_*hz.mcap'))
     if not bags:
         raise SystemExit(f'no calibration bags in {calibration_dir} (python -m models.training prepare)')
+    return bags
+
+
+def inflation_sweep(exe: Path, model_dir: Path, bags, estimator: str, pool, tmp: Path):
+    """{inflation per s: pooled position MAE mm} of `estimator` over the bags, one replay each."""
+    label = model_dir.name if estimator == 'denkf' else f'{model_dir.name} {estimator}'
+    maes = {}
+    for inflation in INFLATIONS_PER_S:
+        extra = ('-p', f'inflation:={inflation}')
+        rows = [r[0] for r in pool.map(
+            lambda bag: replay(exe, bag, model_dir, estimator, tmp, extra=extra), bags)]
+        n = sum(r['matched'] for r in rows)
+        maes[inflation] = sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n
+        print(f'{label}: inflation {inflation:g}/s: position MAE {maes[inflation]:.2f} mm')
+    return maes
+
+
+def sweep_text(maes):
+    return ', '.join(f'{k:g}/s: {v:.2f} mm' for k, v in maes.items())
+
+
+def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2,
+              baselines=True):
+    bags = calibration_bags(calibration_dir)
     truths = {b: bag_truth(b)[1] for b in bags}
     manifest_path = model_dir / 'manifest.json'
     manifest = json.loads(manifest_path.read_text())
@@ -50,14 +73,7 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
     best = None
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
-        maes = {}
-        for inflation in INFLATIONS_PER_S:
-            extra = ('-p', f'inflation:={inflation}')
-            rows = [r[0] for r in pool.map(
-                lambda bag: replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=extra), bags)]
-            n = sum(r['matched'] for r in rows)
-            maes[inflation] = sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n
-            print(f'{model_dir.name}: inflation {inflation:g}/s: position MAE {maes[inflation]:.2f} mm')
+        maes = inflation_sweep(exe, model_dir, bags, 'denkf', pool, Path(tmp))
         inflation = min(maes, key=maes.get)
         for window in WINDOWS_S:
             pos, neg, aucs = [], [], []
@@ -84,7 +100,7 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
         'inflation_per_s': inflation,
         'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap (trainable placements, '
                         f'pushes, run seeds 3000..): the lowest pooled position MAE of '
-                        + ', '.join(f'{k:g}/s: {v:.2f} mm' for k, v in maes.items())),
+                        + sweep_text(maes)),
     }
     manifest['contact'] = {
         'threshold': threshold,
@@ -110,9 +126,7 @@ def calibrate_baselines(exe: Path, model_dir: Path, calibration_dir: Path, jobs=
     """The baselines' inflation on the model's modules, chosen as the DEnKF's is (the lowest
     pooled position MAE on the calibration bags, E = 32), into the manifest's
     `filter.estimators.<name>`; the DEnKF's own calibration is left as it is."""
-    bags = sorted(calibration_dir.glob('C*_*hz.mcap'))
-    if not bags:
-        raise SystemExit(f'no calibration bags in {calibration_dir} (python -m models.training prepare)')
+    bags = calibration_bags(calibration_dir)
     manifest_path = model_dir / 'manifest.json'
     manifest = json.loads(manifest_path.read_text())
     if 'filter' not in manifest:
@@ -122,22 +136,12 @@ def calibrate_baselines(exe: Path, model_dir: Path, calibration_dir: Path, jobs=
     chosen = {}
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
         for estimator in estimators:
-            maes = {}
-            for inflation in INFLATIONS_PER_S:
-                extra = ('-p', f'inflation:={inflation}')
-                rows = [r[0] for r in pool.map(
-                    lambda bag: replay(exe, bag, model_dir, estimator, Path(tmp), extra=extra),
-                    bags)]
-                n = sum(r['matched'] for r in rows)
-                maes[inflation] = sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n
-                print(f'{model_dir.name} {estimator}: inflation {inflation:g}/s: position MAE '
-                      f'{maes[inflation]:.2f} mm')
+            maes = inflation_sweep(exe, model_dir, bags, estimator, pool, Path(tmp))
             best = min(maes, key=maes.get)
             chosen[estimator] = {
                 'inflation_per_s': best,
                 'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap, E = 32: the '
-                                'lowest pooled position MAE of '
-                                + ', '.join(f'{k:g}/s: {v:.2f} mm' for k, v in maes.items())),
+                                'lowest pooled position MAE of ' + sweep_text(maes)),
             }
     manifest['filter']['estimators'] = chosen
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')

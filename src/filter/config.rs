@@ -128,6 +128,12 @@ impl FilterMode {
         }
     }
 
+    /// Whether the mode is a baseline filter with its own calibrated inflation (manifest
+    /// `filter.estimators`): the dEKF and the DPF.
+    pub fn calibrates_own_inflation(self) -> bool {
+        matches!(self, Self::Dekf | Self::Dpf)
+    }
+
     /// The mode named `name` (see [`Self::name`]).
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL.into_iter().find(|m| m.name() == name)

@@ -511,8 +511,16 @@ impl<M: Models> DenkfFilter<M> {
         Ok(&self.est)
     }
 
-    /// Observation path: HX = h(X), Y~ = s(y), r = r(features), then the in-place update.
+    /// Observation path: the models on the members and the observation, then the in-place
+    /// EnKF update.
     fn correct(&mut self, obs: &Observation<'_>) -> Result<UpdateInfo, FilterError> {
+        self.observe_members(obs)?;
+        self.ws
+            .update_in_place(&mut self.x, &self.hx, &self.y, &self.r)
+    }
+
+    /// HX = h(X), Y~ = s(y), r = r(features): what an ensemble update (EnKF or particles) reads.
+    fn observe_members(&mut self, obs: &Observation<'_>) -> Result<(), FilterError> {
         check_finite("observation", obs.values)?;
         let (o, e) = (self.config.obs_dim, self.config.ensemble_size);
         self.models
@@ -520,9 +528,7 @@ impl<M: Models> DenkfFilter<M> {
             .map_err(|source| model_err(ModelStage::Observation, source))?;
         check_output(ModelStage::Observation, &mut self.hx, (o, e))?;
         self.run_sensor(obs)?;
-        self.run_noise()?;
-        self.ws
-            .update_in_place(&mut self.x, &self.hx, &self.y, &self.r)
+        self.run_noise()
     }
 
     /// R = diag(r) from the noise model on the sensor's features, times `noise_scale`.

@@ -806,7 +806,9 @@ impl Manifest {
                 ));
             }
             for (name, c) in &f.estimators {
-                if !matches!(name.as_str(), "dekf" | "dpf") {
+                let baseline = crate::filter::FilterMode::from_name(name)
+                    .is_some_and(|m| m.calibrates_own_inflation());
+                if !baseline {
                     return Err(bad(
                         "filter.estimators",
                         format!("has \"{name}\", expected \"dekf\" or \"dpf\""),

@@ -106,14 +106,7 @@ impl<M: Models> DenkfFilter<M> {
         &mut self,
         obs: &Observation<'_>,
     ) -> Result<UpdateInfo, FilterError> {
-        check_finite("observation", obs.values)?;
-        let (o, e) = (self.config.obs_dim, self.config.ensemble_size);
-        self.models
-            .observation(&self.x, &mut self.hx)
-            .map_err(|source| model_err(ModelStage::Observation, source))?;
-        check_output(ModelStage::Observation, &mut self.hx, (o, e))?;
-        self.run_sensor(obs)?;
-        self.run_noise()?;
+        self.observe_members(obs)?;
         row_means(&self.y, &mut self.scratch_o);
         let particles = self
             .particles
