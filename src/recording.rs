@@ -3,9 +3,7 @@
 //! (`denkf sim --out`) and the live publisher alike, so both carry the same bytes.
 
 use crate::arm;
-use crate::msg::geometry_msgs::{
-    Point, Pose, PoseStamped, Quaternion, Vector3, Wrench, WrenchStamped,
-};
+use crate::msg::geometry_msgs::{Pose, PoseStamped, Quaternion, Vector3, Wrench, WrenchStamped};
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Header;
 use crate::msg::{PressureCommand, Time};
@@ -61,17 +59,7 @@ fn header(sim_ns: i64, frame: &str) -> Header {
 }
 
 fn pose(p: &crate::sim::Pose) -> Pose {
-    let [x, y, z] = p.position;
-    let [qx, qy, qz, qw] = p.orientation;
-    Pose {
-        position: Point { x, y, z },
-        orientation: Quaternion {
-            x: qx,
-            y: qy,
-            z: qz,
-            w: qw,
-        },
-    }
+    Pose::from_arrays(p.position, p.orientation)
 }
 
 fn pressures(sim_ns: i64, mpa: &[f64]) -> PressureCommand {

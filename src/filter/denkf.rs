@@ -388,6 +388,15 @@ impl<M: Models> DenkfFilter<M> {
         self.finish_step(kind, info)
     }
 
+    /// Counts the step and fills the prior statistics xhat_{t|t-1} from the ensemble.
+    fn count_prior(&mut self) -> Result<(), FilterError> {
+        self.est.step += 1;
+        self.fill_physical()
+            .inspect_err(|_| self.state = FilterState::Uninitialised)?;
+        self.est.prior_mean.copy_from(&self.est.mean);
+        Ok(())
+    }
+
     /// Predict every member through the transition model, then (with an observation) inflate
     /// and correct them: the EnKF update, or for [`FilterMode::Dpf`] the particle update.
     fn ensemble_predict_correct(
@@ -406,12 +415,8 @@ impl<M: Models> DenkfFilter<M> {
             self.state = FilterState::Uninitialised;
             return Err(FilterError::NonFiniteEnsemble { after: "predict" });
         }
-        self.est.step += 1;
-
         // Prior statistics xhat_{t|t-1}.
-        self.fill_physical()
-            .inspect_err(|_| self.state = FilterState::Uninitialised)?;
-        self.est.prior_mean.copy_from(&self.est.mean);
+        self.count_prior()?;
 
         let Some(o) = obs else {
             return Ok((StepKind::Predicted, None));
@@ -753,15 +758,7 @@ fn check_output(
     m: &mut DMatrix<f64>,
     expected: (usize, usize),
 ) -> Result<(), FilterError> {
-    if m.shape() != expected {
-        let got = m.shape();
-        *m = DMatrix::zeros(expected.0, expected.1);
-        return Err(FilterError::ModelOutputShape {
-            stage,
-            expected,
-            got,
-        });
-    }
+    check_shape_only(stage, m, expected)?;
     if !all_finite(m.as_slice()) {
         return Err(FilterError::NonFiniteModelOutput { stage });
     }

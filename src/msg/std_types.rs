@@ -181,6 +181,20 @@ pub mod geometry_msgs {
         pub position: Point,
         pub orientation: Quaternion,
     }
+    impl Pose {
+        /// The pose of a position [x, y, z] and a quaternion [x, y, z, w].
+        pub fn from_arrays([x, y, z]: [f64; 3], [qx, qy, qz, qw]: [f64; 4]) -> Self {
+            Self {
+                position: Point { x, y, z },
+                orientation: Quaternion {
+                    x: qx,
+                    y: qy,
+                    z: qz,
+                    w: qw,
+                },
+            }
+        }
+    }
     ros_message!(
         Pose,
         POSE,

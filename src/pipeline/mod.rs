@@ -121,8 +121,8 @@ use crate::filter::{
     Observation, StepKind,
 };
 use crate::msg::geometry_msgs::{
-    Point, Pose, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Transform,
-    TransformStamped, Vector3,
+    Pose, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Transform, TransformStamped,
+    Vector3,
 };
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Header;
@@ -581,15 +581,7 @@ fn build_messages(
         pose: PoseWithCovarianceStamped {
             header: header.clone(),
             pose: PoseWithCovariance {
-                pose: Pose {
-                    position: Point { x, y, z },
-                    orientation: Quaternion {
-                        x: qx,
-                        y: qy,
-                        z: qz,
-                        w: qw,
-                    },
-                },
+                pose: Pose::from_arrays([x, y, z], [qx, qy, qz, qw]),
                 covariance: est.pose_covariance_row_major(),
             },
         },

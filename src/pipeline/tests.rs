@@ -2,7 +2,7 @@
 
 use super::*;
 use crate::filter::ModelError;
-use crate::msg::geometry_msgs::Vector3;
+use crate::msg::geometry_msgs::{Point, Vector3};
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
 

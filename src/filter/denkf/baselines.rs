@@ -49,10 +49,7 @@ impl<M: Models> DenkfFilter<M> {
         ekf.sigma_points_into(&mut self.x).inspect_err(|_| {
             self.state = FilterState::Uninitialised;
         })?;
-        self.est.step += 1;
-        self.fill_physical()
-            .inspect_err(|_| self.state = FilterState::Uninitialised)?;
-        self.est.prior_mean.copy_from(&self.est.mean);
+        self.count_prior()?;
 
         let Some(o) = obs else {
             return Ok((StepKind::Predicted, None));
