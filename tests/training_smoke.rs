@@ -45,6 +45,9 @@ fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
     // The shipped config continues another run (`init_from`); the tiny one trains from scratch.
     c.as_object_mut().unwrap().remove("init_from");
     c["label_code"] = "sinusoidal".into();
+    // The paper's form of the noise model here; the continuation below refits it calibrated,
+    // as the shipped config does.
+    c["noise_form"] = "square".into();
     c["train_runs"] = serde_json::json!(["*"]);
     c["free_motion_runs"] = serde_json::json!(["*"]);
     c["window"] = 4.into();
@@ -213,6 +216,8 @@ fn train_export_and_replay_a_tiny_model() {
     let mut c: serde_json::Value = serde_json::from_str(&text).unwrap();
     c["name"] = "tiny-onehot".into();
     c["label_code"] = "one_hot".into();
+    c["noise_form"] = "calibrated".into();
+    c["end_to_end_start"] = "sensor_error".into();
     c["init_from"] = serde_json::json!({"config": "tiny", "checkpoint": "checkpoint-modular.pt"});
     c["steps"] = serde_json::json!({"sensor": 3, "transition": 0, "noise": 2, "end_to_end": 1, "free_motion": 0});
     let onehot = dir.path().join("tiny-onehot.json");
@@ -236,6 +241,7 @@ fn train_export_and_replay_a_tiny_model() {
         .and_then(|s| s.parse().ok())
         .unwrap_or_else(|| panic!("no conversion figure in {log}"));
     assert!(diff < 1e-5, "{log}");
+    assert!(log.contains("r calibrated on held-out time"), "{log}");
     export(
         &dir.path().join("train_a/tiny-onehot/checkpoint.pt"),
         &d("model_onehot"),
@@ -247,6 +253,19 @@ fn train_export_and_replay_a_tiny_model() {
     let pe = &manifest["embeddings"]["positional"];
     assert_eq!(pe["code"], "one_hot", "{pe}");
     assert_eq!(pe["d_model"], 20, "{pe}");
+    // The noise model refitted in the calibrated form: its scale set on held-out time, where
+    // its NLL is finite; the end-to-end stage leaves it be and only rescales it.
+    let metrics = &manifest["training"]["metrics"];
+    assert_eq!(metrics["noise_form"], "calibrated", "{metrics}");
+    for stage in ["noise_scale_after_noise", "noise_scale_after_end_to_end"] {
+        let r0 = metrics[stage]["r0"].as_array().unwrap();
+        assert!(
+            r0.iter()
+                .all(|v| v.as_f64().is_some_and(|v| v > 0.0 && v.is_finite())),
+            "{stage}: {metrics}"
+        );
+        assert!(metrics[stage]["held_out_nll"].as_f64().unwrap().is_finite());
+    }
     for estimator in ["denkf", "dekf", "dpf"] {
         let s = replay("model_onehot", estimator);
         assert!(s["updated"].as_u64().unwrap() > 100, "{estimator}: {s}");

@@ -35,17 +35,24 @@ def enkf_update(x, hx, y, r_diag):
     return x + gain_innov.transpose(1, 2)
 
 
-def filter_window(nets, batch, ensemble, p, initial_spread=0.1, stochastic=True):
+def filter_window(nets, batch, ensemble, p, initial_spread=0.1, stochastic=True,
+                  start_error=None):
     """Runs the DEnKF over a window; returns the per-step tensors for the losses.
 
     batch: (state [B,L+1,S], obs [B,L,30], present [B,L,5], action [B,L,A], labels [B,5],
-    rate [B,1]). The ensemble starts around the first truth x_0 (as the node starts around the
-    first sensor output; training from the truth keeps the first steps informative).
+    rate [B,1]). The ensemble starts around the first truth x_0, or with `start_error` ([S],
+    a standard deviation per state row) around x_0 plus an error of that size drawn per window,
+    members spread by it: as the node starts, around a sensor output that errs (from the truth
+    alone, the loss of a short window rewards trusting the transition over the sensor).
     """
     state, obs, present, action, labels, rate = batch
     b, length, _ = obs.shape
     e = ensemble
-    x = state[:, 0:1, :] + initial_spread * torch.randn(b, e, state.shape[2])
+    if start_error is None:
+        x = state[:, 0:1, :] + initial_spread * torch.randn(b, e, state.shape[2])
+    else:
+        x = (state[:, 0:1, :] + start_error * torch.randn(b, 1, state.shape[2])
+             + start_error * torch.randn(b, e, state.shape[2]))
     outs = {'xhat': [], 'f_mean': [], 's_mean': [], 'hf_mean': []}
     for k in range(length):
         a_k = action[:, k:k + 1, :].expand(b, e, -1)

@@ -209,15 +209,35 @@ class Observation(nn.Module):
         return state + self.out(act(self.l3(act(self.l2(act(self.l1(state)))))))
 
 
-class Noise(nn.Module):
-    """r(features): features [B,F] -> r_diag [B,O] > 0."""
+NOISE_FORMS = ('square', 'calibrated')
+# The calibrated form's learned factor on r0 stays within exp(+-NOISE_LOG_RANGE) (20x either way).
+NOISE_LOG_RANGE = 3.0
 
-    def __init__(self, features=64, obs_dim=7):
+
+class Noise(nn.Module):
+    """r(features): features [B,F] -> r_diag [B,O] > 0.
+
+    form 'square': r = (d + 1e-3)^2 + floor, d free (the paper's form; its scale has to be found
+    by the NLL from the initial weights, which 800 steps do not do: median r came out 100x the
+    sensor's squared error). form 'calibrated': r = r0 * exp(c tanh(d)) + floor, r0 [O] the
+    sensor's per-axis mean squared error on held-out time (set by the trainer), the factor
+    starting at 1 (zero last layer) and bounded by exp(+-c)."""
+
+    def __init__(self, features=64, obs_dim=7, form='square'):
         super().__init__()
+        if form not in NOISE_FORMS:
+            raise ValueError(f'noise form {form!r}: not one of {NOISE_FORMS}')
+        self.form = form
         self.l1, self.out = nn.Linear(features, 32), nn.Linear(32, obs_dim)
+        if form == 'calibrated':
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
+            self.register_buffer('r0', torch.ones(obs_dim))
 
     def forward(self, features):
         d = self.out(act(self.l1(features)))
+        if self.form == 'calibrated':
+            return self.r0 * torch.exp(NOISE_LOG_RANGE * torch.tanh(d)) + NOISE_R_FLOOR
         return (d + 1e-3) ** 2 + NOISE_R_FLOOR
 
 
@@ -241,7 +261,8 @@ class DenkfNets(nn.Module):
 
     def __init__(self, use_pe=True, use_te=True, velocity_state=True, features=64,
                  encoder=(128, 256), sensor_hidden=(512, 256), obs_window=1,
-                 sensor_mask_p=None, free_motion_lags=None, label_code='sinusoidal'):
+                 sensor_mask_p=None, free_motion_lags=None, label_code='sinusoidal',
+                 noise_form='square'):
         super().__init__()
         s = POSE_DIM + (3 if velocity_state else 0)
         self.state_dim = s
@@ -251,7 +272,7 @@ class DenkfNets(nn.Module):
                              window=obs_window, mask_p=sensor_mask_p, label_code=label_code)
         self.obs_window = obs_window
         self.observation = Observation(state_dim=s, obs_dim=s)
-        self.noise = Noise(features=features, obs_dim=s)
+        self.noise = Noise(features=features, obs_dim=s, form=noise_form)
         self.free_motion = FreeMotion(free_motion_lags) if free_motion_lags else None
 
     @staticmethod
@@ -264,7 +285,8 @@ class DenkfNets(nn.Module):
                          obs_window=c.get('obs_window', 1),
                          sensor_mask_p=c.get('sensor_mask_p'),
                          free_motion_lags=c.get('free_motion_lags_s'),
-                         label_code=c.get('label_code', 'sinusoidal'))
+                         label_code=c.get('label_code', 'sinusoidal'),
+                         noise_form=c.get('noise_form', 'square'))
 
 
 def convert_label_code(state, window):

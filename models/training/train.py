@@ -4,7 +4,9 @@ the differentiable filter with the paper's intermediate losses.
 Stages, in order (each resumable from the checkpoint):
   sensor       s(y, Z) -> x, MSE, a placement drawn per sample, random IMU drop-outs
   transition   open-loop rollouts of f over windows from the true x_0, MSE at every step
-  noise        r(features) as the variance of the sensor's error (Gaussian NLL)
+  noise        r(features) as the variance of the sensor's error (Gaussian NLL); with
+               `noise_form: calibrated` r = r0 * factor(features), r0 the sensor's squared error
+               rescaled after the stage so that e^2 / r averages 1 on held-out time
   free_motion  g(commands at fixed lags) -> position, MSE (the contact score's reference; its
                error std in free motion, measured on the validation ticks, is the score's unit)
   end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
@@ -93,16 +95,26 @@ class Trainer:
             'imu_labels': self.trained_placements(runs),
         }
         self.nets = DenkfNets.from_config(config)
+        start = config.get('end_to_end_start', 'truth')
+        if start not in ('truth', 'sensor_error'):
+            raise SystemExit(f'end_to_end_start {start!r}: truth or sensor_error')
+        if start == 'sensor_error' and config.get('noise_form', 'square') != 'calibrated':
+            raise SystemExit('end_to_end_start sensor_error needs noise_form calibrated '
+                             '(the start error is the calibrated r0)')
         self.nets.transition.set_normalisation(self.norm.state_mean, self.norm.state_std)
         self.p = float(config['mask_p'])
         self.stage, self.step = 0, 0
         self.metrics = {'training_windows': self.train.window_count(),
                         'validation_windows': self.val.window_count()}
         self.seconds = 0.0
+        self.init_curves = {}
         if config.get('init_from'):
             self.init_from(init_checkpoint(config, out_dir.parent))
         self.curves = {name: {'step': [], 'train': [], 'val_step': [], 'val': []}
                        for name in STAGES}
+        # The curves of the stages a continuation does not train are those of its start.
+        self.curves.update({name: curve for name, curve in self.init_curves.items()
+                            if int(config['steps'].get(name, 0)) == 0})
         self.opt = self.make_optimiser()
         # Validation batches drawn once with their own seed: the same every time.
         vrng = np.random.default_rng(self.seed + 7)
@@ -131,12 +143,17 @@ class Trainer:
         Every stage this config gives steps then trains on from there."""
         ck = torch.load(path, weights_only=False)
         state = ck['nets']
+        fresh_noise = (ck['config'].get('noise_form', 'square')
+                       != self.config.get('noise_form', 'square'))
+        if fresh_noise:
+            # Another form of the noise model: it starts afresh (its stage fits it).
+            state = {k: v for k, v in state.items() if not k.startswith('noise.')}
         if (self.config.get('label_code', 'sinusoidal') == 'one_hot'
                 and ck['config'].get('label_code', 'sinusoidal') == 'sinusoidal'):
             state = convert_label_code(state, int(self.config.get('obs_window', 1)))
             before = DenkfNets.from_config(ck['config'])
             before.load_state_dict(ck['nets'])
-            self.nets.load_state_dict(state)
+            self.load_weights(path, state, fresh_noise)
             _, y, present, labels, rate, action = self.val_ticks_for_check()
             with torch.no_grad():
                 a, _ = before.sensor(y, labels, present, rate, action, None, None)
@@ -146,7 +163,7 @@ class Trainer:
                   'after the conversion')
             if diff > 1e-4:
                 raise SystemExit(f'{path}: the label conversion changed the sensor ({diff})')
-        self.nets.load_state_dict(state)
+        self.load_weights(path, state, fresh_noise)
         self.norm = Normalisation.from_json(ck['norm'])
         for key in ('free_motion', 'free_motion_runs', 'process_noise_sigma'):
             if key in ck['metrics']:
@@ -155,6 +172,14 @@ class Trainer:
                                      'steps': ck['config']['steps'],
                                      'compute_s': round(ck['seconds'], 1)}
         self.seconds = float(ck['seconds'])
+        self.init_curves = ck.get('curves', {})
+
+    def load_weights(self, path, state, fresh_noise):
+        """Loads a state dict, which lacks the noise model where that starts afresh."""
+        missing, unexpected = self.nets.load_state_dict(state, strict=False)
+        if unexpected or any(not (fresh_noise and k.startswith('noise.')) for k in missing):
+            raise SystemExit(f'{path}: checkpoint does not fit the config '
+                             f'(missing {missing}, unexpected {unexpected})')
 
     def val_ticks_for_check(self):
         return self.val.ticks_batch(np.random.default_rng(self.seed + 11), 256)
@@ -181,7 +206,16 @@ class Trainer:
         return base * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(self.step, total) / total)))
 
     def make_optimiser(self):
-        return torch.optim.AdamW(self.nets.parameters(), lr=self.stage_lr(), weight_decay=1e-4)
+        params = self.nets.parameters()
+        if STAGES[min(self.stage, len(STAGES) - 1)] == 'end_to_end' and self.noise_calibrated():
+            # The end-to-end windows start at the truth, so their loss is lowered by distrusting
+            # the sensor: r keeps the noise stage's fit (its scale recalibrated after the stage).
+            noise = {id(q) for q in self.nets.noise.parameters()}
+            params = [q for q in self.nets.parameters() if id(q) not in noise]
+        return torch.optim.AdamW(params, lr=self.stage_lr(), weight_decay=1e-4)
+
+    def noise_calibrated(self):
+        return self.nets.noise.form == 'calibrated'
 
     # -- checkpoints -----------------------------------------------------------------------
     def checkpoint_path(self):
@@ -280,13 +314,51 @@ class Trainer:
         r = self.nets.noise(features)
         return torch.mean(torch.log(r) + (s - x) ** 2 / r)
 
+    @torch.no_grad()
+    def sensor_errors(self, batch):
+        """(squared error of the deterministic sensor [B,O], its features [B,F]) on ticks."""
+        x, y, present, labels, rate, action = batch
+        sensor = self.nets.sensor
+        ones = draw_masks(sensor.mask_sizes, x.shape[0], self.p, ones=True)
+        s, features = sensor(y, labels, present, rate, action, *ones)
+        return (s - x) ** 2, features
+
+    @torch.no_grad()
+    def fit_noise_base(self, ticks=8192):
+        """r0 = the sensor's per-axis mean squared error on training ticks: the calibrated noise
+        model starts as the best constant R."""
+        c = self.config
+        e2, _ = self.sensor_errors(self.train.ticks_batch(
+            self.rng, ticks, c.get('imu_drop_window', 0.15), c.get('imu_drop', 0.03)))
+        self.nets.noise.r0.copy_(e2.mean(0))
+        return self.nets.noise.r0.tolist()
+
+    @torch.no_grad()
+    def calibrate_noise_scale(self, ticks=8192):
+        """r0 scaled per axis so that e^2 / r averages 1 on held-out time (the validation split;
+        the sensor errs more there than on the ticks it was fitted on). Returns the factors and
+        the held-out NLL of r against the best constant R."""
+        e2, features = self.sensor_errors(
+            self.val.ticks_batch(np.random.default_rng(self.seed + 13), ticks))
+        noise = self.nets.noise
+        factor = (e2 / noise(features)).mean(0)
+        noise.r0.mul_(factor)
+        r = noise(features)
+        constant = e2.mean(0)
+        return {'r0_factor': factor.tolist(), 'r0': noise.r0.tolist(),
+                'held_out_nll': float(torch.mean(torch.log(r) + e2 / r)),
+                'constant_r_nll': float(torch.mean(torch.log(constant) + e2 / constant))}
+
     def end_to_end_loss(self, batch=None):
         c = self.config
         if batch is None:
             batch = self.train_long.windows(self.rng, c['batch']['end_to_end'],
                                             c.get('imu_drop_window', 0.15),
                                             c.get('imu_drop', 0.03))
-        out = filter_window(self.nets, batch, c['ensemble'], self.p)
+        start = None
+        if c.get('end_to_end_start', 'truth') == 'sensor_error':
+            start = self.nets.noise.r0.sqrt()
+        out = filter_window(self.nets, batch, c['ensemble'], self.p, start_error=start)
         gt = batch[0][:, 1:]
         return sum(torch.mean((out[k] - gt) ** 2) for k in ('xhat', 'f_mean', 's_mean', 'hf_mean'))
 
@@ -375,6 +447,8 @@ class Trainer:
             bar = tqdm(total=total, initial=self.step, desc=f'{self.config["name"]} {name}',
                        unit='step', dynamic_ncols=True)
             smoothed = None
+            if name == 'noise' and total > 0 and self.step == 0 and self.noise_calibrated():
+                self.metrics['noise_r0_initial'] = self.fit_noise_base()
             while self.step < total:
                 t = time.perf_counter()
                 for group in self.opt.param_groups:
@@ -399,14 +473,19 @@ class Trainer:
                 if self.step % checkpoint_every == 0:
                     self.save()
             bar.close()
-            if name == 'transition':
+            if name == 'transition' and (total > 0 or 'process_noise_sigma' not in self.metrics):
                 self.metrics['process_noise_sigma'] = self.calibrate_process_noise()
+            if name in ('noise', 'end_to_end') and self.noise_calibrated():
+                self.metrics[f'noise_scale_after_{name}'] = self.calibrate_noise_scale()
+                tqdm.write(f'{name}: r calibrated on held-out time: '
+                           f'{json.dumps(self.metrics[f"noise_scale_after_{name}"])}')
             if name == 'free_motion':
                 if total > 0:
                     self.metrics['free_motion'] = self.calibrate_free_motion()
                     tqdm.write(f'free_motion: {json.dumps(self.metrics["free_motion"])}')
                 self.stage += 1
                 self.step = 0
+                self.opt = self.make_optimiser()
                 self.save()
                 shutil.copyfile(self.checkpoint_path(), self.modular_checkpoint_path())
                 continue
