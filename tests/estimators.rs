@@ -56,13 +56,18 @@ fn dekf_jacobians_match_the_autograd_ones_of_the_export() {
 }
 
 fn replay_mae(estimator: &str, extra: &[&str]) -> serde_json::Value {
+    replay_bag(&["bags/demo_30hz.mcap"], estimator, extra)
+}
+
+/// `denkf replay BAG_ARGS... -- --ros-args -p estimator:=ESTIMATOR EXTRA...`: its summary.
+fn replay_bag(bag_args: &[&str], estimator: &str, extra: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("s.json");
     let out = Command::new(env!("CARGO_BIN_EXE_denkf"))
         .current_dir(common::root())
+        .arg("replay")
+        .args(bag_args)
         .args([
-            "replay",
-            "bags/demo_30hz.mcap",
             "--summary-json",
             json.to_str().unwrap(),
             "--",
@@ -117,4 +122,25 @@ fn every_estimator_replays_the_demo_bag() {
         dpf_128 < open_loop,
         "dpf: {dpf_128} mm, open loop {open_loop} mm"
     );
+}
+
+#[test]
+fn a_particle_set_that_lost_the_track_is_dropped_and_restarted_from_the_sensor() {
+    // At an inflation far above the calibrated one the regularised particles scatter beyond
+    // the sensor's reach on the 10 Hz bag; without the check the set ran off (10^14 mm on the
+    // calibration bags) and never came back. With it, each loss is a counted drop and the
+    // next observation restarts the set around the sensor.
+    let s = replay_bag(
+        &["bags/d3_10hz.mcap", "--from-bag"],
+        "dpf",
+        &["-p", "inflation:=1e10"],
+    );
+    let dropped = s["ensemble_dropped"].as_u64().unwrap();
+    assert!(dropped > 0, "{s}");
+    assert_eq!(s["filter_errors"].as_u64().unwrap(), dropped, "{s}");
+    let mae = s["pos_mae_mm"].as_f64().unwrap();
+    assert!(mae < 100.0, "{mae} mm: {s}");
+    // At the calibrated inflation the set tracks: no drop.
+    let calibrated = replay_bag(&["bags/d3_10hz.mcap", "--from-bag"], "dpf", &[]);
+    assert_eq!(calibrated["ensemble_dropped"], 0, "{calibrated}");
 }

@@ -116,6 +116,7 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
     metrics['training_compute_s'] = round(ck['seconds'], 1)
     metrics['positional_embedding'] = bool(c['use_pe'])
     metrics['label_code'] = c.get('label_code', 'sinusoidal')
+    metrics['noise_form'] = c.get('noise_form', 'square')
     metrics['temporal_embedding'] = bool(c['use_te'])
     metrics['runs'] = runs
     metrics['learning_curves'] = ck.get('curves', {})
@@ -171,28 +172,62 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
 
 
 JACOBIAN_CHECK_RATE_HZ = 30.0
+# The node's central-difference step (src/filter/ekf.rs JACOBIAN_STEP), model units.
+JACOBIAN_STEP = 1e-3
 
 
-def jacobian_check(nets: DenkfNets, norm: Normalisation):
-    """torch's autograd Jacobians of the deterministic transition (at the state and action
-    means, 30 Hz) and observation modules, for the node's central differences to be checked
-    against (the dEKF's F and H)."""
-    t = nets.transition
+@torch.no_grad()
+def central_difference(fn, x0, step):
+    """[O, S] central differences of fn ([1, S] -> [1, O]) at x0 with the given step."""
+    columns = []
+    for i in range(x0.shape[1]):
+        d = torch.zeros_like(x0)
+        d[0, i] = step
+        columns.append((fn(x0 + d) - fn(x0 - d))[0] / (2.0 * step))
+    return torch.stack(columns, dim=1)
+
+
+def jacobian_check(nets: DenkfNets, norm: Normalisation, tries=64):
+    """torch's autograd Jacobians of the deterministic transition (at the action mean, 30 Hz)
+    and observation modules, for the node's central differences to be checked against (the
+    dEKF's F and H). The point is the state mean, or the first of a fixed sequence of points
+    near it where the modules are smooth within the node's step (leaky-ReLU units change slope
+    at zero: where one's pre-activation lies within the step, the central difference is the
+    secant across the kink, 0.018 off autograd for the shipped transition at the mean, and the
+    two would not measure the same thing)."""
+    t = nets.transition.double()
+    observation = nets.observation.double()
     n = nets.state_dim
-    x0 = torch.zeros(1, n)                             # the state mean, in model units
-    a0 = torch.zeros(1, 40)                            # the action mean, normalised
-    rate = torch.tensor([[JACOBIAN_CHECK_RATE_HZ]])
-    ones = draw_masks(t.mask_sizes, 1, 0.5, ones=True)
-    f = torch.autograd.functional.jacobian(lambda x: t(x, a0, rate, *ones)[0], x0)[:, 0, :]
-    h = torch.autograd.functional.jacobian(lambda x: nets.observation(x)[0], x0)[:, 0, :]
+    a0 = torch.zeros(1, 40, dtype=torch.float64)       # the action mean, normalised
+    rate = torch.tensor([[JACOBIAN_CHECK_RATE_HZ]], dtype=torch.float64)
+    ones = [m.double() for m in draw_masks(t.mask_sizes, 1, 0.5, ones=True)]
+    fns = (lambda x: t(x, a0, rate, *ones), observation)
+    directions = torch.randn(tries, 1, n, generator=torch.Generator().manual_seed(5),
+                             dtype=torch.float64)
+    try:
+        for k in range(tries):
+            x0 = 0.05 * k * directions[k]                # model units: k = 0 is the mean
+            jac = [torch.autograd.functional.jacobian(lambda x: fn(x)[0], x0)[:, 0, :]
+                   for fn in fns]
+            gap = max(float((central_difference(fn, x0, JACOBIAN_STEP) - j.detach()).abs().max())
+                      for fn, j in zip(fns, jac))
+            if gap < 1e-6:
+                break
+        else:
+            raise SystemExit(f'jacobian check: no point of {tries} where the modules are smooth '
+                             f'within the step {JACOBIAN_STEP}')
+    finally:
+        nets.float()
     return {
         'state': x0[0].tolist(),
         'action': [float(v) for v in norm.action_mean],
         'rate_hz': JACOBIAN_CHECK_RATE_HZ,
-        'transition': f.tolist(),
-        'observation': h.tolist(),
-        'note': ('torch autograd at the state mean (model units) and the action mean '
-                 '(physical units), deterministic modules; rows: outputs, columns: state'),
+        'transition': jac[0].tolist(),
+        'observation': jac[1].tolist(),
+        'note': (f'torch autograd (float64) at this state (model units; point {k} of the '
+                 f'sequence, 0 the state mean, the first where the modules are smooth within '
+                 f'the step {JACOBIAN_STEP}) and the action mean (physical units), '
+                 f'deterministic modules; rows: outputs, columns: state'),
     }
 
 

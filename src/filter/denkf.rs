@@ -437,6 +437,10 @@ impl<M: Models> DenkfFilter<M> {
                 self.last_rejection = None;
                 Ok((StepKind::Updated, Some(i)))
             }
+            Err(e) if e.dropped_the_ensemble() => {
+                self.state = FilterState::Uninitialised;
+                Err(e)
+            }
             Err(e) => {
                 self.last_rejection = Some(e);
                 Ok((StepKind::Rejected, None))

@@ -162,6 +162,16 @@ pub enum FilterError {
         /// Which dimension, and its standard deviation.
         status: crate::filter::SpreadStatus,
     },
+    /// Every particle of the particle filter is far from the observation (the best one's
+    /// normalised squared innovation per dimension above [`crate::filter::LOST_TRACK_NIS_PER_DIM`]):
+    /// the set has lost the track, and its weights no longer say which particle is nearer. The
+    /// filter has dropped it and is uninitialised again; the next observation re-initialises it
+    /// from the sensor.
+    #[error("particle set lost the track: the best particle's innovation is {nis_per_dim:.3e} sigma^2 per dimension; re-initialising from the sensor")]
+    LostTrack {
+        /// The best particle's normalised squared innovation per observation dimension.
+        nis_per_dim: f64,
+    },
     /// A quaternion (a member's, a mean's or a given pose's) has (near) zero norm.
     #[error("quaternion of `{what}` has norm {norm}, cannot normalise")]
     DegenerateQuaternion {
@@ -192,12 +202,14 @@ pub enum FilterError {
 }
 
 impl FilterError {
-    /// True when the filter dropped its ensemble as unhealthy (a non-finite member, or a
-    /// spread out of bounds): it is uninitialised and the next observation re-initialises it.
+    /// True when the filter dropped its ensemble as unhealthy (a non-finite member, a spread
+    /// out of bounds, or a particle set that lost the track): it is uninitialised and the next observation re-initialises it.
     pub fn dropped_the_ensemble(&self) -> bool {
         matches!(
             self,
-            FilterError::SpreadOutOfBounds { .. } | FilterError::NonFiniteEnsemble { .. }
+            FilterError::SpreadOutOfBounds { .. }
+                | FilterError::NonFiniteEnsemble { .. }
+                | FilterError::LostTrack { .. }
         )
     }
 }

@@ -105,7 +105,7 @@ pub use ensemble::{check_spread, draw_members, SpreadStatus};
 pub use error::{FilterError, ModelError, ModelStage};
 pub use estimate::{Estimate, StepKind};
 pub use models::{FreeMotionSpec, Models, Observation};
-pub use particle::{ParticleWorkspace, ResampleInfo};
+pub use particle::{ParticleWorkspace, ResampleInfo, LOST_TRACK_NIS_PER_DIM};
 pub use stats::{
     average_quaternions, covariance_into, normalise_quaternion, pose_covariance, quat_conj,
     quat_mul, rotation_exp, rotation_vector, row_means, row_std, QUATERNION_NORM_EPS,

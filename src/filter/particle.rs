@@ -26,11 +26,21 @@ use rand_distr::StandardNormal;
 use crate::filter::error::FilterError;
 use crate::filter::update::{cholesky_with_jitter, UpdateInfo};
 
+/// Above this normalised squared innovation per dimension for its best particle (every
+/// particle 10 sigma from the sensor on average over the axes, where a tracking set has one
+/// within about 1) the particle set has lost the track: the filter drops it and re-initialises
+/// from the sensor. Without the check a set that lost the sensor at a large inflation ran off
+/// to 10^14 mm and stayed there.
+pub const LOST_TRACK_NIS_PER_DIM: f64 = 100.0;
+
 /// What one particle update did, beside the factorisation of the kernel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ResampleInfo {
     /// The effective sample size `1 / sum w_j^2` before resampling (1..=E).
     pub effective_size: f64,
+    /// The best particle's normalised squared innovation per observation dimension,
+    /// `min_j sum_k (y_k - h(x_j)_k)^2 / r_k / O`: about 1 while the set tracks the sensor.
+    pub best_nis_per_dim: f64,
     /// The Cholesky attempt of the kernel's covariance.
     pub kernel: UpdateInfo,
 }
@@ -109,6 +119,7 @@ impl ParticleWorkspace {
         }
         self.w /= total;
         let effective_size = 1.0 / self.w.iter().map(|w| w * w).sum::<f64>();
+        let best_nis_per_dim = -2.0 * max / y.len() as f64;
         // The weighted moments the kernel is shaped by.
         self.mean.fill(0.0);
         for j in 0..e {
@@ -158,6 +169,7 @@ impl ParticleWorkspace {
         }
         Ok(ResampleInfo {
             effective_size,
+            best_nis_per_dim,
             kernel,
         })
     }
@@ -208,6 +220,22 @@ mod tests {
         assert!((mean - 1.0).abs() < 0.05, "mean {mean}");
         assert!(info.effective_size > 1.0 && info.effective_size < e as f64 / 4.0);
         assert!(out.iter().all(|v| (v - 1.0).abs() < 0.6));
+        // A particle sits within 0.01 of y = 1: its innovation is a fraction of sqrt(r).
+        assert!(info.best_nis_per_dim < 0.1, "{info:?}");
+    }
+
+    #[test]
+    fn particles_all_far_from_the_observation_say_so() {
+        // Every particle at least 10 sqrt(r) from y: the best one's NIS per dimension is 100.
+        let x = DMatrix::from_row_slice(2, 3, &[2.0, 3.0, 4.0, 1.0, 1.0, 1.0]);
+        let y = DVector::from_vec(vec![1.0, 0.0]);
+        let r = DVector::from_vec(vec![0.01, 0.01]);
+        let mut ws = ParticleWorkspace::new(2, 3);
+        let mut out = DMatrix::zeros(2, 3);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let info = ws.update_into(&mut rng, &x, &x, &y, &r, &mut out).unwrap();
+        // min over particles of ((x0 - 1)^2 + 1) / 0.01 / 2 = (1 + 1) / 0.02
+        assert!((info.best_nis_per_dim - 100.0).abs() < 1e-9, "{info:?}");
     }
 
     #[test]

@@ -6,6 +6,7 @@ use crate::filter::denkf::FilterState;
 use crate::filter::error::{FilterError, ModelStage};
 use crate::filter::estimate::StepKind;
 use crate::filter::models::{Models, Observation};
+use crate::filter::particle::LOST_TRACK_NIS_PER_DIM;
 use crate::filter::stats::row_means;
 use crate::filter::update::{check_finite, UpdateInfo};
 
@@ -118,6 +119,11 @@ impl<M: Models> DenkfFilter<M> {
             &mut self.x_next,
         )?;
         std::mem::swap(&mut self.x, &mut self.x_next);
+        if info.best_nis_per_dim > LOST_TRACK_NIS_PER_DIM {
+            return Err(FilterError::LostTrack {
+                nis_per_dim: info.best_nis_per_dim,
+            });
+        }
         Ok(info.kernel)
     }
 }
