@@ -88,8 +88,8 @@ fn replay_bag(bag_args: &[&str], estimator: &str, extra: &[&str]) -> serde_json:
 
 #[test]
 fn every_estimator_replays_the_demo_bag() {
-    // The Kalman filters beat the open loop; the particle filter gains with particles (32 in
-    // a 10-d state are too few for it to beat the open loop here) and does at 128.
+    // The Kalman filters beat the open loop; the particle filter gains with particles (with
+    // the shipped model 10.4 mm at 32 and 8.5 at 128, open loop 26.2) and beats the open loop.
     let mae = |estimator: &str, extra: &[&str]| {
         let s = replay_mae(estimator, extra);
         assert_eq!(s["estimator"], estimator, "{s}");
@@ -113,6 +113,10 @@ fn every_estimator_replays_the_demo_bag() {
         );
     }
     let dpf_32 = mae("dpf", &[]);
+    assert!(
+        dpf_32 < open_loop,
+        "dpf: {dpf_32} mm, open loop {open_loop} mm"
+    );
     let dpf_128 = mae("dpf", &["-p", "ensemble_size:=128"]);
     assert!(
         dpf_128 < dpf_32,
