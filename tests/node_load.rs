@@ -47,6 +47,13 @@ struct Run {
 
 /// The node at `rate_hz`, the listening peer, and `denkf sim --publish` with `sim_args`.
 fn run_under(domain: u16, rate_hz: f64, sim_args: &[&str], tag: &str) -> Run {
+    // The waits follow the simulated time asked for (`--duration`, the simulator's default 60 s).
+    let sim_seconds: f64 = sim_args
+        .windows(2)
+        .find(|w| w[0] == "--duration")
+        .and_then(|w| w[1].parse().ok())
+        .unwrap_or(60.0);
+    let limit = Duration::from_secs_f64(sim_seconds + 60.0);
     let dir = tempfile::tempdir().unwrap();
     let mut node_cmd = denkf(domain);
     node_cmd.args([
@@ -67,7 +74,8 @@ fn run_under(domain: u16, rate_hz: f64, sim_args: &[&str], tag: &str) -> Run {
         .arg("listen")
         .arg(&peer_json)
         .args(["--domain", &domain.to_string()])
-        .args(["--timeout", "120", "--idle", "1.5", "--trim", "1.0"]);
+        .args(["--timeout", &format!("{}", sim_seconds + 120.0)])
+        .args(["--idle", "1.5", "--trim", "1.0"]);
     let mut peer = Logged::spawn(peer_cmd, dir.path(), &format!("peer-{tag}"));
     peer.wait_for("ready", Duration::from_secs(30), |out, _| {
         out.contains("ready")
@@ -94,7 +102,7 @@ fn run_under(domain: u16, rate_hz: f64, sim_args: &[&str], tag: &str) -> Run {
             rss_end = r;
             rss_peak = rss_peak.max(r);
         }
-        if started.elapsed() > Duration::from_secs(600) {
+        if started.elapsed() > limit {
             break;
         }
         if sim_done(&mut sim) {
