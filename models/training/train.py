@@ -168,7 +168,8 @@ class Trainer:
         for key in ('free_motion', 'free_motion_runs', 'process_noise_sigma'):
             if key in ck['metrics']:
                 self.metrics[key] = ck['metrics'][key]
-        self.metrics['init_from'] = {'checkpoint': str(path), 'config': ck['config']['name'],
+        self.metrics['init_from'] = {'checkpoint': repo_relative(path),
+                                     'config': ck['config']['name'],
                                      'steps': ck['config']['steps'],
                                      'compute_s': round(ck['seconds'], 1)}
         self.seconds = float(ck['seconds'])
@@ -496,6 +497,16 @@ class Trainer:
             self.opt = self.make_optimiser()
             self.save()
         return self.metrics
+
+
+def repo_relative(path: Path) -> str:
+    """The path relative to the repository when it lies inside it (manifests name no local
+    directories), else as given."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
 
 
 def init_checkpoint(config, out_root: Path) -> Path:
