@@ -209,7 +209,7 @@ class Trainer:
     def make_optimiser(self):
         params = self.nets.parameters()
         if STAGES[min(self.stage, len(STAGES) - 1)] == 'end_to_end' and self.noise_calibrated():
-            # The end-to-end windows start at the truth, so their loss is lowered by distrusting
+            # Windows that start at the truth (the default start) lower their loss by distrusting
             # the sensor: r keeps the noise stage's fit (its scale recalibrated after the stage).
             noise = {id(q) for q in self.nets.noise.parameters()}
             params = [q for q in self.nets.parameters() if id(q) not in noise]
