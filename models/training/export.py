@@ -4,6 +4,7 @@ dims, tensors, masks, normalisation, units, embeddings, trained rates and placem
 provenance (data, seed, steps, validation metrics). Then the parity check: each exported file
 in ONNX Runtime against torch on the same inputs and masks.
 """
+import copy
 import json
 import math
 import shutil
@@ -195,8 +196,8 @@ def jacobian_check(nets: DenkfNets, norm: Normalisation, tries=64):
     at zero: where one's pre-activation lies within the step, the central difference is the
     secant across the kink, 0.018 off autograd for the shipped transition at the mean, and the
     two would not measure the same thing)."""
-    t = nets.transition.double()
-    observation = nets.observation.double()
+    nets = copy.deepcopy(nets).double()                # the caller's modules stay float32
+    t, observation = nets.transition, nets.observation
     n = nets.state_dim
     a0 = torch.zeros(1, 40, dtype=torch.float64)       # the action mean, normalised
     rate = torch.tensor([[JACOBIAN_CHECK_RATE_HZ]], dtype=torch.float64)
@@ -204,20 +205,17 @@ def jacobian_check(nets: DenkfNets, norm: Normalisation, tries=64):
     fns = (lambda x: t(x, a0, rate, *ones), observation)
     directions = torch.randn(tries, 1, n, generator=torch.Generator().manual_seed(5),
                              dtype=torch.float64)
-    try:
-        for k in range(tries):
-            x0 = 0.05 * k * directions[k]                # model units: k = 0 is the mean
-            jac = [torch.autograd.functional.jacobian(lambda x: fn(x)[0], x0)[:, 0, :]
-                   for fn in fns]
-            gap = max(float((central_difference(fn, x0, JACOBIAN_STEP) - j.detach()).abs().max())
-                      for fn, j in zip(fns, jac))
-            if gap < 1e-6:
-                break
-        else:
-            raise SystemExit(f'jacobian check: no point of {tries} where the modules are smooth '
-                             f'within the step {JACOBIAN_STEP}')
-    finally:
-        nets.float()
+    for k in range(tries):
+        x0 = 0.05 * k * directions[k]                    # model units: k = 0 is the mean
+        jac = [torch.autograd.functional.jacobian(lambda x: fn(x)[0], x0)[:, 0, :]
+               for fn in fns]
+        gap = max(float((central_difference(fn, x0, JACOBIAN_STEP) - j.detach()).abs().max())
+                  for fn, j in zip(fns, jac))
+        if gap < 1e-6:
+            break
+    else:
+        raise SystemExit(f'jacobian check: no point of {tries} where the modules are smooth '
+                         f'within the step {JACOBIAN_STEP}')
     return {
         'state': x0[0].tolist(),
         'action': [float(v) for v in norm.action_mean],

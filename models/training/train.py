@@ -145,6 +145,7 @@ class Trainer:
         state = ck['nets']
         fresh_noise = (ck['config'].get('noise_form', 'square')
                        != self.config.get('noise_form', 'square'))
+        optional = ('noise.',) if fresh_noise else ()
         if fresh_noise:
             # Another form of the noise model: it starts afresh (its stage fits it).
             state = {k: v for k, v in state.items() if not k.startswith('noise.')}
@@ -153,7 +154,7 @@ class Trainer:
             state = convert_label_code(state, int(self.config.get('obs_window', 1)))
             before = DenkfNets.from_config(ck['config'])
             before.load_state_dict(ck['nets'])
-            self.load_weights(path, state, fresh_noise)
+            self.load_weights(path, state, optional)
             _, y, present, labels, rate, action = self.val_ticks_for_check()
             with torch.no_grad():
                 a, _ = before.sensor(y, labels, present, rate, action, None, None)
@@ -163,7 +164,7 @@ class Trainer:
                   'after the conversion')
             if diff > 1e-4:
                 raise SystemExit(f'{path}: the label conversion changed the sensor ({diff})')
-        self.load_weights(path, state, fresh_noise)
+        self.load_weights(path, state, optional)
         self.norm = Normalisation.from_json(ck['norm'])
         for key in ('free_motion', 'free_motion_runs', 'process_noise_sigma'):
             if key in ck['metrics']:
@@ -175,10 +176,11 @@ class Trainer:
         self.seconds = float(ck['seconds'])
         self.init_curves = ck.get('curves', {})
 
-    def load_weights(self, path, state, fresh_noise):
-        """Loads a state dict, which lacks the noise model where that starts afresh."""
+    def load_weights(self, path, state, optional=()):
+        """Loads a state dict; only weights under the `optional` prefixes may be missing (they
+        keep their initial values)."""
         missing, unexpected = self.nets.load_state_dict(state, strict=False)
-        if unexpected or any(not (fresh_noise and k.startswith('noise.')) for k in missing):
+        if unexpected or any(not k.startswith(tuple(optional)) for k in missing):
             raise SystemExit(f'{path}: checkpoint does not fit the config '
                              f'(missing {missing}, unexpected {unexpected})')
 
@@ -243,10 +245,7 @@ class Trainer:
         if ck.get('stages') != list(STAGES):
             raise SystemExit(f'{path}: written with the stages in another order '
                              f'({ck.get("stages", "before free_motion moved")}); train afresh')
-        missing, unexpected = self.nets.load_state_dict(ck['nets'], strict=False)
-        if unexpected or any(not k.startswith('free_motion.') for k in missing):
-            raise SystemExit(f'{path}: checkpoint does not fit the config '
-                             f'(missing {missing}, unexpected {unexpected})')
+        self.load_weights(path, ck['nets'], optional=('free_motion.',))
         self.stage, self.step = ck['stage'], ck['step']
         self.opt = self.make_optimiser()
         # Mid-stage only: a stage starts with a fresh optimiser (and a checkpoint of fewer

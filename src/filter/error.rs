@@ -203,7 +203,8 @@ pub enum FilterError {
 
 impl FilterError {
     /// True when the filter dropped its ensemble as unhealthy (a non-finite member, a spread
-    /// out of bounds, or a particle set that lost the track): it is uninitialised and the next observation re-initialises it.
+    /// out of bounds, or a particle set that lost the track): it is uninitialised and the next
+    /// observation re-initialises it.
     pub fn dropped_the_ensemble(&self) -> bool {
         matches!(
             self,

@@ -152,6 +152,12 @@ pub mod geometry_msgs {
             }
         }
     }
+    impl Quaternion {
+        /// The quaternion [x, y, z, w].
+        pub fn from_xyzw([x, y, z, w]: [f64; 4]) -> Self {
+            Self { x, y, z, w }
+        }
+    }
     ros_message!(
         Quaternion,
         QUATERNION,
@@ -183,15 +189,10 @@ pub mod geometry_msgs {
     }
     impl Pose {
         /// The pose of a position [x, y, z] and a quaternion [x, y, z, w].
-        pub fn from_arrays([x, y, z]: [f64; 3], [qx, qy, qz, qw]: [f64; 4]) -> Self {
+        pub fn from_arrays([x, y, z]: [f64; 3], xyzw: [f64; 4]) -> Self {
             Self {
                 position: Point { x, y, z },
-                orientation: Quaternion {
-                    x: qx,
-                    y: qy,
-                    z: qz,
-                    w: qw,
-                },
+                orientation: Quaternion::from_xyzw(xyzw),
             }
         }
     }

@@ -555,8 +555,9 @@ fn build_messages(
         stamp: Time::from_nanos(stamp_ns),
         frame_id: params.frames.base.clone(),
     };
-    let [x, y, z] = est.position();
-    let [qx, qy, qz, qw] = est.orientation();
+    let position = est.position();
+    let [x, y, z] = position;
+    let orientation = est.orientation();
     let s = est.mean.len();
     let mut covariance = Vec::with_capacity(s * s);
     for r in 0..s {
@@ -569,19 +570,14 @@ fn build_messages(
         child_frame_id: params.frames.tip.clone(),
         transform: Transform {
             translation: Vector3 { x, y, z },
-            rotation: Quaternion {
-                x: qx,
-                y: qy,
-                z: qz,
-                w: qw,
-            },
+            rotation: Quaternion::from_xyzw(orientation),
         },
     });
     OutputMessages {
         pose: PoseWithCovarianceStamped {
             header: header.clone(),
             pose: PoseWithCovariance {
-                pose: Pose::from_arrays([x, y, z], [qx, qy, qz, qw]),
+                pose: Pose::from_arrays(position, orientation),
                 covariance: est.pose_covariance_row_major(),
             },
         },
