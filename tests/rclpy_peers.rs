@@ -209,3 +209,75 @@ fn rclpy_follows_the_replay_clock_with_use_sim_time() {
     assert!(lag["min"].as_f64().unwrap() >= -0.05, "{r}");
     assert!(lag["max"].as_f64().unwrap() < 0.2, "{r}");
 }
+
+#[test]
+fn an_imu_driver_that_leaves_and_returns_with_another_qos_is_taken_back() {
+    if !in_loopback_netns("an_imu_driver_that_leaves_and_returns_with_another_qos_is_taken_back") {
+        return;
+    }
+    const DOMAIN: u16 = 83;
+    let dir = tempfile::tempdir().unwrap();
+    let mut node_cmd = denkf(DOMAIN);
+    node_cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
+    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let json = dir.path().join("imu-return.json");
+    let mut peer = start_rclpy_peer(DOMAIN, dir.path(), "imu-return", &json, "15");
+    peer.finish_ok(Duration::from_secs(90));
+    node.signal("TERM");
+    node.finish_ok(Duration::from_secs(10));
+    let r = read_report(&json, &peer);
+    eprintln!("rclpy imu-return: {r:#}");
+    let topic = r["topic"].as_str().unwrap();
+    let phase = |name: &str| &r["phases"][name];
+    let levels = |name: &str| -> Vec<u64> {
+        phase(name)["levels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(Value::as_u64)
+            .collect()
+    };
+
+    // Poses at the node's 30 Hz in every phase (5 s each): the four IMUs left carry the gap.
+    for name in ["before", "gone", "back"] {
+        let poses = phase(name)["poses"].as_u64().unwrap();
+        assert!(poses >= 120, "{name}: {poses} poses\n{}", node.describe());
+    }
+    // While its driver is gone, /diagnostics warns and names it.
+    let gone = phase("gone");
+    assert!(levels("gone").contains(&1), "{gone}");
+    let named = gone["messages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .any(|m| m.contains("silent") && m.contains(topic));
+    assert!(named, "{gone}");
+    assert!(
+        gone["silent"]
+            .as_array()
+            .unwrap()
+            .contains(&Value::from("true")),
+        "{gone}"
+    );
+    // Back on a reliable publisher (drivers use best effort; the node's best-effort reader
+    // matches either): in the sets again, at its rate, and the node is OK.
+    let back = phase("back");
+    assert_eq!(levels("back").last(), Some(&0), "{back}");
+    assert_eq!(
+        back["silent"].as_array().unwrap().last(),
+        Some(&Value::from("false")),
+        "{back}"
+    );
+    let rate: f64 = back["rate_hz"]
+        .as_array()
+        .unwrap()
+        .last()
+        .and_then(Value::as_str)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no rate for {topic} in {back}"));
+    assert!((rate - 30.0).abs() < 3.0, "{rate} Hz\n{back}");
+}

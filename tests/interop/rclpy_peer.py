@@ -10,6 +10,9 @@ colcon (`scripts/setup.sh --ros`). Run with .venv-ros/bin/python after
                              node's publisher cannot serve (transient local) and counts the
                              incompatible-QoS events; calls ~/reset and ~/set_pose (a good and
                              a refused call); lists, describes, reads and sets parameters.
+  imu-return JSON --seconds S  the driver of `session` whose third IMU's publisher goes away for
+                             S/3 and comes back with another QoS (reliable); the node's
+                             /diagnostics and poses per phase.
   clock JSON --seconds S     a use_sim_time listener: /clock and ~/pose, each pose's stamp
                              against rclpy's simulated clock at its arrival.
 
@@ -81,6 +84,106 @@ def call(executor, client, request, timeout):
     return (future.result() if future.done() else None), time.monotonic() - t0
 
 
+class Driver:
+    """A robot driver: five sensor_msgs/Imu (best effort, as drivers publish them) and the
+    PressureCommand (reliable) at 30 Hz, with one IMU's publisher removable and re-creatable
+    with another QoS."""
+
+    def __init__(self, node):
+        self.node = node
+        self.imus = [node.create_publisher(Imu, t, qos_profile_sensor_data) for t in IMU_TOPICS]
+        self.pressure = node.create_publisher(PressureCommand, PRESSURE_TOPIC, RELIABLE)
+        self.sent = {'imu': 0, 'pressure': 0}
+        node.create_timer(1.0 / RATE_HZ, self.drive)
+
+    def drop_imu(self, k):
+        """IMU k's publisher destroyed (its driver gone)."""
+        self.node.destroy_publisher(self.imus[k])
+        self.imus[k] = None
+
+    def restore_imu(self, k, qos):
+        """IMU k back, on a new publisher with `qos`."""
+        self.imus[k] = self.node.create_publisher(Imu, IMU_TOPICS[k], qos)
+
+    def drive(self):
+        now = self.node.get_clock().now().to_msg()
+        t = now.sec + 1e-9 * now.nanosec
+        for k, pub in enumerate(self.imus):
+            if pub is None:
+                continue
+            m = Imu()
+            m.header.stamp = now
+            m.header.frame_id = f'imu_{k}'
+            tilt = 0.05 * (k + 1) * math.sin(0.5 * t + k)
+            m.linear_acceleration.x = 9.81 * math.sin(tilt)
+            m.linear_acceleration.z = 9.81 * math.cos(tilt)
+            m.angular_velocity.y = 0.025 * (k + 1) * math.cos(0.5 * t + k)
+            m.orientation_covariance[0] = -1.0
+            pub.publish(m)
+            self.sent['imu'] += 1
+        c = PressureCommand()
+        c.header.stamp = now
+        c.header.frame_id = 'base'
+        c.pressures = [60.0 + 20.0 * math.sin(0.3 * t + 0.2 * i) for i in range(40)]
+        self.pressure.publish(c)
+        self.sent['pressure'] += 1
+
+
+def diagnostics_level(status):
+    return (int.from_bytes(status.level, 'little') if isinstance(status.level, bytes)
+            else int(status.level))
+
+
+def imu_return(args):
+    """Three phases of S/3: all five IMUs; the third IMU's publisher gone; that IMU back on a
+    new publisher with another QoS (reliable, depth 10, where drivers use best effort). Per
+    phase: poses, and the node's /diagnostics (levels, messages, and its silent flag and rate
+    for that IMU)."""
+    rclpy.init()
+    robot = Node('rclpy_robot')
+    tools = Node('rclpy_tools')
+    executor = SingleThreadedExecutor()
+    executor.add_node(robot)
+    executor.add_node(tools)
+    driver = Driver(robot)
+    k, topic = 2, IMU_TOPICS[2]
+    phases = {name: {'poses': 0, 'levels': [], 'messages': [], 'silent': [], 'rate_hz': []}
+              for name in ('before', 'gone', 'back')}
+    phase = ['before']
+
+    def on_pose(_):
+        phases[phase[0]]['poses'] += 1
+
+    def on_diagnostics(m):
+        for status in m.status:
+            if 'denkf' not in status.name:
+                continue
+            p = phases[phase[0]]
+            p['levels'].append(diagnostics_level(status))
+            if status.message not in p['messages']:
+                p['messages'].append(status.message)
+            values = {v.key: v.value for v in status.values}
+            p['silent'].append(values.get(f'input.{topic}.silent'))
+            p['rate_hz'].append(values.get(f'input.{topic}.rate_hz'))
+
+    tools.create_subscription(PoseWithCovarianceStamped, '/denkf/pose', on_pose, RELIABLE)
+    tools.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, RELIABLE)
+    third = args.seconds / 3
+    spin_for(executor, third)
+    phase[0] = 'gone'
+    driver.drop_imu(k)
+    spin_for(executor, third)
+    phase[0] = 'back'
+    driver.restore_imu(k, RELIABLE)
+    spin_for(executor, third)
+    report = {'topic': topic, 'phases': phases, 'sent': driver.sent}
+    with open(args.json, 'w') as f:
+        json.dump(report, f, indent=1)
+    print('done', flush=True)
+    executor.shutdown()
+    rclpy.shutdown()
+
+
 def session(args):
     rclpy.init()
     robot = Node('rclpy_robot')
@@ -91,32 +194,8 @@ def session(args):
     report = {'errors': []}
 
     # The robot driver: five IMUs and the pressure command at 30 Hz.
-    imus = [robot.create_publisher(Imu, t, qos_profile_sensor_data) for t in IMU_TOPICS]
-    pressure = robot.create_publisher(PressureCommand, PRESSURE_TOPIC, RELIABLE)
-    sent = {'imu': 0, 'pressure': 0}
-
-    def drive():
-        now = robot.get_clock().now().to_msg()
-        t = now.sec + 1e-9 * now.nanosec
-        for k, pub in enumerate(imus):
-            m = Imu()
-            m.header.stamp = now
-            m.header.frame_id = f'imu_{k}'
-            tilt = 0.05 * (k + 1) * math.sin(0.5 * t + k)
-            m.linear_acceleration.x = 9.81 * math.sin(tilt)
-            m.linear_acceleration.z = 9.81 * math.cos(tilt)
-            m.angular_velocity.y = 0.025 * (k + 1) * math.cos(0.5 * t + k)
-            m.orientation_covariance[0] = -1.0
-            pub.publish(m)
-            sent['imu'] += 1
-        c = PressureCommand()
-        c.header.stamp = now
-        c.header.frame_id = 'base'
-        c.pressures = [60.0 + 20.0 * math.sin(0.3 * t + 0.2 * i) for i in range(40)]
-        pressure.publish(c)
-        sent['pressure'] += 1
-
-    robot.create_timer(1.0 / RATE_HZ, drive)
+    driver = Driver(robot)
+    sent = driver.sent
 
     # The tools: echo every output.
     echoes = {name: Echo() for name in ('pose', 'ensemble', 'virtual_force', 'diagnostics')}
@@ -153,7 +232,7 @@ def session(args):
         for status in m.status:
             if 'denkf' in status.name:
                 e.count += 1
-                e.level = int.from_bytes(status.level, 'little') if isinstance(status.level, bytes) else int(status.level)
+                e.level = diagnostics_level(status)
                 e.message = status.message
 
     tools.create_subscription(PoseWithCovarianceStamped, '/denkf/pose', on_pose, RELIABLE)
@@ -284,12 +363,12 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawTextHelpFormatter)
     sub = parser.add_subparsers(dest='command', required=True)
-    for name in ('session', 'clock'):
+    for name in ('session', 'clock', 'imu-return'):
         p = sub.add_parser(name)
         p.add_argument('json')
         p.add_argument('--seconds', type=float, default=12.0)
     args = parser.parse_args()
-    {'session': session, 'clock': clock}[args.command](args)
+    {'session': session, 'clock': clock, 'imu-return': imu_return}[args.command](args)
 
 
 if __name__ == '__main__':
