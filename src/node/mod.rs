@@ -85,6 +85,7 @@ pub mod input_log;
 pub mod mocap;
 mod publishers;
 mod record;
+mod record_queue;
 pub mod ros_args;
 mod setup;
 

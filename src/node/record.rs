@@ -6,6 +6,7 @@ use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_msgs::Empty;
 use crate::msg::PressureCommand;
 use crate::node::feeds::Input;
+use crate::node::record_queue::{Outcome, RecordQueue, RecordSink};
 use crate::node::{NodeError, NodeSetup, RECORD_RESET_TOPIC, RECORD_SET_POSE_TOPIC};
 use crate::outputs::{BagEstimates, EstimateTopics};
 use crate::pipeline::StepOutput;
@@ -15,8 +16,29 @@ use crate::sync::Nanos;
 /// Writes what the node took and published to a rosbag2 MCAP bag: the inputs under the params'
 /// topic names with their **arrival** times as log times (so `denkf replay` with the same params
 /// file and seed reproduces the estimates), `reset` and `set_pose` calls likewise under
-/// [`RECORD_RESET_TOPIC`] and [`RECORD_SET_POSE_TOPIC`], the outputs at their stamps.
+/// [`RECORD_RESET_TOPIC`] and [`RECORD_SET_POSE_TOPIC`], the outputs at their stamps. The writes
+/// happen on a thread of their own behind a bounded queue ([`RecordQueue`]): a slow or full disk
+/// costs the recording, never the event loop.
 pub(super) struct Recorder {
+    queue: RecordQueue<Record>,
+}
+
+/// One thing to record, owned by the queue.
+pub(super) enum Record {
+    Imu(usize, Box<Imu>, u64),
+    Pressure(PressureCommand, u64),
+    Reset(u64),
+    SetPose(Box<PoseWithCovarianceStamped>, u64),
+    Output(Box<StepOutput>),
+    Diagnostics(DiagnosticArray, u64),
+}
+
+/// Records queued at most (about 12 s of the arm's traffic at 30 Hz with five IMUs at 50 Hz,
+/// a few MiB): what a disk that stalls for longer costs the recording.
+pub const RECORDING_QUEUE: usize = 4096;
+
+/// The bag and its topics, on the writer thread.
+struct BagRecording {
     bag: crate::bag::BagWriter,
     imus: Vec<crate::bag::TopicId>,
     pressure: crate::bag::TopicId,
@@ -24,7 +46,31 @@ pub(super) struct Recorder {
     diagnostics: crate::bag::TopicId,
     reset: crate::bag::TopicId,
     set_pose: crate::bag::TopicId,
-    failed: bool,
+}
+
+impl RecordSink for BagRecording {
+    type Record = Record;
+    type Error = crate::bag::BagError;
+
+    fn write(&mut self, record: &Record) -> Result<(), Self::Error> {
+        match record {
+            Record::Imu(i, imu, t) => self.bag.write(self.imus[*i], *t, *t, imu.as_ref()),
+            Record::Pressure(c, t) => self.bag.write(self.pressure, *t, *t, c),
+            Record::Reset(t) => self.bag.write(self.reset, *t, *t, &Empty::default()),
+            Record::SetPose(pose, t) => self.bag.write(self.set_pose, *t, *t, pose.as_ref()),
+            Record::Output(out) => self.estimates.write(&mut self.bag, out).map(|_| ()),
+            Record::Diagnostics(msg, t) => self.bag.write(self.diagnostics, *t, *t, msg),
+        }
+    }
+
+    fn finish(self) -> Result<String, Self::Error> {
+        let s = self.bag.finish()?;
+        Ok(format!(
+            "recorded {} messages to {}",
+            s.message_count,
+            s.path.display()
+        ))
+    }
 }
 
 /// Uncompressed chunk size of `--record` (rosbag2 uses 768 KiB): a chunk is readable once it is
@@ -46,7 +92,7 @@ impl Recorder {
         for (t, q) in params.imu_topics.iter().zip(&setup.imu_qos) {
             imus.push(bag.add_topic::<Imu>(t, q).map_err(fail)?);
         }
-        Ok(Self {
+        let recording = BagRecording {
             pressure: bag
                 .add_topic::<PressureCommand>(&params.pressure_topic, &setup.pressure_qos)
                 .map_err(fail)?,
@@ -65,65 +111,50 @@ impl Recorder {
                 .map_err(fail)?,
             imus,
             bag,
-            failed: false,
-        })
-    }
-
-    fn check(&mut self, r: Result<(), crate::bag::BagError>) {
-        if let Err(e) = r {
-            if !self.failed {
-                tracing::warn!("recording: {e} (recording stopped)");
-            }
-            self.failed = true;
-        }
+        };
+        let queue = RecordQueue::spawn(recording, RECORDING_QUEUE)
+            .map_err(|e| NodeError::Record(format!("starting the recording's writer: {e}")))?;
+        Ok(Self { queue })
     }
 
     pub(super) fn input(&mut self, input: &Input) {
-        if self.failed {
-            return;
-        }
         let t = input.arrival_ns().max(0) as u64;
-        let r = match input {
-            Input::Imu(i, imu, _) => self.bag.write(self.imus[*i], t, t, imu.as_ref()),
-            Input::Pressure(c, _) => self.bag.write(self.pressure, t, t, c),
-            Input::Reset(..) => self.bag.write(self.reset, t, t, &Empty::default()),
-            Input::SetPose(pose, ..) => self.bag.write(self.set_pose, t, t, pose.as_ref()),
-        };
-        self.check(r);
+        self.queue.push(match input {
+            Input::Imu(i, imu, _) => Record::Imu(*i, imu.clone(), t),
+            Input::Pressure(c, _) => Record::Pressure(c.clone(), t),
+            Input::Reset(..) => Record::Reset(t),
+            Input::SetPose(pose, ..) => Record::SetPose(pose.clone(), t),
+        });
     }
 
     pub(super) fn output(&mut self, out: &StepOutput) {
-        if self.failed {
-            return;
+        if out.messages.is_some() {
+            self.queue.push(Record::Output(Box::new(out.clone())));
         }
-        let r = self.estimates.write(&mut self.bag, out).map(|_| ());
-        self.check(r);
     }
 
     /// A `/diagnostics` message as published, logged at `stamp_ns`.
     pub(super) fn diagnostics(&mut self, stamp_ns: Nanos, msg: &DiagnosticArray) {
-        if self.failed {
-            return;
-        }
-        let t = stamp_ns.max(0) as u64;
-        let r = self.bag.write(self.diagnostics, t, t, msg);
-        self.check(r);
+        self.queue
+            .push(Record::Diagnostics(msg.clone(), stamp_ns.max(0) as u64));
     }
 
+    /// Writes what is queued and closes the bag (waits for the disk).
     pub(super) fn finish(self) {
-        if self.failed {
+        let end = self.queue.finish();
+        if end.dropped > 0 {
             tracing::warn!(
-                "the recording stopped at its first failed write: the file holds only the chunks written before it"
+                "recording: {} of {} records dropped while the disk was behind",
+                end.dropped,
+                end.dropped + end.written
             );
-            return;
         }
-        match self.bag.finish() {
-            Ok(s) => tracing::info!(
-                "recorded {} messages to {}",
-                s.message_count,
-                s.path.display()
+        match end.outcome {
+            Outcome::Finished(summary) => tracing::info!("{summary}"),
+            Outcome::WriteFailed(_) => tracing::warn!(
+                "the recording stopped at its first failed write: the file holds only the chunks written before it"
             ),
-            Err(e) => tracing::warn!("finishing the recording: {e}"),
+            Outcome::FinishFailed(e) => tracing::warn!("finishing the recording: {e}"),
         }
     }
 }
