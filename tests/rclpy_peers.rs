@@ -40,27 +40,34 @@ fn read_report(path: &Path, peer: &Logged) -> Value {
         .unwrap_or_else(|e| panic!("the rclpy peer's JSON: {e}\n{}", peer.describe()))
 }
 
+/// `denkf run` with the shipped sim_demo params (no per-middleware setting) on `domain`, then
+/// `rclpy_peer.py MODE` beside it for `seconds`; the node stopped with SIGTERM; the peer's
+/// report and the node (for its output).
+fn run_beside_rclpy(domain: u16, dir: &Path, mode: &str, seconds: &str) -> (Value, Logged) {
+    let mut node_cmd = denkf(domain);
+    node_cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
+    let mut node = Logged::spawn(node_cmd, dir, "denkf-run");
+    node.wait_for("ready", Duration::from_secs(30), |_, err| {
+        err.contains("ready: subscribed")
+    });
+    let json = dir.join(format!("{mode}.json"));
+    let mut peer = start_rclpy_peer(domain, dir, mode, &json, seconds);
+    peer.finish_ok(Duration::from_secs(90));
+    node.signal("TERM");
+    node.finish_ok(Duration::from_secs(10));
+    let r = read_report(&json, &peer);
+    eprintln!("rclpy {mode}: {r:#}");
+    (r, node)
+}
+
 #[test]
 fn rclpy_drives_echoes_calls_and_configures_the_node() {
     if !in_loopback_netns("rclpy_drives_echoes_calls_and_configures_the_node") {
         return;
     }
-    const DOMAIN: u16 = 81;
     let dir = tempfile::tempdir().unwrap();
     // The shipped params as they are: no per-middleware setting.
-    let mut node_cmd = denkf(DOMAIN);
-    node_cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
-    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
-    let json = dir.path().join("session.json");
-    let mut peer = start_rclpy_peer(DOMAIN, dir.path(), "session", &json, "10");
-    peer.finish_ok(Duration::from_secs(90));
-    node.signal("TERM");
-    node.finish_ok(Duration::from_secs(10));
-    let r = read_report(&json, &peer);
-    eprintln!("rclpy session: {r:#}");
+    let (r, node) = run_beside_rclpy(81, dir.path(), "session", "10");
 
     // Driven by rclpy publishers, the node estimates at its rate; every output decodes in rclpy.
     let echo = &r["echo"];
@@ -215,21 +222,8 @@ fn an_imu_driver_that_leaves_and_returns_with_another_qos_is_taken_back() {
     if !in_loopback_netns("an_imu_driver_that_leaves_and_returns_with_another_qos_is_taken_back") {
         return;
     }
-    const DOMAIN: u16 = 83;
     let dir = tempfile::tempdir().unwrap();
-    let mut node_cmd = denkf(DOMAIN);
-    node_cmd.args(["run", "--params-file", "launch_configs/sim_demo.yaml"]);
-    let mut node = Logged::spawn(node_cmd, dir.path(), "denkf-run");
-    node.wait_for("ready", Duration::from_secs(30), |_, err| {
-        err.contains("ready: subscribed")
-    });
-    let json = dir.path().join("imu-return.json");
-    let mut peer = start_rclpy_peer(DOMAIN, dir.path(), "imu-return", &json, "15");
-    peer.finish_ok(Duration::from_secs(90));
-    node.signal("TERM");
-    node.finish_ok(Duration::from_secs(10));
-    let r = read_report(&json, &peer);
-    eprintln!("rclpy imu-return: {r:#}");
+    let (r, node) = run_beside_rclpy(83, dir.path(), "imu-return", "15");
     let topic = r["topic"].as_str().unwrap();
     let phase = |name: &str| &r["phases"][name];
     let levels = |name: &str| -> Vec<u64> {

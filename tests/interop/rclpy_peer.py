@@ -129,6 +129,17 @@ class Driver:
         self.sent['pressure'] += 1
 
 
+def robot_and_tools():
+    """rclpy up: the robot driver's node, the tools' node and one executor spinning both."""
+    rclpy.init()
+    robot = Node('rclpy_robot')
+    tools = Node('rclpy_tools')
+    executor = SingleThreadedExecutor()
+    executor.add_node(robot)
+    executor.add_node(tools)
+    return robot, tools, executor
+
+
 def diagnostics_level(status):
     return (int.from_bytes(status.level, 'little') if isinstance(status.level, bytes)
             else int(status.level))
@@ -139,12 +150,7 @@ def imu_return(args):
     new publisher with another QoS (reliable, depth 10, where drivers use best effort). Per
     phase: poses, and the node's /diagnostics (levels, messages, and its silent flag and rate
     for that IMU)."""
-    rclpy.init()
-    robot = Node('rclpy_robot')
-    tools = Node('rclpy_tools')
-    executor = SingleThreadedExecutor()
-    executor.add_node(robot)
-    executor.add_node(tools)
+    robot, tools, executor = robot_and_tools()
     driver = Driver(robot)
     k, topic = 2, IMU_TOPICS[2]
     phases = {name: {'poses': 0, 'levels': [], 'messages': [], 'silent': [], 'rate_hz': []}
@@ -185,12 +191,7 @@ def imu_return(args):
 
 
 def session(args):
-    rclpy.init()
-    robot = Node('rclpy_robot')
-    tools = Node('rclpy_tools')
-    executor = SingleThreadedExecutor()
-    executor.add_node(robot)
-    executor.add_node(tools)
+    robot, tools, executor = robot_and_tools()
     report = {'errors': []}
 
     # The robot driver: five IMUs and the pressure command at 30 Hz.
