@@ -782,6 +782,8 @@ fn virtual_force_and_contact_in_the_filter() {
 struct WithFreeMotion {
     inner: Linear,
     g: [f64; 3],
+    /// The per-step std it gives (`None`: it leaves the spec's `residual_std`).
+    std: Option<[f64; 3]>,
     commands: Vec<f64>,
     fail: bool,
 }
@@ -827,12 +829,21 @@ impl Models for WithFreeMotion {
             residual_std: FREE_MOTION_STD,
         })
     }
-    fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
+    fn free_motion(
+        &mut self,
+        commands: &[f64],
+        position: &mut [f64; 3],
+        std: &mut [f64; 3],
+    ) -> Result<(), ModelError> {
         if self.fail {
             return Err(ModelError::backend("free motion", Broken));
         }
+        assert_eq!(*std, FREE_MOTION_STD, "std holds residual_std on entry");
         self.commands = commands.to_vec();
-        *out = self.g;
+        *position = self.g;
+        if let Some(v) = self.std {
+            *std = v;
+        }
         Ok(())
     }
 }
@@ -847,6 +858,7 @@ fn the_contact_score_measures_the_estimate_against_the_free_motion_model() {
     let models = WithFreeMotion {
         inner: Linear::new(3, 0.001, 0.001, 1e-4),
         g: [0.1, -0.2, 0.3],
+        std: None,
         commands: vec![],
         fail: false,
     };
@@ -854,8 +866,9 @@ fn the_contact_score_measures_the_estimate_against_the_free_motion_model() {
     let expected = |f: &DenkfFilter<WithFreeMotion>| {
         let x = f.members_model_units();
         let g = f.models().g;
+        let sigma = f.models().std.unwrap_or(FREE_MOTION_STD);
         let d2: f64 = (0..3)
-            .map(|i| ((x.row(i).mean() - g[i]) / FREE_MOTION_STD[i]).powi(2))
+            .map(|i| ((x.row(i).mean() - g[i]) / sigma[i]).powi(2))
             .sum();
         (d2 / 3.0).sqrt()
     };
@@ -882,6 +895,17 @@ fn the_contact_score_measures_the_estimate_against_the_free_motion_model() {
     assert_eq!(kind, StepKind::Predicted);
     assert!(held > 2.0 && contact, "{held}");
     assert!((held - expected(&f)).abs() < 1e-9);
+    // A model that gives its per-step std is scored in that unit: the same gap at a quarter of
+    // the std scores four times as high; a std that is no std (0, NaN) falls back to the constant.
+    f.models_mut().std = Some(FREE_MOTION_STD.map(|s| s / 4.0));
+    let sharp = f.step(&action(6), None).unwrap().contact_score;
+    assert!((sharp - expected(&f)).abs() < 1e-9, "{sharp}");
+    assert!(sharp > 3.0 * held, "{sharp} vs {held}");
+    f.models_mut().std = Some([0.1, f64::NAN, 0.0]);
+    let fallback = f.step(&action(6), None).unwrap().contact_score;
+    f.models_mut().std = None;
+    assert!((fallback - expected(&f)).abs() < 1e-9, "{fallback}");
+    let held = fallback;
     // A failing free-motion model holds the score.
     f.models_mut().fail = true;
     f.models_mut().g = [0.1, -0.2, 0.3];
@@ -900,6 +924,7 @@ fn the_contact_score_measures_the_estimate_against_the_free_motion_model() {
     let models = WithFreeMotion {
         inner: Linear::new(3, 0.001, 0.001, 1e-4),
         g: [0.0; 3],
+        std: None,
         commands: vec![],
         fail: true,
     };

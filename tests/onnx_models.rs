@@ -1056,8 +1056,13 @@ fn the_free_motion_model_reads_the_lagged_commands() {
     let l = spec.lags_s.len();
     let commands: Vec<f64> = (0..l).flat_map(action_at).collect();
     let mut g = [0.0; 3];
-    m.free_motion(&commands, &mut g).unwrap();
+    let mut std = spec.residual_std;
+    m.free_motion(&commands, &mut g, &mut std).unwrap();
     assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+    // Its per-step error std, when its graph has one, replaces the constant.
+    let per_step = declared.module.output("position_std").is_some();
+    assert!(std.iter().all(|v| v.is_finite() && *v > 0.0), "{std:?}");
+    assert_eq!(std != spec.residual_std, per_step, "{std:?}");
     let fed = m.last_input(ModelStage::FreeMotion, "commands").unwrap();
     assert_eq!(fed.len(), l * 40, "one row");
     let a = &manifest.normalisation.action;
@@ -1066,16 +1071,16 @@ fn the_free_motion_model_reads_the_lagged_commands() {
     }
     let other: Vec<f64> = (0..l).flat_map(|_| action_at(40)).collect();
     let mut g2 = [0.0; 3];
-    m.free_motion(&other, &mut g2).unwrap();
+    m.free_motion(&other, &mut g2, &mut std).unwrap();
     assert_ne!(g, g2, "other commands, another position");
     assert!(matches!(
-        m.free_motion(&commands[1..], &mut g),
+        m.free_motion(&commands[1..], &mut g, &mut std),
         Err(ModelError::InputLength { .. })
     ));
     let mut bad = commands.clone();
     bad[3] = f64::NAN;
     assert!(matches!(
-        m.free_motion(&bad, &mut g),
+        m.free_motion(&bad, &mut g, &mut std),
         Err(ModelError::InvalidInput { .. })
     ));
 

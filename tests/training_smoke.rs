@@ -148,6 +148,18 @@ fn train_export_and_replay_a_tiny_model() {
             .all(|v| v.as_f64().is_some_and(|v| v > 0.0 && v.is_finite())),
         "{free}"
     );
+    // With its per-step error std (the shipped config's `free_motion_std: per_step`), rescaled
+    // on held-out ticks.
+    assert_eq!(
+        free["module"]["outputs"][1],
+        serde_json::json!({"name": "position_std", "shape": ["E", 3]}),
+        "{free}"
+    );
+    let fitted = &manifest["training"]["metrics"]["free_motion"];
+    assert!(
+        fitted["std_scale"].as_array().is_some_and(|s| s.len() == 3),
+        "{fitted}"
+    );
 
     // The node loads and runs it.
     let json = d("summary.json");

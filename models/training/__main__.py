@@ -9,6 +9,7 @@
     .venv/bin/python -m models.training evaluate  # models/ABLATION.md, measured by the node in replay
 """
 import argparse
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -19,6 +20,13 @@ SHIPPED = ('denkf-fix', 'denkf-pe', 'denkf-pe-te')
 
 
 def denkf_binary():
+    """The node's binary the replays run: `DENKF_EXE` when set (e.g. a copy, so that the tree
+    can be rebuilt while a long evaluation runs), else the release build (built when missing)."""
+    if os.environ.get('DENKF_EXE'):
+        exe = Path(os.environ['DENKF_EXE'])
+        if not exe.is_file():
+            raise SystemExit(f'DENKF_EXE={exe}: no such file')
+        return exe
     exe = ROOT / 'target' / 'release' / 'denkf'
     if not exe.is_file():
         subprocess.run(['cargo', 'build', '--release', '--quiet'], cwd=ROOT, check=True)
@@ -58,6 +66,8 @@ def main(argv=None):
     p = sub.add_parser('prepare', help='simulate the data sets and extract their arrays')
     p.add_argument('--out', type=Path, default=ROOT / 'out')
     p.add_argument('--train-bags', type=int, default=64)
+    p.add_argument('--free-motion-bags', type=int, default=0,
+                   help='extra free-motion runs for the free-motion model (F*)')
     p.add_argument('--train-seconds', type=float, default=120)
     p.add_argument('--test-seconds', type=float, default=120)
     p.add_argument('--jobs', type=int, default=2)
@@ -97,7 +107,8 @@ def main(argv=None):
 
     if args.command == 'prepare':
         from .prepare import prepare
-        prepare(denkf_binary(), args.out, args.train_bags, args.train_seconds, args.test_seconds, args.jobs)
+        prepare(denkf_binary(), args.out, args.train_bags, args.train_seconds, args.test_seconds,
+                args.jobs, args.free_motion_bags)
     elif args.command == 'train':
         from .train import train
         train(args.config, args.data, args.out, args.resume, args.threads)

@@ -51,7 +51,9 @@ def module_specs(nets: DenkfNets, p: float):
         ('observation', nets.observation, [('state', n)], [('obs_pred', n)], []),
         ('noise', nets.noise, [('features', f)], [('r_diag', n)], []),
     ] + ([('free_motion', nets.free_motion,
-           [('commands', len(nets.free_motion.lags_s) * 40)], [('position', 3)], [])]
+           [('commands', len(nets.free_motion.lags_s) * 40)],
+           [('position', 3)] + ([('position_std', 3)] if nets.free_motion.per_step_std else []),
+           [])]
          if nets.free_motion is not None else [])
 
 
@@ -104,7 +106,10 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
                 'residual_std': g.residual_std.tolist(),
                 'calibration': ('RMS position error per axis (model units) on the validation '
                                 f'ticks of the training runs: '
-                                f'{ck["metrics"]["free_motion"]["position_mae_mm"]:.1f} mm MAE'),
+                                f'{ck["metrics"]["free_motion"]["position_mae_mm"]:.1f} mm MAE'
+                                + ('; position_std: its per-step error std, rescaled so that '
+                                   'e^2 / std^2 averages 1 per axis on those ticks'
+                                   if g.per_step_std else '')),
             }
         else:
             modules[name] = spec

@@ -27,7 +27,9 @@ sensor observes the whole state (O = S), so the node initialises the ensemble fr
 - Free motion g_phi(a(t - lags)): the tip position the pressure commands alone give without
   contact, from the commands in effect at fixed lags (0, 0.1, ..., 2 s: rate-independent),
   L x 40 -> 512 -> 256 -> 3 (model units). Not part of the filter: the contact score's reference
-  (a push holds the arm away from it for as long as it acts).
+  (a push holds the arm away from it for as long as it acts). With `free_motion_std: per_step`
+  a second head, 256 -> 64 -> 3 on the trunk's detached features, gives log sigma of its error
+  for these commands (Gaussian NLL on the detached residual), rescaled on held-out ticks.
 """
 import math
 
@@ -242,17 +244,36 @@ class Noise(nn.Module):
 
 
 class FreeMotion(nn.Module):
-    """g(commands [B, L*40], normalised lag by lag) -> position [B, 3] (model units)."""
+    """g(commands [B, L*40], normalised lag by lag) -> position [B, 3] (model units); with
+    `per_step_std`, also its expected error std [B, 3] (model units) for these commands: a few
+    hundred ms after a command changes the arm is in transit and g errs several times more than
+    at rest, so one constant std either hides pushes at rest or flags transits."""
 
-    def __init__(self, lags, action_dim=40, hidden=(512, 256)):
+    def __init__(self, lags, action_dim=40, hidden=(512, 256), per_step_std=False):
         super().__init__()
         self.lags_s = tuple(float(v) for v in lags)
+        self.per_step_std = bool(per_step_std)
         self.l1 = nn.Linear(len(self.lags_s) * action_dim, hidden[0])
         self.l2 = nn.Linear(hidden[0], hidden[1])
         self.out = nn.Linear(hidden[1], 3)
         self.register_buffer('residual_std', torch.ones(3))
+        if self.per_step_std:
+            # log sigma from the trunk's features (detached: the std head does not move g).
+            self.s1 = nn.Linear(hidden[1], 64)
+            self.s_out = nn.Linear(64, 3)
+            # Per-axis factor fitted on held-out ticks so that e^2 / sigma^2 averages 1.
+            self.register_buffer('std_scale', torch.ones(3))
+
+    def position_and_std(self, commands):
+        """(position [B,3], sigma [B,3]): sigma = std_scale * exp(s(features)), bounded."""
+        h = act(self.l2(act(self.l1(commands))))
+        log_sigma = self.s_out(act(self.s1(h.detach())))
+        sigma = self.std_scale * torch.exp(torch.clamp(log_sigma, -7.0, 3.0))
+        return self.out(h), sigma
 
     def forward(self, commands):
+        if self.per_step_std:
+            return self.position_and_std(commands)
         return self.out(act(self.l2(act(self.l1(commands)))))
 
 
@@ -262,7 +283,7 @@ class DenkfNets(nn.Module):
     def __init__(self, use_pe=True, use_te=True, velocity_state=True, features=64,
                  encoder=(128, 256), sensor_hidden=(512, 256), obs_window=1,
                  sensor_mask_p=None, free_motion_lags=None, label_code='sinusoidal',
-                 noise_form='square'):
+                 noise_form='square', free_motion_std=False):
         super().__init__()
         s = POSE_DIM + (3 if velocity_state else 0)
         self.state_dim = s
@@ -273,7 +294,8 @@ class DenkfNets(nn.Module):
         self.obs_window = obs_window
         self.observation = Observation(state_dim=s, obs_dim=s)
         self.noise = Noise(features=features, obs_dim=s, form=noise_form)
-        self.free_motion = FreeMotion(free_motion_lags) if free_motion_lags else None
+        self.free_motion = (FreeMotion(free_motion_lags, per_step_std=free_motion_std)
+                            if free_motion_lags else None)
 
     @staticmethod
     def from_config(c):
@@ -286,7 +308,8 @@ class DenkfNets(nn.Module):
                          sensor_mask_p=c.get('sensor_mask_p'),
                          free_motion_lags=c.get('free_motion_lags_s'),
                          label_code=c.get('label_code', 'sinusoidal'),
-                         noise_form=c.get('noise_form', 'square'))
+                         noise_form=c.get('noise_form', 'square'),
+                         free_motion_std=c.get('free_motion_std') == 'per_step')
 
 
 def convert_label_code(state, window):

@@ -8,7 +8,8 @@ Stages, in order (each resumable from the checkpoint):
                `noise_form: calibrated` r = r0 * factor(features), r0 the sensor's squared error
                rescaled after the stage so that e^2 / r averages 1 on held-out time
   free_motion  g(commands at fixed lags) -> position, MSE (the contact score's reference; its
-               error std in free motion, measured on the validation ticks, is the score's unit)
+               error std in free motion, measured on the validation ticks, is the score's unit);
+               with `free_motion_std: per_step` also its per-step error std (NLL, detached)
   end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
 Before the end-to-end stage the checkpoint is also kept as `checkpoint-modular.pt`: the modules
 as pre-trained one by one, exportable as they are (the end-to-end stage's ablation).
@@ -32,6 +33,8 @@ from .data import FreeMotionSamples, Normalisation, Samples, load_runs, split_ru
 from .enkf import filter_window
 from .nets import DenkfNets, convert_label_code, draw_masks
 
+# The NLL term's weight beside g's MSE (the std head's own gradient only).
+FREE_MOTION_NLL_WEIGHT = 0.1
 STAGES = ('sensor', 'transition', 'noise', 'free_motion', 'end_to_end')
 
 
@@ -146,6 +149,8 @@ class Trainer:
         fresh_noise = (ck['config'].get('noise_form', 'square')
                        != self.config.get('noise_form', 'square'))
         optional = ('noise.',) if fresh_noise else ()
+        # A free-motion model that gains the per-step std starts that head afresh.
+        optional += ('free_motion.s1.', 'free_motion.s_out.', 'free_motion.std_scale')
         if fresh_noise:
             # Another form of the noise model: it starts afresh (its stage fits it).
             state = {k: v for k, v in state.items() if not k.startswith('noise.')}
@@ -363,24 +368,48 @@ class Trainer:
         return sum(torch.mean((out[k] - gt) ** 2) for k in ('xhat', 'f_mean', 's_mean', 'hf_mean'))
 
     def free_motion_loss(self, batch=None):
+        """MSE of g; with the per-step std also the Gaussian NLL of the detached residual under
+        sigma (which trains the std head only)."""
         g = self.nets.free_motion
         if g is None:
             return None
         commands, position = batch if batch is not None else self.free_train.free_motion_batch(
             self.rng, self.config['batch'].get('free_motion', 512), g.lags_s)
-        return torch.mean((g(commands) - position) ** 2)
+        if not g.per_step_std:
+            return torch.mean((g(commands) - position) ** 2)
+        mu, sigma = g.position_and_std(commands)
+        e = mu - position
+        nll = torch.mean(0.5 * (e.detach() / sigma) ** 2 + torch.log(sigma))
+        return torch.mean(e ** 2) + FREE_MOTION_NLL_WEIGHT * nll
 
     @torch.no_grad()
     def calibrate_free_motion(self):
         """residual_std = per-axis RMS error of g on the validation ticks (model units), and its
-        position MAE (mm)."""
+        position MAE (mm); with the per-step std, std_scale so that e^2 / sigma^2 averages 1 per
+        axis on those ticks, and how much sharper than the constant it is (the Gaussian NLL of
+        each, per axis, and the share of ticks where sigma is below half the constant)."""
         g = self.nets.free_motion
         commands, position = self.val_free_motion
-        err = g(commands) - position
+        if g.per_step_std:
+            g.std_scale.fill_(1.0)
+            mu, sigma = g.position_and_std(commands)
+        else:
+            mu, sigma = g(commands), None
+        err = mu - position
         g.residual_std.copy_(err.pow(2).mean(0).sqrt())
         std = torch.tensor(self.norm.state_std[:3], dtype=torch.float32)
-        return {'residual_std': g.residual_std.tolist(),
-                'position_mae_mm': float((err * std).norm(dim=1).mean() * 1000.0)}
+        out = {'residual_std': g.residual_std.tolist(),
+               'position_mae_mm': float((err * std).norm(dim=1).mean() * 1000.0)}
+        if sigma is not None:
+            g.std_scale.copy_((err / sigma).pow(2).mean(0).sqrt())
+            sigma = sigma * g.std_scale
+            nll = lambda s: (0.5 * (err / s) ** 2 + torch.log(s)).mean(0)
+            out['std_scale'] = g.std_scale.tolist()
+            out['nll_per_step_std'] = nll(sigma).tolist()
+            out['nll_constant_std'] = nll(g.residual_std.expand_as(err)).tolist()
+            out['share_below_half_constant'] = float(
+                (sigma < 0.5 * g.residual_std).float().mean())
+        return out
 
     @torch.no_grad()
     def validation_loss(self, name):

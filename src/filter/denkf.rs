@@ -681,8 +681,9 @@ impl<M: Models> DenkfFilter<M> {
     }
 
     /// The contact score from the gap between the estimate and where the commands alone put the
-    /// tip: `nu = xbar[0..3] - g(a(t - lags))`, `S = diag(sigma_g^2)` (model units), every step.
-    /// A failed free-motion call holds the score.
+    /// tip: `nu = xbar[0..3] - g(a(t - lags))`, `S = diag(sigma_g^2)` (model units; sigma_g the
+    /// model's per-step std when it gives one, else its `residual_std`), every step. A failed
+    /// free-motion call holds the score.
     fn fill_free_motion_score(&mut self) {
         let Some(f) = self.free_motion.as_mut() else {
             return;
@@ -691,13 +692,22 @@ impl<M: Models> DenkfFilter<M> {
             return;
         }
         let mut g = [0.0; 3];
-        if self.models.free_motion(&f.lagged, &mut g).is_err() {
+        let mut sigma_g = f.residual_std;
+        if self
+            .models
+            .free_motion(&f.lagged, &mut g, &mut sigma_g)
+            .is_err()
+        {
             return;
+        }
+        if !sigma_g.iter().all(|s| s.is_finite() && *s > 0.0) {
+            // A per-step std that is no std: the constant one.
+            sigma_g = f.residual_std;
         }
         let e = self.x.ncols() as f64;
         // nu = xbar - g on the position rows (model units)
         let nu = Vector3::from_fn(|i, _| self.x.row(i).sum() / e - g[i]);
-        let s_pp = Matrix3::from_diagonal(&Vector3::from_fn(|i, _| f.residual_std[i].powi(2)));
+        let s_pp = Matrix3::from_diagonal(&Vector3::from_fn(|i, _| sigma_g[i].powi(2)));
         self.est.contact_score = self.contact.update(&nu, &s_pp);
     }
 

@@ -104,9 +104,16 @@ pub trait Models {
 
     /// Free-motion model g_phi: the tip position (model units, x y z) the pressure commands alone
     /// put the tip at without contact, from the commands at the spec's lags (`lags x A` values,
-    /// physical units, lag by lag) into `out`. Called once per step (not per member).
-    fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
-        let _ = (commands, out);
+    /// physical units, lag by lag) into `position`. `std` holds the spec's `residual_std` on
+    /// entry; a model that knows its error std for these commands (larger while the arm is in
+    /// transit after a command change) writes it there. Called once per step (not per member).
+    fn free_motion(
+        &mut self,
+        commands: &[f64],
+        position: &mut [f64; 3],
+        std: &mut [f64; 3],
+    ) -> Result<(), ModelError> {
+        let _ = (commands, position, std);
         Err(ModelError::InvalidInput {
             what: "free_motion",
             reason: "these models have no free-motion model".into(),

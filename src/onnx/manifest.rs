@@ -147,8 +147,9 @@ pub struct Manifest {
 
 /// The free-motion model g_phi: the tip position the recent pressure commands alone give
 /// (input `commands [E, lags x A]`, physical commands normalised with `normalisation.action`
-/// lag by lag; output `position [E, 3]`, model units of the state's position rows). The node
-/// runs it once per step with E = 1.
+/// lag by lag; output `position [E, 3]`, model units of the state's position rows; optional
+/// output `position_std [E, 3]`, its expected error std for these commands, which the contact
+/// score then uses in place of `residual_std`). The node runs it once per step with E = 1.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FreeMotionModule {
@@ -552,6 +553,8 @@ struct Contract {
     optional_inputs: Vec<(&'static str, usize)>,
     /// (name, width) of the outputs, all required.
     outputs: Vec<(&'static str, usize)>,
+    /// (name, width) of outputs a graph may have or not (the free-motion model's per-step std).
+    optional_outputs: Vec<(&'static str, usize)>,
 }
 
 impl Dims {
@@ -567,6 +570,7 @@ impl Dims {
                 one_of_inputs: vec![],
                 optional_inputs: vec![],
                 outputs: vec![("state_next", self.state)],
+                optional_outputs: vec![],
             },
             ModelStage::Sensor => Contract {
                 required_inputs: vec![
@@ -579,24 +583,29 @@ impl Dims {
                 // and the step's pressure command.
                 optional_inputs: vec![("rate_hz", 1), ("action", self.action)],
                 outputs: vec![("obs_latent", self.obs_latent), ("features", self.features)],
+                optional_outputs: vec![],
             },
             ModelStage::Observation => Contract {
                 required_inputs: vec![("state", self.state)],
                 one_of_inputs: vec![],
                 optional_inputs: vec![],
                 outputs: vec![("obs_pred", self.obs_latent)],
+                optional_outputs: vec![],
             },
             ModelStage::Noise => Contract {
                 required_inputs: vec![],
                 one_of_inputs: vec![("features", self.features), ("obs_latent", self.obs_latent)],
                 optional_inputs: vec![],
                 outputs: vec![("r_diag", self.obs_latent)],
+                optional_outputs: vec![],
             },
             ModelStage::FreeMotion => Contract {
                 required_inputs: vec![("commands", lags * self.action)],
                 one_of_inputs: vec![],
                 optional_inputs: vec![],
                 outputs: vec![("position", 3)],
+                // Its error std for these commands (model units), in place of `residual_std`.
+                optional_outputs: vec![("position_std", 3)],
             },
         }
     }
@@ -1089,8 +1098,9 @@ impl Manifest {
                     "appears twice".into(),
                 ));
             }
-            let Some((_, width)) = contract.outputs.iter().find(|(n, _)| *n == t.name) else {
-                let known: Vec<&str> = contract.outputs.iter().map(|(n, _)| *n).collect();
+            let declared = contract.outputs.iter().chain(&contract.optional_outputs);
+            let Some((_, width)) = declared.clone().find(|(n, _)| *n == t.name) else {
+                let known: Vec<&str> = declared.map(|(n, _)| *n).collect();
                 return Err(bad(
                     format!("{prefix}.outputs.{}", t.name),
                     format!(
@@ -1284,6 +1294,30 @@ mod tests {
         }));
         assert_eq!(f, "free_motion.module.outputs.pose");
         assert!(r.contains("position"), "{r}");
+
+        // The per-step error std is an optional output, 3 wide; it does not replace `position`.
+        let with_std = |v: &mut serde_json::Value| {
+            with_free_motion(v);
+            v["free_motion"]["module"]["outputs"] = serde_json::json!([
+                {"name": "position", "shape": ["E", 3]},
+                {"name": "position_std", "shape": ["E", 3]}
+            ]);
+        };
+        let m = edited(with_std).unwrap();
+        let spec = &m.free_motion.as_ref().unwrap().module;
+        assert!(spec.output("position_std").is_some());
+        let (f, r) = invalid_field(edited(|v| {
+            with_std(v);
+            v["free_motion"]["module"]["outputs"][1]["shape"] = serde_json::json!(["E", 1]);
+        }));
+        assert_eq!(f, "free_motion.module.outputs.position_std");
+        assert!(r.contains("[E, 3]"), "{r}");
+        let (f, r) = invalid_field(edited(|v| {
+            with_std(v);
+            v["free_motion"]["module"]["outputs"][0]["name"] = "position_var".into();
+        }));
+        assert_eq!(f, "free_motion.module.outputs.position_var");
+        assert!(r.contains("position_std"), "{r}");
     }
 
     #[test]

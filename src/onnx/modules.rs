@@ -230,6 +230,8 @@ struct FreeMotionModule {
     module: Module,
     commands: usize,
     position: usize,
+    /// The per-step error std output, when the graph has one.
+    position_std: Option<usize>,
 }
 
 /// The ONNX-backed [`Models`]: transition, sensor, observation and noise sessions.
@@ -351,6 +353,11 @@ impl OnnxModels {
                 Some(FreeMotionModule {
                     commands: module.input("commands")?,
                     position: module.output("position")?,
+                    position_std: f
+                        .module
+                        .output("position_std")
+                        .map(|_| module.output("position_std"))
+                        .transpose()?,
                     module,
                 })
             }
@@ -739,7 +746,12 @@ impl Models for OnnxModels {
         })
     }
 
-    fn free_motion(&mut self, commands: &[f64], out: &mut [f64; 3]) -> Result<(), ModelError> {
+    fn free_motion(
+        &mut self,
+        commands: &[f64],
+        position: &mut [f64; 3],
+        std: &mut [f64; 3],
+    ) -> Result<(), ModelError> {
         let stage = ModelStage::FreeMotion;
         let Some(f) = self.free_motion.as_mut() else {
             return Err(ModelError::InvalidInput {
@@ -762,10 +774,12 @@ impl Models for OnnxModels {
         // The commands lag by lag, each normalised as the action.
         let stats = &self.manifest.normalisation.action;
         normalise_actions_into(input, commands, stats, "free-motion commands")?;
-        let position = f.position;
+        let (k_position, k_std) = (f.position, f.position_std);
         self.run(stage, |k, y| {
-            if k == position {
-                widen_into(out, y)
+            if k == k_position {
+                widen_into(position, y)
+            } else if Some(k) == k_std {
+                widen_into(std, y)
             }
         })
     }
