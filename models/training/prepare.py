@@ -29,22 +29,29 @@ def sim(exe, out: Path, rate, seed, seconds, placement=None, pushes=False):
     return out
 
 
-def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_seconds: float, jobs: int):
+def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_seconds: float, jobs: int,
+            free_motion_bags: int = 0):
     """The data of the evaluation protocol (protocol.py), simulated by the node's simulator:
     - train: all-mount bags (every sample draws its own placement) at the training rates, a
       quarter extra at 30 Hz for the single-rate models, their per-tick arrays: `M*` in free
       motion (the free-motion model learns from these), `P*` with pushes (the sensor learns to
       follow the arm the IMUs see, not where the pressures alone would put it);
     - calibration: trainable placements with pushes (the contact threshold is set on them);
-    - test: every held-out placement at every test rate, with pushes, held-out seeds.
+    - test: every held-out placement at every test rate, with pushes, held-out seeds;
+    - `free_motion_bags` more runs in free motion (`F*`, training rates in turn, one fixed
+      placement: only their commands and tip are read) for the free-motion model, whose map from
+      40 held pressures to the tip is short of distinct commands, not of time: on the `M*` runs'
+      ticks at rest (2.5 s after a change) an MLP fits its training ticks to 1.7 mm and errs by
+      13.8 on the others.
     """
     from concurrent.futures import ThreadPoolExecutor
 
     from tqdm import tqdm
 
-    from .protocol import (CALIBRATION_SEED_BASE, HELD_OUT_PLACEMENTS, TEST_RATES_HZ,
-                           TEST_SEED_BASE, TRAIN_PUSH_SEED_BASE, TRAIN_RATES_HZ,
-                           TRAIN_SEED_BASE, trainable_placements)
+    from .protocol import (CALIBRATION_SEED_BASE, FIXED_PLACEMENT, FREE_MOTION_SEED_BASE,
+                           HELD_OUT_PLACEMENTS, TEST_RATES_HZ, TEST_SEED_BASE,
+                           TRAIN_PUSH_SEED_BASE, TRAIN_RATES_HZ, TRAIN_SEED_BASE,
+                           trainable_placements)
     data = out / 'data'
     jobs_list = []
     rates = [TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)] for k in range(train_bags)]
@@ -67,7 +74,11 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
             jobs_list.append((data / 'test' / f'{name}_{rate}hz.mcap', rate, TEST_SEED_BASE + k,
                               test_seconds, z, True))
             k += 1
-    for d in ('train', 'calibration', 'test'):
+    for k in range(free_motion_bags):
+        rate = TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)]
+        jobs_list.append((data / 'free_motion' / f'F{k:04d}_{rate}hz.mcap', rate,
+                          FREE_MOTION_SEED_BASE + k, train_seconds, FIXED_PLACEMENT, False))
+    for d in ('train', 'calibration', 'test', 'free_motion'):
         (data / d).mkdir(parents=True, exist_ok=True)
     todo = [j for j in jobs_list if not j[0].is_file()]
     with ThreadPoolExecutor(jobs) as pool:
@@ -76,6 +87,27 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
             pass
     bags = sorted((data / 'train').glob('*.mcap'))
     extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts')
+    extract_free_motion(exe, sorted((data / 'free_motion').glob('F*.mcap')),
+                        out / 'arrays' / 'train', jobs)
+
+
+def extract_free_motion(exe: Path, bags, out: Path, jobs: int):
+    """`denkf extract --from-bag` of each free-motion run not extracted yet, into `out/NAME`."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
+    todo = [b for b in bags if not (out / b.stem / 'meta.json').is_file()]
+
+    def one(bag):
+        r = subprocess.run([str(exe), 'extract', str(bag), '--from-bag', '--out', str(out)],
+                           capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f'denkf extract {bag} failed:\n{r.stderr[-2000:]}')
+
+    with ThreadPoolExecutor(jobs) as pool:
+        for _ in tqdm(pool.map(one, todo), total=len(todo), desc='extracted free-motion runs',
+                      unit='bag'):
+            pass
 
 
 def extract_all_mounts(exe: Path, bags, out: Path, parts: Path):

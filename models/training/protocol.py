@@ -29,11 +29,12 @@ UNSEEN_RATES_HZ = (7, 20, 40)
 TEST_RATES_HZ = (5, 7, 10, 20, 30, 40, 50)
 
 # Run seeds: training bags 1000.. (free motion) and 2000.. (with pushes), contact calibration
-# bags 3000.., test bags 5000...
+# bags 3000.., test bags 5000.., the free-motion model's extra runs 10000...
 TRAIN_SEED_BASE = 1000
 TRAIN_PUSH_SEED_BASE = 2000
 CALIBRATION_SEED_BASE = 3000
 TEST_SEED_BASE = 5000
+FREE_MOTION_SEED_BASE = 10000
 
 # The placement the fixed-Z model is trained on (the paper's D1 as printed).
 FIXED_PLACEMENT = (1, 4, 9, 14, 18)
