@@ -29,7 +29,8 @@ import onnxruntime as ort
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
-from models.training.evaluate import AFTER_PUSH_S, bag_truth, read_topics, replay, roc_auc  # noqa: E402
+from models.training.calibrate import scores  # noqa: E402
+from models.training.evaluate import bag_truth, push_labels, read_topics, replay, roc_auc  # noqa: E402
 
 EXE = ROOT / 'target' / 'release' / 'denkf'
 
@@ -65,15 +66,6 @@ def free_motion(model: Path, bag: Path, rate_hz: float):
     return stamps, g, sigma, np.array(fm['residual_std']) * s_std
 
 
-def labels(stamps, pushes):
-    active = np.zeros(len(stamps), bool)
-    after = np.zeros(len(stamps), bool)
-    for a, b in pushes:
-        active |= (stamps >= a) & (stamps < b)
-        after |= (stamps >= b) & (stamps < b + int(AFTER_PUSH_S * 1e9))
-    return active, ~active & ~after
-
-
 def nearest(src_stamps, values, at):
     i = np.clip(np.searchsorted(src_stamps, at), 0, len(src_stamps) - 1)
     return values[i]
@@ -97,13 +89,13 @@ def analyse(bag: Path, model: Path, seed: int, tmp: Path):
         raise SystemExit(f'{bag}: the run without pushes does not start as the bag '
                          f'(seed {seed}?)')
     deflection = np.linalg.norm(tip - tip_free, axis=1)
-    active, free = labels(t, pushes)
+    active, free = push_labels(t, pushes)
     row = {'bag': bag.name, 'pushes': len(pushes),
            'deflection_mm_median_in_pushes': float(np.median(deflection[active]) * 1000),
            'auc_deflection': roc_auc(deflection[active], deflection[free])}
     gt, g, sigma, residual = free_motion(model, bag, rate)
     tip_at = nearest(t, tip, gt)
-    a2, f2 = labels(gt, pushes)
+    a2, f2 = push_labels(gt, pushes)
     gap = tip_at - g
     row['g_error_mm_free'] = float(np.linalg.norm(gap[f2], axis=1).mean() * 1000)
     row['auc_truth_minus_g_constant_std'] = roc_auc(
@@ -112,11 +104,7 @@ def analyse(bag: Path, model: Path, seed: int, tmp: Path):
         z = np.linalg.norm(gap / sigma, axis=1)
         row['auc_truth_minus_g_per_step_std'] = roc_auc(z[a2], z[f2])
     _, est = replay(EXE, bag, model, 'denkf', tmp)
-    forces = read_topics(est, ['/denkf/virtual_force'])['/denkf/virtual_force']
-    fs = np.array([s for s, _ in forces], dtype=np.int64)
-    score = np.array([m.contact_score for _, m in forces])
-    a3, f3 = labels(fs, pushes)
-    row['auc_node'] = roc_auc(score[a3], score[f3])
+    row['auc_node'] = roc_auc(*scores(est, pushes))
     return row
 
 

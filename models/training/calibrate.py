@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluate import AFTER_PUSH_S, bag_truth, read_topics, replay, roc_auc
+from .evaluate import bag_truth, push_labels, read_topics, replay, roc_auc
 
 WINDOWS_S = (0.1, 0.3, 0.6, 1.0)
 INFLATIONS_PER_S = (1.0, 10.0, 1e2, 1e3, 1e4, 1e5, 1e6, 1e8, 1e10)
@@ -30,12 +30,8 @@ def scores(est: Path, pushes):
     forces = read_topics(est, ['/denkf/virtual_force'])['/denkf/virtual_force']
     stamps = np.array([s for s, _ in forces], dtype=np.int64)
     score = np.array([m.contact_score for _, m in forces])
-    active = np.zeros(len(stamps), bool)
-    after = np.zeros(len(stamps), bool)
-    for a, b in pushes:
-        active |= (stamps >= a) & (stamps < b)
-        after |= (stamps >= b) & (stamps < b + int(AFTER_PUSH_S * 1e9))
-    return score[active], score[~active & ~after]
+    active, free = push_labels(stamps, pushes)
+    return score[active], score[free]
 
 
 def calibration_bags(calibration_dir: Path):

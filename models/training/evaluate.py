@@ -106,6 +106,17 @@ def smoothed(values, rate_hz, tau_s):
     return out
 
 
+def push_labels(stamps, pushes):
+    """(push steps, free-motion steps) of `stamps`: within a push, and neither within one nor
+    within AFTER_PUSH_S after one."""
+    active = np.zeros(len(stamps), bool)
+    after = np.zeros(len(stamps), bool)
+    for a, b in pushes:
+        active |= (stamps >= a) & (stamps < b)
+        after |= (stamps >= b) & (stamps < b + int(AFTER_PUSH_S * 1e9))
+    return active, ~active & ~after
+
+
 def contact_figures(estimates: Path, pushes, rate_hz):
     forces = read_topics(estimates, ['/denkf/virtual_force'])['/denkf/virtual_force']
     stamps = np.array([s for s, _ in forces], dtype=np.int64)
@@ -114,18 +125,13 @@ def contact_figures(estimates: Path, pushes, rate_hz):
     flag = np.array([m.contact for _, m in forces])
     correction = smoothed([1000.0 * math.sqrt(sum(r * r for r in m.residual[:3]))
                            for _, m in forces], rate_hz, 0.3)
-    active = np.zeros(len(stamps), bool)
-    after = np.zeros(len(stamps), bool)
+    active, free = push_labels(stamps, pushes)
     flagged, delays = 0, []
     for a, b in pushes:
-        inside = (stamps >= a) & (stamps < b)
-        active |= inside
-        after |= (stamps >= b) & (stamps < b + int(AFTER_PUSH_S * 1e9))
-        hits = np.nonzero(inside & flag)[0]
+        hits = np.nonzero((stamps >= a) & (stamps < b) & flag)[0]
         if len(hits):
             flagged += 1
             delays.append((stamps[hits[0]] - a) * 1e-9)
-    free = ~active & ~after
     return {
         'steps': int(len(stamps)), 'push_steps': int(active.sum()), 'free_steps': int(free.sum()),
         'pushes': len(pushes), 'pushes_flagged': flagged,

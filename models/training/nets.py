@@ -264,9 +264,12 @@ class FreeMotion(nn.Module):
             # Per-axis factor fitted on held-out ticks so that e^2 / sigma^2 averages 1.
             self.register_buffer('std_scale', torch.ones(3))
 
+    def trunk(self, commands):
+        return act(self.l2(act(self.l1(commands))))
+
     def position_and_std(self, commands):
         """(position [B,3], sigma [B,3]): sigma = std_scale * exp(s(features)), bounded."""
-        h = act(self.l2(act(self.l1(commands))))
+        h = self.trunk(commands)
         log_sigma = self.s_out(act(self.s1(h.detach())))
         sigma = self.std_scale * torch.exp(torch.clamp(log_sigma, -7.0, 3.0))
         return self.out(h), sigma
@@ -274,7 +277,7 @@ class FreeMotion(nn.Module):
     def forward(self, commands):
         if self.per_step_std:
             return self.position_and_std(commands)
-        return self.out(act(self.l2(act(self.l1(commands)))))
+        return self.out(self.trunk(commands))
 
 
 class DenkfNets(nn.Module):

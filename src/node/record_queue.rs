@@ -5,9 +5,7 @@
 //! it stay readable).
 
 use std::fmt::Display;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
-use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -49,10 +47,10 @@ pub(super) enum Outcome {
 }
 
 /// The event loop's side: a bounded queue to the writer thread.
+/// A failed write ends the writer thread, which closes the queue: later pushes find it closed.
 pub(super) struct RecordQueue<R: Send + 'static> {
-    tx: Option<SyncSender<R>>,
-    writer: Option<JoinHandle<(u64, Outcome)>>,
-    failed: Arc<AtomicBool>,
+    tx: SyncSender<R>,
+    writer: JoinHandle<(u64, Outcome)>,
     dropped: u64,
     warned_at: Option<Instant>,
 }
@@ -64,15 +62,12 @@ impl<R: Send + 'static> RecordQueue<R> {
         capacity: usize,
     ) -> std::io::Result<Self> {
         let (tx, rx) = sync_channel(capacity);
-        let failed = Arc::new(AtomicBool::new(false));
-        let flag = Arc::clone(&failed);
         let writer = std::thread::Builder::new()
             .name("denkf-record".into())
-            .spawn(move || write_all(sink, rx, &flag))?;
+            .spawn(move || write_all(sink, rx))?;
         Ok(Self {
-            tx: Some(tx),
-            writer: Some(writer),
-            failed,
+            tx,
+            writer,
             dropped: 0,
             warned_at: None,
         })
@@ -81,14 +76,8 @@ impl<R: Send + 'static> RecordQueue<R> {
     /// Queues `record` without waiting: dropped (counted) when the queue is full, ignored once a
     /// write failed.
     pub(super) fn push(&mut self, record: R) {
-        if self.failed.load(Ordering::Relaxed) {
-            return;
-        }
-        let Some(tx) = &self.tx else {
-            return;
-        };
-        match tx.try_send(record) {
-            Ok(()) => {}
+        match self.tx.try_send(record) {
+            Ok(()) | Err(TrySendError::Disconnected(_)) => {}
             Err(TrySendError::Full(_)) => {
                 self.dropped += 1;
                 let due = self
@@ -103,7 +92,6 @@ impl<R: Send + 'static> RecordQueue<R> {
                     );
                 }
             }
-            Err(TrySendError::Disconnected(_)) => self.failed.store(true, Ordering::Relaxed),
         }
     }
 
@@ -114,15 +102,14 @@ impl<R: Send + 'static> RecordQueue<R> {
     }
 
     /// Waits for the writer to write what is queued and close the sink.
-    pub(super) fn finish(mut self) -> RecordingEnd {
-        drop(self.tx.take());
-        let (written, outcome) = match self.writer.take().map(JoinHandle::join) {
-            Some(Ok(end)) => end,
-            Some(Err(_)) | None => (
+    pub(super) fn finish(self) -> RecordingEnd {
+        drop(self.tx);
+        let (written, outcome) = self.writer.join().unwrap_or_else(|_| {
+            (
                 0,
                 Outcome::WriteFailed("the recording's writer thread panicked".into()),
-            ),
-        };
+            )
+        });
         RecordingEnd {
             written,
             dropped: self.dropped,
@@ -131,40 +118,29 @@ impl<R: Send + 'static> RecordQueue<R> {
     }
 }
 
-/// The writer thread: every record in order until the queue closes, then the sink's finish.
-fn write_all<S: RecordSink>(
-    mut sink: S,
-    rx: Receiver<S::Record>,
-    failed: &AtomicBool,
-) -> (u64, Outcome) {
+/// The writer thread: every record in order until the queue closes, then the sink's finish. The
+/// first failed write ends it (the sink is not finished: a full disk takes no summary), and with
+/// it the queue.
+fn write_all<S: RecordSink>(mut sink: S, rx: Receiver<S::Record>) -> (u64, Outcome) {
     let mut written = 0;
-    let mut error = None;
     for record in rx {
-        if error.is_some() {
-            continue;
+        if let Err(e) = sink.write(&record) {
+            tracing::warn!("recording: {e} (recording stopped)");
+            return (written, Outcome::WriteFailed(e.to_string()));
         }
-        match sink.write(&record) {
-            Ok(()) => written += 1,
-            Err(e) => {
-                tracing::warn!("recording: {e} (recording stopped)");
-                failed.store(true, Ordering::Relaxed);
-                error = Some(e.to_string());
-            }
-        }
+        written += 1;
     }
-    let outcome = match (error, sink.finish()) {
-        (Some(e), _) => Outcome::WriteFailed(e),
-        (None, Ok(summary)) => Outcome::Finished(summary),
-        (None, Err(e)) => Outcome::FinishFailed(e.to_string()),
-    };
-    (written, outcome)
+    match sink.finish() {
+        Ok(summary) => (written, Outcome::Finished(summary)),
+        Err(e) => (written, Outcome::FinishFailed(e.to_string())),
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use std::sync::mpsc::{channel, Sender};
-    use std::sync::Mutex;
+    use std::sync::{Arc, Mutex};
 
     /// A sink that waits on `gate` before each write (a stalled disk) and tells `entered`.
     struct StalledSink {
