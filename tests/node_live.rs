@@ -482,8 +482,8 @@ fn run_serves_its_parameters() {
 }
 
 #[test]
-fn run_serves_reset_and_set_pose() {
-    if !in_loopback_netns("run_serves_reset_and_set_pose") {
+fn run_serves_reset_set_pose_and_its_parameters_to_a_cyclone_client() {
+    if !in_loopback_netns("run_serves_reset_set_pose_and_its_parameters_to_a_cyclone_client") {
         return;
     }
     const DOMAIN: u16 = 69;
@@ -541,6 +541,55 @@ fn run_serves_reset_and_set_pose() {
     assert_eq!(calls["set_pose_bad_frame"]["reply"]["success"], false);
     assert!(calls["set_pose"]["distance_m"].as_f64().unwrap() < 0.005);
     assert!(calls["set_pose_topic"]["distance_m"].as_f64().unwrap() < 0.01);
+
+    // The parameter services answer the rmw_cyclonedds client too: listed, read, typed and
+    // described as the node has them; every set refused with its reason, nothing changed.
+    let p = &report["parameters"];
+    eprintln!("parameters (rmw_cyclonedds client): {p:#}");
+    let names: Vec<&str> = p["names"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no parameter list: {p}"))
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    for name in [
+        "rate_hz",
+        "imu_topics",
+        "model_dir",
+        "sync.queue_size",
+        "use_sim_time",
+    ] {
+        assert!(names.contains(&name), "{name} not listed: {names:?}");
+    }
+    assert!(
+        p["prefixes"]
+            .as_array()
+            .unwrap()
+            .contains(&Value::from("sync")),
+        "{p}"
+    );
+    let under_sync = p["names_under_sync"].as_array().unwrap();
+    assert!(!under_sync.is_empty(), "{p}");
+    assert!(
+        under_sync
+            .iter()
+            .all(|n| n.as_str().unwrap().starts_with("sync.")),
+        "{p}"
+    );
+    assert_eq!(p["values"][0], 30.0, "{p}");
+    assert_eq!(p["values"][1][0], "/arm/imu/mount_01", "{p}");
+    assert_eq!(p["value_types"], serde_json::json!([3, 9, 0]), "{p}");
+    assert_eq!(p["types"], serde_json::json!([3, 2, 1]), "{p}");
+    assert_eq!(p["descriptors"][0]["name"], "rate_hz");
+    assert_eq!(p["descriptors"][0]["read_only"], true);
+    for set in [&p["set"][0], &p["set_atomically"]] {
+        assert_eq!(set["successful"], false, "{p}");
+        assert!(
+            set["reason"].as_str().unwrap().contains("start-up only"),
+            "{p}"
+        );
+    }
+    assert_eq!(p["rate_hz_after_set"], 30.0);
 
     let sim_status = sim.finish(Duration::from_secs(30));
     assert!(sim_status.success(), "{}", sim.describe());

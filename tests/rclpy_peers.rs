@@ -1,7 +1,8 @@
 //! The node beside ROS 2's own client: rclpy on rmw_fastrtps_cpp (ROS 2's default middleware,
 //! PyPI wheels, `scripts/setup.sh --ros`) with `tensegrity_denkf_msgs` built by colcon
 //! (`tests/interop/rclpy_peer.py`). rclpy drives the node as a robot driver does, echoes every
-//! output, calls the services and the parameter services, and follows `/clock` from
+//! output (`/tf` through the tests' `tf2_msgs` stand-in, `tests/interop/tf2_msgs`), calls the
+//! services and the parameter services, and follows `/clock` from
 //! `denkf replay --publish` with `use_sim_time`. The Cyclone DDS peers of `tests/node_live.rs`
 //! stay: one node answers both middlewares with the shipped params.
 //!
@@ -77,7 +78,7 @@ fn rclpy_drives_echoes_calls_and_configures_the_node() {
         "{poses} poses in 10 s at 30 Hz\n{}",
         node.describe()
     );
-    for topic in ["pose", "ensemble", "virtual_force"] {
+    for topic in ["pose", "ensemble", "virtual_force", "tf"] {
         assert_eq!(echo[topic]["errors"], Value::Array(vec![]), "{topic}");
         let n = echo[topic]["count"].as_u64().unwrap();
         assert!(
@@ -86,6 +87,13 @@ fn rclpy_drives_echoes_calls_and_configures_the_node() {
         );
     }
     assert_eq!(echo["ensemble"]["ensemble_size"], 32);
+    // /tf as tf2_ros listens: one transform per pose, base -> tip (the params' frames).
+    assert_eq!(echo["tf"]["transforms"], 1, "{echo}");
+    assert_eq!(
+        echo["tf"]["frames"],
+        serde_json::json!(["base", "tip"]),
+        "{echo}"
+    );
     assert_eq!(echo["virtual_force"]["p"], 10.0);
     assert!(
         echo["diagnostics"]["count"].as_u64().unwrap() >= 5,

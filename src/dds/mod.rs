@@ -63,6 +63,7 @@
 //!   delivered nothing (TOOLCHAIN.md); use two contexts (or two processes).
 
 mod node;
+pub mod parameters;
 mod qos;
 mod service;
 mod subscription;

@@ -11,7 +11,8 @@
 //!
 //! ros2-client's `Server` speaks one of them, fixed at creation. This server reads each request
 //! raw and picks the mapping per request ([`RequestMapping::PerRequest`]): a request with a
-//! related sample identity is rmw_fastrtps', one without is rmw_cyclonedds'. So one server
+//! related sample identity is rmw_fastrtps', one without is rmw_cyclonedds' (unless it cannot
+//! be: then ros2-client's, [`read_request`]). So one server
 //! answers both kinds of client with no setting. Requests come through a subscription on the
 //! request topic (it shows the inline QoS; it is the node's, so the graph lists the service
 //! under the node); replies through a DDS writer on the reply topic that sets the related
@@ -189,6 +190,37 @@ pub fn split_request(
     Ok((id, payload))
 }
 
+/// Reads a request payload (after the encapsulation header): who to answer and the request,
+/// as [`split_request`] splits it. Per request, a payload without a related sample identity
+/// that cannot be rmw_cyclonedds' (shorter than its header, or a body that does not decode) is
+/// read whole, answered by its own sample identity: ros2-client's clients in their "enhanced"
+/// mapping send no related sample identity.
+pub fn read_request<T: DeserializeOwned>(
+    payload: &[u8],
+    related: Option<RmwRequestId>,
+    sample: RmwRequestId,
+    mapping: RequestMapping,
+) -> Result<(RequestId, T), RequestError> {
+    let decode = |(id, body): (RequestId, &[u8])| {
+        cdr::decode_body(body)
+            .map(|request| (id, request))
+            .map_err(|source| RequestError::Decode {
+                mapping: id.mapping(),
+                len: payload.len(),
+                source,
+            })
+    };
+    let first = split_request(payload, related, sample, mapping).and_then(decode);
+    match first {
+        Err(e) if mapping == RequestMapping::PerRequest && related.is_none() => {
+            split_request(payload, None, sample, RequestMapping::Enhanced)
+                .and_then(decode)
+                .map_err(|_| e)
+        }
+        other => other,
+    }
+}
+
 /// The reply payload (after the encapsulation header) for request `id`: rmw_cyclonedds' header
 /// back, then the body.
 pub fn reply_payload(id: &RequestId, body: &[u8]) -> Vec<u8> {
@@ -300,13 +332,7 @@ impl<S: RosService> RosServer<S> {
             writer_gid: info.publisher_gid(),
             sequence_number: info.sequence_number(),
         };
-        let (id, body) = split_request(&raw.0, info.related_request_id(), sample, self.mapping)?;
-        let request = cdr::decode_body(body).map_err(|source| RequestError::Decode {
-            mapping: id.mapping(),
-            len: raw.0.len(),
-            source,
-        })?;
-        Ok((id, request))
+        read_request(&raw.0, info.related_request_id(), sample, self.mapping)
     }
 
     /// Sends the reply to request `id`, in the mapping it came in.
@@ -392,6 +418,53 @@ mod tests {
             "{err}"
         );
         assert!(err.to_string().contains("16-byte header"), "{err}");
+    }
+
+    #[test]
+    fn a_request_that_cannot_be_cyclone_is_read_whole_as_ros2_clients_enhanced_clients_send_it() {
+        use ros2_client::rcl_interfaces::ListParametersRequest;
+        // ros2-client's enhanced client: the bare body, no related identity (16 bytes here).
+        let bare = cdr::encode_body(&ListParametersRequest {
+            prefixes: vec![],
+            depth: 0,
+        })
+        .unwrap();
+        let (id, r): (_, ListParametersRequest) =
+            read_request(&bare, None, sample(), RequestMapping::PerRequest).unwrap();
+        assert_eq!(id.mapping(), RequestMapping::Enhanced);
+        assert_eq!(id.identity, sample());
+        assert_eq!((r.prefixes.len(), r.depth), (0, 0));
+        // Shorter than the header: the same.
+        let (id, _): (_, crate::msg::std_srvs::TriggerRequest) =
+            read_request(&[0], None, sample(), RequestMapping::PerRequest).unwrap();
+        assert_eq!(id.mapping(), RequestMapping::Enhanced);
+        // A real rmw_cyclonedds request still reads as one.
+        let mut cyclone = vec![4u8; CYCLONE_HEADER_LEN];
+        cyclone.extend_from_slice(&bare);
+        let (id, r): (_, ListParametersRequest) =
+            read_request(&cyclone, None, sample(), RequestMapping::PerRequest).unwrap();
+        assert_eq!(id.mapping(), RequestMapping::Cyclone);
+        assert_eq!(r.depth, 0);
+        // Forced to rmw_cyclonedds' mapping: no second reading, the error stays.
+        let err =
+            read_request::<ListParametersRequest>(&[0; 5], None, sample(), RequestMapping::Cyclone)
+                .unwrap_err();
+        assert!(
+            matches!(err, RequestError::ShortCyclone { len: 5 }),
+            "{err}"
+        );
+        // Neither reading decodes: the first reading's error.
+        let err = read_request::<ListParametersRequest>(
+            &[0; 3],
+            None,
+            sample(),
+            RequestMapping::PerRequest,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(err, RequestError::ShortCyclone { len: 3 }),
+            "{err}"
+        );
     }
 
     #[test]

@@ -126,10 +126,10 @@ pub trait RosMessage: Serialize + DeserializeOwned + Clone + PartialEq + std::fm
 pub trait RosService {
     /// Full ROS 2 type name, e.g. `std_srvs/srv/Trigger`.
     const TYPE_NAME: &'static str;
-    /// The request (`<Srv>_Request`).
-    type Request: RosMessage;
-    /// The response (`<Srv>_Response`).
-    type Response: RosMessage;
+    /// The request (`<Srv>_Request`), in `.srv` field order.
+    type Request: Serialize + DeserializeOwned + std::fmt::Debug;
+    /// The response (`<Srv>_Response`), in `.srv` field order.
+    type Response: Serialize + DeserializeOwned + std::fmt::Debug;
 
     /// The package and the service's own name (`("std_srvs", "Trigger")`).
     fn package_and_name() -> (&'static str, &'static str) {

@@ -9,6 +9,7 @@ use std::time::Duration;
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
+use crate::dds::parameters::ReadOnlyParameters;
 use crate::dds::{service_qos, RequestError, RosNode, RosServer, RosSubscription};
 use crate::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use crate::msg::sensor_msgs::Imu;
@@ -102,7 +103,8 @@ pub(super) struct Feeds {
 }
 
 impl Feeds {
-    /// Subscribes to the inputs and serves `reset` and `set_pose`, each sending into `tx`;
+    /// Subscribes to the inputs and serves `reset` and `set_pose`, each sending into `tx`, and
+    /// the (read-only) parameters;
     /// with `mocap_topic`, the MoCap poses go into `mocap_tx` (else it is dropped).
     pub(super) fn start(
         node: &mut RosNode,
@@ -147,6 +149,14 @@ impl Feeds {
                 message: answer.unwrap_or_else(|e| e),
             },
         ));
+        let parameters = ReadOnlyParameters::new(setup.parameters.iter().cloned());
+        let name = node.name();
+        feeds.tasks.extend(crate::dds::parameters::serve(
+            node,
+            &name,
+            parameters,
+            setup.service_mapping,
+        )?);
         let set_pose: RosServer<SetPose> = node.server(
             &setup.set_pose_service,
             setup.service_mapping,

@@ -221,7 +221,8 @@ fn create_node(context: &RosContext, setup: &NodeSetup) -> Result<RosNode, NodeE
     let frozen_in = Arc::clone(&frozen);
     let mut options = ros2_client::NodeOptions::new()
         .enable_rosout(false)
-        .start_parameter_services(true)
+        // Ours instead (`Feeds::start`): ros2-client's answer rmw_fastrtps clients only.
+        .start_parameter_services(false)
         .parameter_validator(Box::new(move |name, _| {
             if frozen_in.load(Ordering::Relaxed) {
                 Err(format!(

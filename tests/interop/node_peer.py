@@ -27,7 +27,9 @@
       etc., the 16-byte client id + sequence number header, replies matched on both), and
       publishes on the ~/set_pose topic, while reading <node>/pose, <node>/ensemble and
       <node>/virtual_force. Prints "ready", waits for 30 poses, then: set_pose (service) to
-      P1, set_pose (topic) to P2, set_pose in frame `map` (must be refused), reset. After each
+      P1, set_pose (topic) to P2, set_pose in frame `map` (must be refused), reset, then the
+      parameter services as `ros2 param` calls them (list, get, get types, describe, set and
+      set atomically, get again: "parameters" in OUT.json). After each
       accepted call it finds the first estimate stamped after the call that is an
       initialisation (used_observation with a zero residual: the ensemble was drawn, not
       stepped) among the next three, and reports its pose. Writes OUT.json: {"calls": {name:
@@ -68,6 +70,20 @@ from cyclonedds.topic import Topic
 from cyclonedds.util import duration
 from ros_types import (
     Clock,
+    DescribeParametersRequest,
+    DescribeParametersResponse,
+    GetParametersRequest,
+    GetParametersResponse,
+    GetParameterTypesRequest,
+    GetParameterTypesResponse,
+    ListParametersRequest,
+    ListParametersResponse,
+    Parameter,
+    ParameterValue,
+    SetParametersAtomicallyRequest,
+    SetParametersAtomicallyResponse,
+    SetParametersRequest,
+    SetParametersResponse,
     DiagnosticArray,
     Point,
     Pose,
@@ -342,6 +358,63 @@ def pose_message(frame, position, quaternion, variances):
         PoseWithCovariance(Pose(Point(*position), Quaternion(*quaternion)), cov))
 
 
+PARAMETER_SERVICES = [
+    ('list_parameters', ListParametersRequest, ListParametersResponse),
+    ('get_parameters', GetParametersRequest, GetParametersResponse),
+    ('get_parameter_types', GetParameterTypesRequest, GetParameterTypesResponse),
+    ('describe_parameters', DescribeParametersRequest, DescribeParametersResponse),
+    ('set_parameters', SetParametersRequest, SetParametersResponse),
+    ('set_parameters_atomically', SetParametersAtomicallyRequest, SetParametersAtomicallyResponse),
+]
+
+
+def parameter_calls(clients, timeout, errors):
+    """`ros2 param list / get / describe / set` as an rmw_cyclonedds client makes them."""
+    started = time.time()
+    while not all(c.ready() for c in clients.values()):
+        if time.time() - started > timeout:
+            errors.append('parameter services: not matched: '
+                          + ', '.join(n for n, c in clients.items() if not c.ready()))
+            return None
+        time.sleep(0.05)
+    out = {}
+
+    def call(name, **fields):
+        reply = clients[name].call(5.0, **fields)
+        if reply is None:
+            errors.append(f'{name}: no reply in 5 s')
+        return reply
+
+    def value(v):
+        return {1: v.bool_value, 2: v.integer_value, 3: v.double_value, 4: v.string_value,
+                9: list(v.string_array_value)}.get(v.type)
+
+    r = call('list_parameters')
+    out['names'] = None if r is None else list(r.result.names)
+    out['prefixes'] = None if r is None else list(r.result.prefixes)
+    r = call('list_parameters', prefixes=['sync'], depth=0)
+    out['names_under_sync'] = None if r is None else list(r.result.names)
+    r = call('get_parameters', names=['rate_hz', 'imu_topics', 'no_such_parameter'])
+    out['values'] = None if r is None else [value(v) for v in r.values]
+    out['value_types'] = None if r is None else [int(v.type) for v in r.values]
+    r = call('get_parameter_types', names=['rate_hz', 'sync.queue_size', 'use_sim_time'])
+    out['types'] = None if r is None else list(r.types)
+    r = call('describe_parameters', names=['rate_hz'])
+    out['descriptors'] = None if r is None else [
+        {'name': d.name, 'type': int(d.type), 'read_only': bool(d.read_only),
+         'description': d.description} for d in r.descriptors]
+    ten = Parameter(name='rate_hz', value=ParameterValue(type=3, double_value=10.0))
+    r = call('set_parameters', parameters=[ten])
+    out['set'] = None if r is None else [{'successful': bool(x.successful), 'reason': x.reason}
+                                         for x in r.results]
+    r = call('set_parameters_atomically', parameters=[ten])
+    out['set_atomically'] = None if r is None else {'successful': bool(r.result.successful),
+                                                    'reason': r.result.reason}
+    r = call('get_parameters', names=['rate_hz'])
+    out['rate_hz_after_set'] = None if r is None else r.values[0].double_value
+    return out
+
+
 def services(args):
     participant = DomainParticipant(args.domain)
     reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
@@ -354,6 +427,8 @@ def services(args):
                                 qos=Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=100)),
                                         Policy.History.KeepLast(10)))
     reset = ServiceClient(participant, f'{node}/reset', TriggerRequest, TriggerResponse)
+    params = {name: ServiceClient(participant, f'{node}/{name}', request, response)
+              for name, request, response in PARAMETER_SERVICES}
     set_pose = ServiceClient(participant, f'{node}/set_pose', SetPoseRequest, SetPoseResponse)
     errors = []
     # stamp -> {'pose': msg, 'ensemble': msg, 'virtual_force': msg}
@@ -477,7 +552,8 @@ def services(args):
         if far < 0.2:
             errors.append(f'reset: the re-initialised pose is {far:.3f} m from a pose set')
     collect(0.5)
-    report = {'calls': calls, 'poses': poses(), 'errors': errors}
+    report = {'calls': calls, 'poses': poses(), 'errors': errors,
+              'parameters': parameter_calls(params, args.timeout, errors)}
     with open(args.out, 'w') as f:
         json.dump(report, f, indent=1)
     print(json.dumps(calls), flush=True)

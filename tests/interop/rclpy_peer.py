@@ -6,8 +6,8 @@ colcon (`scripts/setup.sh --ros`). Run with .venv-ros/bin/python after
   session JSON --seconds S   one rclpy process as a robot driver and its tools: publishes five
                              sensor_msgs/Imu (best effort, as drivers do) and the
                              PressureCommand (reliable) at 30 Hz; echoes ~/pose, ~/ensemble,
-                             ~/virtual_force, /diagnostics; subscribes ~/ensemble with a QoS the
-                             node's publisher cannot serve (transient local) and counts the
+                             ~/virtual_force, /diagnostics and /tf; subscribes ~/ensemble with
+                             a QoS the node's publisher cannot serve (transient local), counts the
                              incompatible-QoS events; calls ~/reset and ~/set_pose (a good and
                              a refused call); lists, describes, reads and sets parameters.
   imu-return JSON --seconds S  the driver of `session` whose third IMU's publisher goes away for
@@ -39,6 +39,8 @@ from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
 from tensegrity_denkf_msgs.msg import EnsembleState, PressureCommand, VirtualForce
 from tensegrity_denkf_msgs.srv import SetPose
+# tests/interop/tf2_msgs (ROS 2's tf2_msgs has no wheel): TFMessage as ROS 2 defines it.
+from tf2_msgs.msg import TFMessage
 
 IMU_TOPICS = ['/arm/imu/mount_01', '/arm/imu/mount_05', '/arm/imu/mount_09',
               '/arm/imu/mount_14', '/arm/imu/mount_18']
@@ -199,7 +201,7 @@ def session(args):
     sent = driver.sent
 
     # The tools: echo every output.
-    echoes = {name: Echo() for name in ('pose', 'ensemble', 'virtual_force', 'diagnostics')}
+    echoes = {name: Echo() for name in ('pose', 'ensemble', 'virtual_force', 'diagnostics', 'tf')}
 
     def on_pose(m):
         e = echoes['pose']
@@ -228,6 +230,17 @@ def session(args):
             e.error('non-finite delta or contact_score')
         e.p = m.p
 
+    def on_tf(m):
+        e = echoes['tf']
+        e.count += 1
+        e.transforms = len(m.transforms)
+        for t in m.transforms:
+            e.frames = [t.header.frame_id, t.child_frame_id]
+            r = t.transform.rotation
+            norm = math.sqrt(r.x ** 2 + r.y ** 2 + r.z ** 2 + r.w ** 2)
+            if abs(norm - 1.0) > 1e-6:
+                e.error(f'rotation of norm {norm}')
+
     def on_diagnostics(m):
         e = echoes['diagnostics']
         for status in m.status:
@@ -240,6 +253,10 @@ def session(args):
     tools.create_subscription(EnsembleState, '/denkf/ensemble', on_ensemble, RELIABLE)
     tools.create_subscription(VirtualForce, '/denkf/virtual_force', on_virtual_force, RELIABLE)
     tools.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, RELIABLE)
+    # As tf2_ros' TransformListener subscribes (reliable, volatile, keep last 100).
+    tools.create_subscription(TFMessage, '/tf', on_tf, QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE))
 
     # A subscriber asking for what the node's volatile publisher cannot give.
     incompatible = {'events': 0, 'policy': None, 'messages': 0}

@@ -30,6 +30,20 @@ MSG_ROOT = Path(__file__).resolve().parents[2] / 'msgs'
 # messages only).
 STANDARD_SRVS = {
     'std_srvs/srv/Trigger': '---\nbool success\nstring message\n',
+    # The parameter services every ROS 2 node serves.
+    'rcl_interfaces/srv/ListParameters':
+        'string[] prefixes\nuint64 depth\n---\nrcl_interfaces/msg/ListParametersResult result\n',
+    'rcl_interfaces/srv/GetParameters':
+        'string[] names\n---\nrcl_interfaces/msg/ParameterValue[] values\n',
+    'rcl_interfaces/srv/GetParameterTypes': 'string[] names\n---\nuint8[] types\n',
+    'rcl_interfaces/srv/DescribeParameters':
+        'string[] names\n---\nrcl_interfaces/msg/ParameterDescriptor[] descriptors\n',
+    'rcl_interfaces/srv/SetParameters':
+        'rcl_interfaces/msg/Parameter[] parameters\n---\n'
+        'rcl_interfaces/msg/SetParametersResult[] results\n',
+    'rcl_interfaces/srv/SetParametersAtomically':
+        'rcl_interfaces/msg/Parameter[] parameters\n---\n'
+        'rcl_interfaces/msg/SetParametersResult result\n',
 }
 
 # The standard messages the peers use (their dependencies come along).
@@ -45,6 +59,7 @@ STANDARD_MSGS = [
     'tf2_msgs/msg/TFMessage',
     'diagnostic_msgs/msg/DiagnosticArray',
     'rosgraph_msgs/msg/Clock',
+    'rcl_interfaces/msg/Parameter',
 ]
 
 _BASE = {
