@@ -4,7 +4,9 @@
 #   - ONNX Runtime's shared library from the pinned onnxruntime wheel, copied to .local/onnxruntime/
 #     (where `denkf` looks for it; see src/onnx/runtime.rs);
 #   - the Debian tools the DDS tests use (iproute2 for the loopback network namespace, iptables
-#     for the fault suite's packet loss there).
+#     for the fault suite's packet loss there);
+#   - Foxglove's TypeScript MCAP/ROS 2 packages for the bag interop test
+#     (scripts/setup-foxglove.sh: npm ci; needs Node.js 20+ and npm).
 # Safe to run again: each step is skipped when already done.
 #
 #   scripts/setup.sh            the above
@@ -90,4 +92,6 @@ fi
 if [ "$ros" = 1 ]; then
   scripts/setup-ros.sh
 fi
+# Foxglove's TypeScript MCAP stack for the bag interop test (npm; needs Node.js 20+).
+scripts/setup-foxglove.sh
 echo "setup: done (python: .venv, ONNX Runtime: .local/onnxruntime/$(basename "$lib"))"

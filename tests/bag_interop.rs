@@ -1,5 +1,7 @@
 //! Bags written here are read and fully decoded by the official MCAP tools (mcap +
-//! mcap-ros2-support) and by rosbags; bags those tools write are read here.
+//! mcap-ros2-support) and by rosbags; bags those tools write are read here. The shipped bags and a
+//! replay's estimates are decoded by Foxglove's TypeScript stack (@mcap/core, @foxglove/rosmsg,
+//! @foxglove/rosmsg2-serialization: tests/interop/foxglove, set up by scripts/setup-foxglove.sh).
 
 mod common;
 
@@ -165,4 +167,136 @@ fn rosbag2_directories_written_by_rosbags_are_read() {
     read_ours_and_compare(&bag, &expected);
     let topics = BagReader::list_topics(&bag).unwrap();
     assert_eq!(topics.len(), 5);
+}
+
+/// The shipped bags' topics (IMU mounts, pressures, mocap and simulator truth) with their types.
+fn shipped_topics(imu_mounts: [u32; 5]) -> Vec<(String, &'static str)> {
+    let mut topics: Vec<(String, &'static str)> = imu_mounts
+        .iter()
+        .map(|m| (format!("/arm/imu/mount_{m:02}"), "sensor_msgs/msg/Imu"))
+        .collect();
+    for (topic, type_name) in [
+        (
+            "/arm/pressure/command",
+            "tensegrity_denkf_msgs/msg/PressureCommand",
+        ),
+        (
+            "/arm/pressure/current",
+            "tensegrity_denkf_msgs/msg/PressureCommand",
+        ),
+        ("/mocap/tip_pose", "geometry_msgs/msg/PoseStamped"),
+        ("/sim/tip_pose_true", "geometry_msgs/msg/PoseStamped"),
+        ("/sim/push_wrench", "geometry_msgs/msg/WrenchStamped"),
+    ] {
+        topics.push((topic.to_string(), type_name));
+    }
+    topics
+}
+
+/// `tests/interop/foxglove/decode_bags.mjs`, once `scripts/setup-foxglove.sh` has installed
+/// Foxglove's TypeScript packages beside it (a failure saying so otherwise, not a skip).
+fn foxglove_script() -> std::path::PathBuf {
+    let dir = common::root().join("tests/interop/foxglove");
+    assert!(
+        dir.join("node_modules").is_dir(),
+        "the Foxglove interop test needs Foxglove's TypeScript packages in {}: run \
+         scripts/setup-foxglove.sh first (npm ci; needs node 20+ and npm)",
+        dir.join("node_modules").display()
+    );
+    dir.join("decode_bags.mjs")
+}
+
+/// Runs `node tests/interop/foxglove/decode_bags.mjs BAGS...` (Foxglove's TypeScript stack) from
+/// the repository root, panicking with its output unless it succeeds; returns its JSON report.
+fn foxglove_decode(bags: &[&std::ffi::OsStr]) -> serde_json::Value {
+    let output = std::process::Command::new("node")
+        .current_dir(common::root())
+        .arg(foxglove_script())
+        .args(bags)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("starting node ({e}): install Node.js 20+ and run scripts/setup-foxglove.sh")
+        });
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        output.status.success(),
+        "decode_bags.mjs failed ({}):\n--- stderr\n{stderr}\n--- stdout\n{stdout}",
+        output.status
+    );
+    serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("decode_bags.mjs printed no JSON ({e}):\n{stdout}"))
+}
+
+#[test]
+fn foxglove_typescript_decodes_every_message_of_the_shipped_bags_and_a_replay() {
+    foxglove_script();
+    let dir = tempfile::tempdir().unwrap();
+    let estimates = dir.path().join("estimates.mcap");
+    common::run_ok(
+        std::process::Command::new(env!("CARGO_BIN_EXE_denkf"))
+            .current_dir(common::root())
+            .args(["replay", "bags/demo_30hz.mcap", "--out"])
+            .arg(&estimates),
+    );
+    let estimate_topics: Vec<(String, &str)> = [
+        ("/denkf/pose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+        ("/denkf/ensemble", "tensegrity_denkf_msgs/msg/EnsembleState"),
+        (
+            "/denkf/virtual_force",
+            "tensegrity_denkf_msgs/msg/VirtualForce",
+        ),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+    ]
+    .into_iter()
+    .map(|(t, s)| (t.to_string(), s))
+    .collect();
+    let expected = [
+        ("bags/demo_30hz.mcap", shipped_topics([1, 5, 9, 14, 18])),
+        ("bags/d3_10hz.mcap", shipped_topics([2, 6, 10, 15, 19])),
+        ("bags/faults_50hz.mcap", shipped_topics([1, 5, 9, 14, 18])),
+        (estimates.to_str().unwrap(), estimate_topics),
+    ];
+    let bags: Vec<&std::ffi::OsStr> = expected.iter().map(|(b, _)| b.as_ref()).collect();
+    let report = foxglove_decode(&bags);
+    assert_eq!(report["ok"], true, "{report:#}");
+    for (bag, topics) in &expected {
+        let got = &report["bags"][bag];
+        assert_eq!(got["profile"], "ros2", "{bag}: {got:#}");
+        assert_eq!(got["errors"], serde_json::json!([]), "{bag}: {got:#}");
+        let mut names: Vec<&str> = got["topics"]
+            .as_object()
+            .unwrap_or_else(|| panic!("{bag}: no topics in {report:#}"))
+            .keys()
+            .map(String::as_str)
+            .collect();
+        names.sort_unstable();
+        let mut want: Vec<&str> = topics.iter().map(|(t, _)| t.as_str()).collect();
+        want.sort_unstable();
+        assert_eq!(names, want, "{bag}: topics");
+        for (topic, schema) in topics {
+            let t = &got["topics"][topic];
+            let count = t["count"].as_u64().unwrap();
+            assert_eq!(t["schema"], *schema, "{bag} {topic}: {t:#}");
+            assert!(count > 0, "{bag} {topic}: no messages: {t:#}");
+            assert_eq!(t["decoded"].as_u64(), Some(count), "{bag} {topic}: {t:#}");
+            assert_eq!(t["streamed"].as_u64(), Some(count), "{bag} {topic}: {t:#}");
+            assert_eq!(
+                t["statistics"].as_u64(),
+                Some(count),
+                "{bag} {topic}: {t:#}"
+            );
+            assert_eq!(t["error_count"], 0, "{bag} {topic}: {t:#}");
+        }
+    }
+    // One of each estimate per filter step.
+    let est = &report["bags"][estimates.to_str().unwrap()]["topics"];
+    let steps = est["/denkf/pose"]["count"].as_u64().unwrap();
+    for topic in ["/denkf/ensemble", "/denkf/virtual_force", "/tf"] {
+        assert_eq!(
+            est[topic]["count"].as_u64(),
+            Some(steps),
+            "{topic}: {est:#}"
+        );
+    }
 }
