@@ -25,3 +25,6 @@ else
 fi
 echo "== doc tests"
 cargo test --doc
+
+echo "== colcon workspace: the message package and the node, as a ROS 2 user builds them"
+scripts/colcon-build.sh
