@@ -11,7 +11,6 @@
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
-use std::time::Duration;
 
 use ros2_client::parameters::raw;
 use ros2_client::rcl_interfaces::{
@@ -25,7 +24,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 use tokio::task::JoinHandle;
 
-use super::service::{service_qos, RequestError, RequestMapping, RosServer};
+use super::service::{service_qos, RequestMapping, RosServer};
 use super::{DdsError, RosNode};
 use crate::msg::RosService;
 
@@ -275,21 +274,9 @@ where
     S::Response: Serialize + Send + Sync + 'static,
 {
     tokio::spawn(async move {
-        loop {
-            let (id, request) = match server.receive().await {
-                Ok(r) => r,
-                Err(RequestError::Closed) => break,
-                Err(e) => {
-                    tracing::warn!(service = server.name(), "request not readable: {e}");
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                    continue;
-                }
-            };
-            let response = respond(&parameters, request);
-            if let Err(e) = server.respond(id, response).await {
-                tracing::warn!(service = server.name(), "{e}");
-            }
-        }
+        server
+            .answer_each(move |request| std::future::ready(Some(respond(&parameters, request))))
+            .await;
     })
 }
 

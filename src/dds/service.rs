@@ -356,6 +356,35 @@ impl<S: RosService> RosServer<S> {
             .map_err(|e| failed(e.to_string()))
     }
 
+    /// Answers each request with what `handle` makes of it, until the request reader closes or
+    /// `handle` gives `None`. A request that cannot be read, or a reply that cannot be sent, is
+    /// logged and the server goes on.
+    pub async fn answer_each<F, Fut>(&self, mut handle: F)
+    where
+        S::Request: DeserializeOwned,
+        S::Response: serde::Serialize,
+        F: FnMut(S::Request) -> Fut,
+        Fut: std::future::Future<Output = Option<S::Response>>,
+    {
+        loop {
+            let (id, request) = match self.receive().await {
+                Ok(r) => r,
+                Err(RequestError::Closed) => break,
+                Err(e) => {
+                    tracing::warn!(service = self.name(), "request not readable: {e}");
+                    tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+                    continue;
+                }
+            };
+            let Some(response) = handle(request).await else {
+                break;
+            };
+            if let Err(e) = self.respond(id, response).await {
+                tracing::warn!(service = self.name(), "{e}");
+            }
+        }
+    }
+
     /// The service's ROS name as given.
     pub fn name(&self) -> &str {
         &self.name

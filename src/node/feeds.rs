@@ -4,13 +4,12 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::Duration;
 
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;
 
 use crate::dds::parameters::ReadOnlyParameters;
-use crate::dds::{service_qos, RequestError, RosNode, RosServer, RosSubscription};
+use crate::dds::{service_qos, RosNode, RosServer, RosSubscription};
 use crate::msg::geometry_msgs::{PoseStamped, PoseWithCovarianceStamped};
 use crate::msg::sensor_msgs::Imu;
 use crate::msg::std_srvs::{Trigger, TriggerResponse};
@@ -64,34 +63,25 @@ where
     S: crate::msg::RosService + Send + Sync + 'static,
     S::Request: serde::de::DeserializeOwned + Send + 'static,
     S::Response: serde::Serialize + Send + Sync + 'static,
-    F: Fn(Result<String, String>) -> S::Response + Send + 'static,
+    F: Fn(Result<String, String>) -> S::Response + Send + Sync + 'static,
 {
+    let response = Arc::new(response);
     tokio::spawn(async move {
-        loop {
-            let (id, request) = match server.receive().await {
-                Ok(r) => r,
-                Err(RequestError::Closed) => break,
-                Err(e) => {
-                    tracing::warn!(service = server.name(), "request not readable: {e}");
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                    continue;
+        server
+            .answer_each(move |request| {
+                let (reply_tx, reply_rx) = oneshot::channel();
+                let item = input(request, clock.now_ns(), reply_tx);
+                let (tx, response) = (tx.clone(), Arc::clone(&response));
+                async move {
+                    // The main loop gone: the node is stopping.
+                    tx.send(item).await.ok()?;
+                    let answer = reply_rx
+                        .await
+                        .unwrap_or_else(|_| Err("the node is stopping".to_string()));
+                    Some(response(answer))
                 }
-            };
-            let (reply_tx, reply_rx) = oneshot::channel();
-            if tx
-                .send(input(request, clock.now_ns(), reply_tx))
-                .await
-                .is_err()
-            {
-                break;
-            }
-            let answer = reply_rx
-                .await
-                .unwrap_or_else(|_| Err("the node is stopping".to_string()));
-            if let Err(e) = server.respond(id, response(answer)).await {
-                tracing::warn!(service = server.name(), "{e}");
-            }
-        }
+            })
+            .await;
     })
 }
 
