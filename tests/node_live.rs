@@ -546,21 +546,7 @@ fn run_serves_reset_set_pose_and_its_parameters_to_a_cyclone_client() {
     // described as the node has them; every set refused with its reason, nothing changed.
     let p = &report["parameters"];
     eprintln!("parameters (rmw_cyclonedds client): {p:#}");
-    let names: Vec<&str> = p["names"]
-        .as_array()
-        .unwrap_or_else(|| panic!("no parameter list: {p}"))
-        .iter()
-        .filter_map(Value::as_str)
-        .collect();
-    for name in [
-        "rate_hz",
-        "imu_topics",
-        "model_dir",
-        "sync.queue_size",
-        "use_sim_time",
-    ] {
-        assert!(names.contains(&name), "{name} not listed: {names:?}");
-    }
+    common::dds::assert_read_only_parameters(p);
     assert!(
         p["prefixes"]
             .as_array()
@@ -576,20 +562,17 @@ fn run_serves_reset_set_pose_and_its_parameters_to_a_cyclone_client() {
             .all(|n| n.as_str().unwrap().starts_with("sync.")),
         "{p}"
     );
-    assert_eq!(p["values"][0], 30.0, "{p}");
-    assert_eq!(p["values"][1][0], "/arm/imu/mount_01", "{p}");
     assert_eq!(p["value_types"], serde_json::json!([3, 9, 0]), "{p}");
     assert_eq!(p["types"], serde_json::json!([3, 2, 1]), "{p}");
-    assert_eq!(p["descriptors"][0]["name"], "rate_hz");
-    assert_eq!(p["descriptors"][0]["read_only"], true);
-    for set in [&p["set"][0], &p["set_atomically"]] {
-        assert_eq!(set["successful"], false, "{p}");
-        assert!(
-            set["reason"].as_str().unwrap().contains("start-up only"),
-            "{p}"
-        );
-    }
-    assert_eq!(p["rate_hz_after_set"], 30.0);
+    let atomically = &p["set_atomically"];
+    assert_eq!(atomically["successful"], false, "{p}");
+    assert!(
+        atomically["reason"]
+            .as_str()
+            .unwrap()
+            .contains("start-up only"),
+        "{p}"
+    );
 
     let sim_status = sim.finish(Duration::from_secs(30));
     assert!(sim_status.success(), "{}", sim.describe());

@@ -134,34 +134,7 @@ fn rclpy_drives_echoes_calls_and_configures_the_node() {
     );
 
     // Parameters listed, described, read; a set refused with the reason, the value unchanged.
-    let p = &r["parameters"];
-    let names: Vec<&str> = p["names"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter_map(Value::as_str)
-        .collect();
-    for name in [
-        "rate_hz",
-        "imu_topics",
-        "model_dir",
-        "sync.queue_size",
-        "use_sim_time",
-    ] {
-        assert!(names.contains(&name), "{name} not listed: {names:?}");
-    }
-    assert_eq!(p["descriptors"][0]["name"], "rate_hz");
-    assert_eq!(p["values"][0], 30.0);
-    assert_eq!(p["values"][1][0], "/arm/imu/mount_01");
-    assert_eq!(p["set"][0]["successful"], false, "{p}");
-    assert!(
-        p["set"][0]["reason"]
-            .as_str()
-            .unwrap()
-            .contains("start-up only"),
-        "{p}"
-    );
-    assert_eq!(p["rate_hz_after_set"], 30.0);
+    common::dds::assert_read_only_parameters(&r["parameters"]);
 
     // An rclpy subscriber asking for transient-local durability of a volatile topic is told so
     // (rmw's incompatible-QoS event) and gets nothing; the node carries on.
