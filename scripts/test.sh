@@ -23,6 +23,11 @@ else
        "localhost-only discovery, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, on their own ROS_DOMAIN_IDs)"
   ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST cargo test --all-targets --no-fail-fast
 fi
+if "$netns" --check; then
+  echo "== the DDS tests' localhost-only fallback (where no namespace can be made), checked in a" \
+       "namespace with a stand-in LAN interface: the tests pass and no IP packet goes out on it"
+  scripts/localhost-fallback-check node_live rclpy_peers
+fi
 echo "== doc tests"
 cargo test --doc
 

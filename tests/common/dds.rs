@@ -2,7 +2,9 @@
 //! test through `scripts/loopback-netns` when needed, so no discovery packet reaches the LAN) and
 //! child processes whose output goes to files. Where no namespace can be made (no root, no user
 //! namespaces) the test re-runs with localhost-only discovery
-//! (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`) on its own `ROS_DOMAIN_ID`, and says so.
+//! (`ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`, and the Cyclone DDS peers confined to loopback by
+//! `CYCLONEDDS_URI`) on its own `ROS_DOMAIN_ID`, and says so. `DENKF_TEST_NO_NETNS=1` takes that
+//! path where a namespace could be made.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -12,6 +14,15 @@ use std::time::{Duration, Instant};
 const IN_NETNS: &str = "DENKF_TEST_IN_LOOPBACK_NETNS";
 /// Set in a re-run with localhost-only discovery (no namespace could be made).
 const LOCALHOST_ONLY: &str = "DENKF_TEST_LOCALHOST_ONLY";
+/// Set to behave as where no namespace can be made.
+const NO_NETNS: &str = "DENKF_TEST_NO_NETNS";
+/// Cyclone DDS on the loopback interface only, multicast there even where `lo` is not flagged
+/// for it, and 127.0.0.1 as a unicast discovery peer: the Cyclone peers' configuration in the
+/// localhost-only re-run.
+const CYCLONE_LOOPBACK_ONLY: &str = "<CycloneDDS><Domain id=\"any\"><General><Interfaces>\
+    <NetworkInterface name=\"lo\" multicast=\"true\"/></Interfaces></General><Discovery><Peers>\
+    <Peer address=\"127.0.0.1\"/></Peers><ParticipantIndex>auto</ParticipantIndex></Discovery>\
+    </Domain></CycloneDDS>";
 
 pub fn interfaces() -> Vec<String> {
     std::fs::read_to_string("/proc/self/net/dev")
@@ -38,10 +49,13 @@ pub fn in_loopback_netns(test: &str) -> bool {
     let netns = super::root().join("scripts/loopback-netns");
     let exe = std::env::current_exe().expect("the test binary's path");
     let args = ["--exact", test, "--nocapture", "--test-threads=1"];
-    let can_netns = Command::new(&netns)
-        .arg("--check")
-        .status()
-        .is_ok_and(|s| s.success());
+    // DENKF_TEST_NO_NETNS: take the localhost-only path even where a namespace could be made
+    // (how that path is checked on a machine that can make them).
+    let can_netns = std::env::var_os(NO_NETNS).is_none()
+        && Command::new(&netns)
+            .arg("--check")
+            .status()
+            .is_ok_and(|s| s.success());
     let status = if can_netns {
         Command::new(&netns)
             .arg(exe)
@@ -54,12 +68,17 @@ pub fn in_loopback_netns(test: &str) -> bool {
             "{test}: no network namespace can be made here: running with localhost-only \
              discovery on the test's own ROS_DOMAIN_ID"
         );
-        Command::new(exe)
+        let mut rerun = Command::new(exe);
+        rerun
             .args(args)
             .env(LOCALHOST_ONLY, "1")
-            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-            .status()
-            .expect("re-running the test")
+            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST");
+        // The Cyclone DDS peers read no ROS variable: confined to loopback by their own
+        // configuration (else they discover on the machine's other interfaces).
+        if std::env::var_os("CYCLONEDDS_URI").is_none() {
+            rerun.env("CYCLONEDDS_URI", CYCLONE_LOOPBACK_ONLY);
+        }
+        rerun.status().expect("re-running the test")
     };
     assert!(status.success(), "{test} failed in its re-run: {status}");
     false
