@@ -4,6 +4,7 @@
     .venv/bin/python models/tools/sensor_learning_curve.py --steps 30000 --rate 30hz \
         --out out/sensor-curve            # writes curve.log, curve.json, curve.png there
     .venv/bin/python models/tools/sensor_learning_curve.py --plot out/sensor-curve/curve.log
+    .venv/bin/python models/tools/sensor_learning_curve.py --plot A/curve.log B/curve.log --png C.png
 
 The sanity check beside the staged trainer (models/training/train.py): the pipeline's own
 `nets.Sensor` (the shipped architecture: the last 12 observations of each IMU with its label's
@@ -30,22 +31,27 @@ sys.path.insert(0, str(ROOT))
 LINE = re.compile(r'step (\d+) loss \S+ val MAE ([\d.]+) train ([\d.]+) mm (\d+)s')
 
 
-def plot(log: Path, png: Path):
+def plot(logs, png: Path):
+    """Validation (solid) and training (dashed) MAE against steps, one colour per curve.log."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    rows = [tuple(float(v) for v in m.groups()) for m in map(LINE.search, log.read_text()
-                                                              .splitlines()) if m]
-    steps, val, train, _ = zip(*rows)
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(steps, val, 'o-', label='validation (last 10% of each run)')
-    ax.plot(steps, train, 's--', label='training ticks')
+    for i, log in enumerate(logs):
+        rows = [tuple(float(v) for v in m.groups()) for m in map(LINE.search, log.read_text()
+                                                                  .splitlines()) if m]
+        steps, val, train, _ = zip(*rows)
+        label = log.parent.name if len(logs) > 1 else ''
+        colour = f'C{i}'
+        ax.plot(steps, val, 'o-', color=colour,
+                label=f'{label} validation (last 10% of each run)'.strip())
+        ax.plot(steps, train, 's--', color=colour, label=f'{label} training ticks'.strip())
     ax.set_xlabel('steps (batch 512)')
     ax.set_ylabel('tip position MAE (mm)')
     ax.set_yscale('log')
     ax.grid(True, which='both', alpha=0.3)
-    ax.set_title(f'sensor module alone: {log.parent.name}')
-    ax.legend()
+    ax.set_title('sensor module alone: ' + ', '.join(log.parent.name for log in logs))
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
     print(f'wrote {png}')
@@ -73,7 +79,8 @@ def train(args):
         return x[:, :3], y, present, labels, rate, action
 
     model = nets.Sensor(obs_dim=3, window=w, mask_p=0.0, label_code=args.label_code,
-                        action_dim=40 * (len(lags) if lags else 1))
+                        action_dim=40 * (len(lags) if lags else 1),
+                        encoder=tuple(args.encoder), hidden=tuple(args.hidden))
     rng, fixed = np.random.default_rng(args.seed), np.random.default_rng(args.seed + 8)
     val, trv = batch(s_val, fixed, 8192, 0), batch(s_train, fixed, 8192, 0)
     opt = torch.optim.AdamW(model.parameters(), args.lr, weight_decay=1e-4)
@@ -110,9 +117,10 @@ def train(args):
     (args.out / 'curve.json').write_text(json.dumps(
         {'rate': args.rate, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
          'label_code': args.label_code, 'action_lags_s': lags,
+         'encoder': list(args.encoder), 'hidden': list(args.hidden),
          'curve': [dict(zip(('step', 'val_mae_mm', 'train_mae_mm', 'seconds'), r))
                    for r in curve]}, indent=1) + '\n')
-    plot(args.out / 'curve.log', args.out / 'curve.png')
+    plot([args.out / 'curve.log'], args.out / 'curve.png')
 
 
 def main():
@@ -128,12 +136,18 @@ def main():
                     help="how the encoder sees a mount's label")
     ap.add_argument('--action-lags', default='',
                     help='pressure commands at these lags (s, comma-separated) instead of the newest')
+    ap.add_argument('--encoder', type=int, nargs=2, default=(128, 256),
+                    help="the per-IMU encoder's widths (the shipped sensor's: 128 256)")
+    ap.add_argument('--hidden', type=int, nargs=2, default=(512, 256),
+                    help="the head's widths after the concatenated encodings (shipped: 512 256)")
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'sensor-curve')
-    ap.add_argument('--plot', type=Path, help='only plot an existing curve.log')
+    ap.add_argument('--plot', type=Path, nargs='+',
+                    help='only plot existing curve.log files (several: one figure, to compare)')
+    ap.add_argument('--png', type=Path, help='where --plot writes (default: beside the first log)')
     args = ap.parse_args()
     if args.plot:
-        plot(args.plot, args.plot.with_suffix('.png'))
+        plot(args.plot, args.png or args.plot[0].with_suffix('.png'))
     else:
         train(args)
 
