@@ -138,8 +138,9 @@ impl RosNodeBuilder<'_> {
         self
     }
 
-    /// A bare node: no `/rosout`, no parameter services (for tools that only play or probe
-    /// traffic: `denkf sim --publish`, `denkf replay --publish`, test clients).
+    /// A bare node: no `/rosout`, none of ros2-client's parameter services (for tools that only
+    /// play or probe traffic: `denkf sim --publish`, `denkf replay --publish`, test clients; and
+    /// for `denkf run`, which serves its parameters itself: [`crate::dds::parameters`]).
     pub fn bare(self) -> Self {
         self.options(
             NodeOptions::new()

@@ -96,8 +96,6 @@ pub use ros_args::{NodeNames, RosArgs, RosArgsError};
 pub use setup::{parameter_value, NodeSetup};
 
 use std::future::Future;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 use tokio::sync::mpsc;
@@ -213,35 +211,15 @@ where
     Ok(summary)
 }
 
-/// The node, declaring the setup's parameters: read-only once it is up (a set is refused with
-/// a message saying so).
+/// The node: no `/rosout`, and none of ros2-client's parameter services (they answer
+/// rmw_fastrtps clients only): `Feeds::start` serves the setup's parameters itself
+/// ([`crate::dds::parameters`]), to every client, read-only.
 fn create_node(context: &RosContext, setup: &NodeSetup) -> Result<RosNode, NodeError> {
-    // The validator also sees the declarations: it refuses sets only once the node is up.
-    let frozen = Arc::new(AtomicBool::new(false));
-    let frozen_in = Arc::clone(&frozen);
-    let mut options = ros2_client::NodeOptions::new()
-        .enable_rosout(false)
-        // Ours instead (`Feeds::start`): ros2-client's answer rmw_fastrtps clients only.
-        .start_parameter_services(false)
-        .parameter_validator(Box::new(move |name, _| {
-            if frozen_in.load(Ordering::Relaxed) {
-                Err(format!(
-                    "{name}: the estimator reads its parameters at start-up only (restart with -p {name}:=...)"
-                ))
-            } else {
-                Ok(())
-            }
-        }));
-    for (name, value) in &setup.parameters {
-        options = options.declare_parameter(name, value.clone());
-    }
-    let node = context
+    Ok(context
         .node(&setup.names.name)
         .namespace(&setup.names.namespace)
-        .options(options)
-        .build()?;
-    frozen.store(true, Ordering::Relaxed);
-    Ok(node)
+        .bare()
+        .build()?)
 }
 
 /// The MoCap is interpolated across gaps as replay's truth is
