@@ -12,13 +12,19 @@ dropped: the best-effort IMU topics lose messages, the reliable pressure topic m
 `partition-2` (every packet dropped for 2 s mid-run, then restored); `publisher-restart` (the
 simulator stopped mid-run and started again 1 s later); `node-restart` (the node killed with
 SIGKILL mid-run and started again under the running publisher); `cpu-starved` (the node pinned
-to one core with three busy processes on it from its first estimate on). Per scenario, from the
+to one core with three busy processes on it from its first estimate on); `slow-disk` (the node's
+`--record` bag on a FUSE filesystem, benches/slowfs.py, that writes at 20 kB/s with 10 ms per
+write: a disk slower than the recording; a Cyclone DDS peer, tests/interop/node_peer.py, counts
+the poses and reads /diagnostics, since the bag keeps only what the disk took). Per scenario, from the
 node's own summary and its `--record` bag: the pose rate over the run, the share of steps that
 predicted only, the steps corrected with a partial observation (the IMUs that did arrive),
 ensembles dropped, the position MAE against the simulator's MoCap and its ratio to the clean
 run's, pressure commands lost after the first (gaps in the recorded stamps), and for a partition
 the time from the link's return to the first corrected pose, and the /diagnostics levels seen
-during and after it. Needs root (iptables in the namespace) and `iptables` (scripts/setup.sh).
+during and after it; for the slow disk the records the recording dropped, the messages the bag
+kept (readable), the seconds the node took to stop (it writes what is queued first), and the
+recording's /diagnostics levels. Needs root (iptables in the namespace, the FUSE mount),
+`iptables` and libfuse2 (scripts/setup.sh).
 """
 import argparse
 import json
@@ -32,6 +38,8 @@ ROOT = Path(__file__).resolve().parent.parent
 EXE = ROOT / 'target' / 'release' / 'denkf'
 NETNS = ROOT / 'scripts' / 'loopback-netns'
 PARAMS = ROOT / 'launch_configs' / 'sim_demo.yaml'
+SLOWFS = ROOT / 'benches' / 'slowfs.py'
+PEER = ROOT / 'tests' / 'interop' / 'node_peer.py'
 SEED = 3
 PRESSURE_HZ = 50.0
 
@@ -59,12 +67,29 @@ SCENARIOS = {
     # The node's core shared with three busy processes from its first estimate on (a planner
     # on the same CPU).
     'cpu-starved': {'busy': 3},
+    # The recording's disk slower than the recording (about 60 kB/s here): 20 kB/s, 10 ms a write.
+    'slow-disk': {'slow_disk': {'bandwidth': 20_000, 'latency': 0.01}},
 }
 
 RUN = r'''
 set -euo pipefail
 export ROS_DOMAIN_ID=$DOMAIN
-$PIN "$EXE" run --params-file "$PARAMS" --record "$DIR/node.mcap" \
+rec=$DIR
+if [ -n "$SLOW_DISK" ]; then
+  mkdir -p "$DIR/disk" "$DIR/slow"
+  "$PYTHON" "$SLOWFS" "$DIR/disk" "$DIR/slow" $SLOW_DISK > "$DIR/slowfs.log" 2>&1 &
+  slowfs=$!
+  trap 'umount "$DIR/slow" 2>/dev/null || true' EXIT
+  until grep -q mounted "$DIR/slowfs.log"; do
+    kill -0 $slowfs 2>/dev/null || { echo "the slow disk did not mount:" >&2; cat "$DIR/slowfs.log" >&2; exit 1; }
+    sleep 0.05
+  done
+  rec=$DIR/slow
+  "$PYTHON" "$PEER" listen "$DIR/peer.json" --domain "$DOMAIN" --timeout "$PEER_TIMEOUT" > "$DIR/peer.log" 2>&1 &
+  peer=$!
+  until grep -q ready "$DIR/peer.log"; do sleep 0.05; done
+fi
+$PIN "$EXE" run --params-file "$PARAMS" --record "$rec/node.mcap" \
   --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/node.log" 2>&1 &
 node=$!
 if [ "$BUSY" -gt 0 ]; then
@@ -106,8 +131,16 @@ if [ "$RESTART" = node ]; then
   pkill -TERM -f "$DIR/node2.mcap"
   wait $restarter
 else
+  date +%s%N > "$DIR/stop_start"
   kill -TERM $node
   wait $node
+  date +%s%N > "$DIR/stop_end"
+fi
+if [ -n "$SLOW_DISK" ]; then
+  wait $peer || echo "the peer's checks failed (see peer.log)" >&2
+  umount "$DIR/slow"
+  wait $slowfs || true
+  mv "$DIR/disk/node.mcap" "$DIR/node.mcap"
 fi
 '''
 
@@ -122,16 +155,22 @@ def run_scenario(exe: Path, name, spec, duration, domain, work: Path):
                PARTITION_AT=str(duration / 2 - spec.get('partition_s', 0) / 2),
                CUT_RULE=' '.join(drop_rule(1.0)), NODE_ARGS=' '.join(spec.get('node_args', [])),
                RESTART=spec.get('restart', ''), HALF=str(duration / 2),
-               BUSY=str(spec.get('busy', 0)), PIN='taskset -c 0' if 'busy' in spec else '')
+               BUSY=str(spec.get('busy', 0)), PIN='taskset -c 0' if 'busy' in spec else '',
+               PYTHON=sys.executable, SLOWFS=str(SLOWFS), PEER=str(PEER),
+               PEER_TIMEOUT=str(duration + 60),
+               SLOW_DISK=(f'--bandwidth {spec["slow_disk"]["bandwidth"]} '
+                          f'--latency {spec["slow_disk"]["latency"]}'
+                          if 'slow_disk' in spec else ''))
     # Its own session: on a timeout the whole scenario (node, simulator, busy loops) goes.
     proc = subprocess.Popen([str(NETNS), 'bash', '-c', RUN], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
-        _, stderr = proc.communicate(timeout=duration + 60)
+        _, stderr = proc.communicate(timeout=duration + 120)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, 9)
         proc.communicate()
-        raise SystemExit(f'{name}: no end after {duration + 60:g} s (killed)')
+        subprocess.run(['umount', str(d / 'slow')], capture_output=True)
+        raise SystemExit(f'{name}: no end after {duration + 120:g} s (killed)')
     r = subprocess.CompletedProcess(proc.args, proc.returncode, '', stderr)
     # After a node restart the figures are the second node's.
     node = 'node2' if spec.get('restart') == 'node' else 'node'
@@ -206,6 +245,11 @@ def measure(name, spec, d: Path, node: str, log: str):
         'pressure_received': len(pressure),
         'pressure_lost': lost,
     }
+    if (d / 'stop_end').is_file():
+        row['stop_s'] = (int((d / 'stop_end').read_text())
+                         - int((d / 'stop_start').read_text())) * 1e-9
+    if 'slow_disk' in spec:
+        row.update(slow_disk_figures(d, log))
     corrected = [t for t, u in zip(stamps, used) if u]
     if 'restart' in spec:
         end = int((d / 'fault_end').read_text())
@@ -218,15 +262,59 @@ def measure(name, spec, d: Path, node: str, log: str):
         row['recovery_s'] = seconds_after(end, corrected)
         during, after = set(), set()
         for log_time, m in bag['/diagnostics']:
+            estimator = [level(s) for s in m.status if s.name.endswith(': estimator')]
             if start < log_time <= end + 1_000_000_000:
-                during.update(map(level, m.status))
+                during.update(estimator)
             elif end + 2_000_000_000 < log_time <= inputs_end:
-                after.update(map(level, m.status))
+                after.update(estimator)
         row['diagnostics'] = {'during': sorted(during), 'after': sorted(after)}
     return row
 
 
+def slow_disk_figures(d: Path, log: str):
+    """With the bag on the slow disk, what a DDS peer saw (the bag misses what the disk could
+    not take): the pose rate and count, the recording's /diagnostics levels; and the records
+    the node dropped from the recording, the messages the bag kept."""
+    import re
+
+    from mcap.reader import make_reader
+    peer = json.loads((d / 'peer.json').read_text())
+    pose = peer['topics']['/denkf/pose']
+    m = re.search(r'recording: (\d+) of (\d+) records dropped', log)
+    left = re.search(r'recording: (\d+) of (\d+) records still queued', log)
+    with open(d / 'node.mcap', 'rb') as f:
+        kept = make_reader(f).get_summary().statistics.message_count
+    levels = sorted({s[0] for msg in peer['diagnostics']['series']
+                     for name, s in msg['status'].items() if name.endswith(': recording')})
+    # The bag is partial: the pressure figures cannot be read from it, the predict-only share
+    # is the node's own (whole run).
+    return {'pose_rate_hz': pose['rate_arrival_hz'], 'poses': pose['count'],
+            'predict_only_share': number_after(log, 'predict_only_share:'),
+            'pressure_received': None, 'pressure_lost': None,
+            'recording_dropped': int(m.group(1)) if m else 0,
+            'recording_abandoned': int(left.group(1)) if left else 0,
+            'recording_records': int((m or left).group(2)) if m or left else None,
+            'bag_messages': kept, 'diagnostics': {'recording': levels},
+            'peer_errors': peer['errors']}
+
+
 LEVEL = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+
+
+def pressure_cell(r):
+    if r['pressure_received'] is None:
+        return 'n/a'
+    return f'{r["pressure_lost"]} of {r["pressure_received"]}'
+
+
+def diagnostics_cell(diag):
+    """The levels seen: `during / after` a fault, or the recording status's levels."""
+    names = lambda vs: ','.join(LEVEL.get(v, str(v)) for v in vs) or '-'
+    if not diag:
+        return 'n/a'
+    if 'recording' in diag:
+        return f'recording: {names(diag["recording"])}'
+    return ' / '.join(names(diag[k]) for k in ('during', 'after'))
 
 
 def markdown(rows, duration):
@@ -255,10 +343,21 @@ def markdown(rows, duration):
             f'| {100 * r["predict_only_share"]:.1f}% '
             f'| {r["partial_observations"]} | {r["ensembles_dropped"]} '
             f'| {r["position_mae_mm"]:.1f} mm | {ratio} '
-            f'| {r["pressure_lost"]} of {r["pressure_received"]} '
+            f'| {pressure_cell(r)} '
             f'| {recovery} '
-            f'| {"n/a" if not diag else " / ".join(",".join(LEVEL.get(v, str(v)) for v in diag[k]) or "-" for k in ("during", "after"))} |')
+            f'| {diagnostics_cell(diag)} |')
     out.append('')
+    for r in rows:
+        if 'recording_dropped' in r:
+            clean_stop = f' (clean: {clean["stop_s"]:.1f} s)' if clean and 'stop_s' in clean else ''
+            out.append(f'{r["scenario"]}: of {r["recording_records"]} records, '
+                       f'{r["recording_dropped"]} were dropped from the recording while the disk '
+                       f'was behind and {r["recording_abandoned"]} were still queued when the '
+                       f'grace at the stop ran out; the bag kept {r["bag_messages"]} messages '
+                       f'and reads whole; the node took {r["stop_s"]:.1f} s to stop'
+                       f'{clean_stop}. Poses counted, and /diagnostics read, by a DDS peer; '
+                       'predict-only is the node\'s own figure.')
+            out.append('')
     out.append('Loss starts once the node has published its first estimate (the graph is up, '
                'then the link degrades). Predict-only: the share of the poses published under '
                'the fault (for the partition: the whole run) while the simulator publishes '
@@ -268,7 +367,7 @@ def markdown(rows, duration):
                'return, the publisher\'s restart or the node\'s restart to the first '
                '(corrected) pose; after a node restart the row is the new node\'s. /diagnostics: the levels the node published '
                'during the fault (and the second after it), and from 2 s after it to the end of '
-               'the input.')
+               'the input, of the estimator\'s status (the slow disk\'s row: the recording\'s).')
     return '\n'.join(out) + '\n'
 
 

@@ -4,7 +4,7 @@
 #   - ONNX Runtime's shared library from the pinned onnxruntime wheel, copied to .local/onnxruntime/
 #     (where `denkf` looks for it; see src/onnx/runtime.rs);
 #   - the Debian tools the DDS tests use (iproute2 for the loopback network namespace, iptables
-#     for the fault suite's packet loss there);
+#     for the fault suite's packet loss there, libfuse2 for its slow disk, benches/slowfs.py);
 #   - Foxglove's TypeScript MCAP/ROS 2 packages for the bag interop test
 #     (scripts/setup-foxglove.sh: npm ci; needs Node.js 20+ and npm).
 # Safe to run again: each step is skipped when already done.
@@ -33,6 +33,7 @@ need_apt=()
 command -v ip >/dev/null 2>&1 || need_apt+=(iproute2)
 command -v unshare >/dev/null 2>&1 || need_apt+=(util-linux)
 command -v iptables >/dev/null 2>&1 || need_apt+=(iptables)
+ldconfig -p | grep -q 'libfuse\.so\.2 ' || need_apt+=(libfuse2)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "setup: apt-get install ${need_apt[*]}"
   apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need_apt[@]}"

@@ -1,4 +1,5 @@
-//! The node's `/diagnostics` status (sans-io): counters over the last window and in total.
+//! The node's `/diagnostics` (sans-io): the estimator's status, counters over the last window
+//! and in total, and with `--record` the recording's status beside it.
 
 use crate::msg::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::msg::std_msgs::Header;
@@ -18,6 +19,29 @@ pub struct NodeStats {
     pub decode_errors: Vec<u64>,
     /// Output messages a full reliable send window kept from going out.
     pub publish_failures: u64,
+}
+
+/// Where the recording (`--record`) stands, from its writer queue.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecordingHealth {
+    /// Records written to the bag.
+    pub written: u64,
+    /// Records dropped because the queue was full (the disk behind), since the start.
+    pub dropped: u64,
+    /// Records waiting for the disk.
+    pub backlog: u64,
+    /// Room in the queue, records.
+    pub capacity: u64,
+    /// A write failed: the recording stopped.
+    pub stopped: bool,
+}
+
+/// The recording now and one diagnostics window ago.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RecordingWindow {
+    pub now: RecordingHealth,
+    /// `dropped` at the start of the window.
+    pub dropped_before: u64,
 }
 
 /// Everything one status message reports.
@@ -41,6 +65,8 @@ pub struct DiagnosticsInput<'a> {
     pub window_s: f64,
     /// Node-side measurements.
     pub stats: &'a NodeStats,
+    /// The recording, with `--record`.
+    pub recording: Option<RecordingWindow>,
 }
 
 fn kv(key: &str, value: impl ToString) -> KeyValue {
@@ -50,10 +76,68 @@ fn kv(key: &str, value: impl ToString) -> KeyValue {
     }
 }
 
-/// The `/diagnostics` message at `stamp_ns`: one status, level WARN when the window saw
-/// predict-only ticks for over half of its steps, rejections or sensor timeouts, ERROR on
-/// filter errors or when nothing was estimated.
+/// The `/diagnostics` message at `stamp_ns`: the estimator's status (level WARN when the
+/// window saw predict-only ticks for over half of its steps, rejections or sensor timeouts,
+/// ERROR on filter errors or when nothing was estimated), then the recording's, if any.
 pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> DiagnosticArray {
+    let mut status = vec![estimator_status(d)];
+    status.extend(d.recording.map(|r| recording_status(d, &r)));
+    DiagnosticArray {
+        header: Header {
+            stamp: Time::from_nanos(stamp_ns),
+            frame_id: String::new(),
+        },
+        status,
+    }
+}
+
+/// `<node>: recording`: WARN while the disk is behind (records dropped in the window, or the
+/// queue over half full), ERROR once a write failed (the recording stopped; the estimates go
+/// on), else OK.
+fn recording_status(d: &DiagnosticsInput<'_>, r: &RecordingWindow) -> DiagnosticStatus {
+    let now = r.now;
+    let dropped = now.dropped.saturating_sub(r.dropped_before);
+    let w = d.window_s.max(1e-9);
+    let (level, message) = if now.stopped {
+        (
+            DiagnosticStatus::ERROR,
+            "recording stopped at a failed write (see the log); the estimates go on".to_string(),
+        )
+    } else if dropped > 0 {
+        (
+            DiagnosticStatus::WARN,
+            format!(
+                "the disk is behind: {dropped} records dropped from the recording in the last {w:.1} s (the estimates are not affected)"
+            ),
+        )
+    } else if now.backlog * 2 > now.capacity {
+        (
+            DiagnosticStatus::WARN,
+            format!(
+                "the disk is behind: {} of {} queued records wait to be written",
+                now.backlog, now.capacity
+            ),
+        )
+    } else {
+        (DiagnosticStatus::OK, "recording".to_string())
+    };
+    DiagnosticStatus {
+        level,
+        name: format!("{}: recording", d.node),
+        message,
+        hardware_id: d.model.to_string(),
+        values: vec![
+            kv("written", now.written),
+            kv("dropped", now.dropped),
+            kv("backlog", now.backlog),
+            kv("capacity", now.capacity),
+            kv("stopped", now.stopped),
+        ],
+    }
+}
+
+/// `<node>: estimator`: the pipeline's counters and the level they call for.
+fn estimator_status(d: &DiagnosticsInput<'_>) -> DiagnosticStatus {
     let (now, before) = (d.now, d.before);
     let w = d.window_s.max(1e-9);
     let ticks = now.ticks - before.ticks;
@@ -180,18 +264,12 @@ pub fn diagnostics_message(stamp_ns: i64, d: &DiagnosticsInput<'_>) -> Diagnosti
     } else {
         (DiagnosticStatus::OK, "estimating".to_string())
     };
-    DiagnosticArray {
-        header: Header {
-            stamp: Time::from_nanos(stamp_ns),
-            frame_id: String::new(),
-        },
-        status: vec![DiagnosticStatus {
-            level,
-            name: format!("{}: estimator", d.node),
-            message,
-            hardware_id: d.model.to_string(),
-            values,
-        }],
+    DiagnosticStatus {
+        level,
+        name: format!("{}: estimator", d.node),
+        message,
+        hardware_id: d.model.to_string(),
+        values,
     }
 }
 
@@ -221,6 +299,7 @@ mod tests {
                     before: &before,
                     window_s: 1.0,
                     stats: &stats,
+                    recording: None,
                 },
             )
         };
@@ -238,5 +317,78 @@ mod tests {
         assert_eq!(rate.value, "50.00");
         now.filter_errors = 1;
         assert_eq!(input(&now).status[0].level, DiagnosticStatus::ERROR);
+        assert_eq!(
+            input(&now).status.len(),
+            1,
+            "no recording, no recording status"
+        );
+    }
+
+    #[test]
+    fn the_recording_status_warns_while_the_disk_is_behind_and_errs_once_it_stopped() {
+        let inputs = vec!["/a".to_string(), "/p".to_string()];
+        let counters = PipelineCounters {
+            n_inputs: 2,
+            ticks: 30,
+            updated: 30,
+            ..Default::default()
+        };
+        let stats = NodeStats::default();
+        let status = |now: RecordingHealth, dropped_before: u64| {
+            let m = diagnostics_message(
+                5,
+                &DiagnosticsInput {
+                    node: "/denkf",
+                    inputs: &inputs,
+                    model: "m",
+                    rate_hz: 30.0,
+                    step_on: "timer",
+                    now: &counters,
+                    before: &counters,
+                    window_s: 1.0,
+                    stats: &stats,
+                    recording: Some(RecordingWindow {
+                        now,
+                        dropped_before,
+                    }),
+                },
+            );
+            assert_eq!(m.status.len(), 2);
+            assert_eq!(m.status[1].name, "/denkf: recording");
+            m.status[1].clone()
+        };
+        let keeping_up = RecordingHealth {
+            written: 900,
+            dropped: 0,
+            backlog: 12,
+            capacity: 4096,
+            stopped: false,
+        };
+        assert_eq!(status(keeping_up, 0).level, DiagnosticStatus::OK);
+        // Over half the queue waiting: the disk is behind before anything is lost.
+        let filling = RecordingHealth {
+            backlog: 3000,
+            ..keeping_up
+        };
+        let s = status(filling, 0);
+        assert_eq!(s.level, DiagnosticStatus::WARN);
+        assert!(s.message.contains("3000 of 4096"), "{}", s.message);
+        // Records dropped in this window: WARN; dropped only in earlier windows: OK again.
+        let losing = RecordingHealth {
+            dropped: 250,
+            ..keeping_up
+        };
+        let s = status(losing, 100);
+        assert_eq!(s.level, DiagnosticStatus::WARN);
+        assert!(s.message.contains("150 records dropped"), "{}", s.message);
+        assert_eq!(status(losing, 250).level, DiagnosticStatus::OK);
+        let dropped = s.values.iter().find(|v| v.key == "dropped").unwrap();
+        assert_eq!(dropped.value, "250");
+        let stopped = RecordingHealth {
+            stopped: true,
+            backlog: 0,
+            ..keeping_up
+        };
+        assert_eq!(status(stopped, 0).level, DiagnosticStatus::ERROR);
     }
 }

@@ -11,6 +11,7 @@ use tokio::time::Instant;
 
 use crate::filter::FilterError;
 use crate::msg::geometry_msgs::PoseStamped;
+use crate::node::diagnostics::RecordingWindow;
 use crate::node::feeds::{Feeds, Input};
 use crate::node::mocap::{LiveAccuracy, MocapSummary};
 use crate::node::publishers::Outputs;
@@ -225,6 +226,7 @@ impl<M: PipelineModels> LoopState<M> {
         let mut window = DiagnosticsWindow {
             before: *self.pipeline.counters(),
             at: Instant::now(),
+            recording_dropped: 0,
         };
         let mut next_diag = window.at + DIAGNOSTICS_PERIOD;
         loop {
@@ -296,6 +298,10 @@ impl<M: PipelineModels> LoopState<M> {
         let now = *self.pipeline.counters();
         let stats = self.stats(feeds, true);
         let fq = setup.names.fully_qualified();
+        let recording = self.sink.recorder.as_ref().map(|r| RecordingWindow {
+            now: r.health(),
+            dropped_before: window.recording_dropped,
+        });
         let mut msg = diagnostics_message(
             clock.now_ns(),
             &DiagnosticsInput {
@@ -308,6 +314,7 @@ impl<M: PipelineModels> LoopState<M> {
                 before: &window.before,
                 window_s: now_i.duration_since(window.at).as_secs_f64(),
                 stats: &stats,
+                recording,
             },
         );
         if let (Some(m), Some(status)) = (&mut self.sink.mocap, msg.status.first_mut()) {
@@ -320,13 +327,16 @@ impl<M: PipelineModels> LoopState<M> {
         *window = DiagnosticsWindow {
             before: now,
             at: now_i,
+            recording_dropped: recording.map_or(0, |r| r.now.dropped),
         };
         self.sink.latency_window = (0.0, 0.0, 0);
     }
 }
 
-/// Where the current diagnostics window started: the counters and the instant.
+/// Where the current diagnostics window started: the counters, the instant and the records the
+/// recording had dropped.
 struct DiagnosticsWindow {
     before: PipelineCounters,
     at: Instant,
+    recording_dropped: u64,
 }

@@ -33,6 +33,11 @@ pub(super) enum Record {
     Diagnostics(DiagnosticArray, u64),
 }
 
+/// How long the stop waits for a disk that is behind before it leaves what is still queued and
+/// closes the bag: well inside the 5 s `ros2 launch` (and most service managers) wait after
+/// SIGINT or SIGTERM before they escalate.
+pub const RECORDING_STOP_GRACE: std::time::Duration = std::time::Duration::from_secs(3);
+
 /// Records queued at most (about 12 s of the arm's traffic at 30 Hz with five IMUs at 50 Hz,
 /// a few MiB): what a disk that stalls for longer costs the recording.
 pub const RECORDING_QUEUE: usize = 4096;
@@ -139,14 +144,26 @@ impl Recorder {
             .push(Record::Diagnostics(msg.clone(), stamp_ns.max(0) as u64));
     }
 
-    /// Writes what is queued and closes the bag (waits for the disk).
+    /// Where the recording stands.
+    pub(super) fn health(&self) -> crate::node::diagnostics::RecordingHealth {
+        self.queue.health()
+    }
+
+    /// Writes what is queued (for up to [`RECORDING_STOP_GRACE`]) and closes the bag.
     pub(super) fn finish(self) {
-        let end = self.queue.finish();
+        let end = self.queue.finish(RECORDING_STOP_GRACE);
+        let total = end.dropped + end.abandoned + end.written;
         if end.dropped > 0 {
             tracing::warn!(
-                "recording: {} of {} records dropped while the disk was behind",
+                "recording: {} of {total} records dropped while the disk was behind",
                 end.dropped,
-                end.dropped + end.written
+            );
+        }
+        if end.abandoned > 0 {
+            tracing::warn!(
+                "recording: {} of {total} records still queued for the disk after {} s at the stop, not written",
+                end.abandoned,
+                RECORDING_STOP_GRACE.as_secs()
             );
         }
         match end.outcome {

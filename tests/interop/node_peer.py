@@ -13,7 +13,8 @@
       {"topics": {topic: {"count", "rate_arrival_hz", "rate_stamp_hz", "steady_count"}},
        "used_observation": n, "ensemble_count": n, "min_eig_pose", "min_eig_ensemble",
        "max_asym_pose", "max_asym_ensemble", "diagnostics": {"count", "last": {key: value},
-       "level", "name"}, "errors": [...]}.
+       "level", "name"}, "series": [{"t": arrival s, "status": {name: [level, message]}}]},
+       "errors": [...]}.
       The rates are over the steady part: samples arrived more than --trim seconds after the
       topic's first and before its last. Exits 1 if a check failed or no pose arrived.
       --clock also reads /clock (rosgraph_msgs/Clock, reliable) as a node on sim time would and
@@ -121,6 +122,7 @@ class Checks:
         self.used_observation = 0
         self.ensemble_count = 0
         self.diag_last = None
+        self.diag_series = []
 
     def error(self, text):
         if len(self.errors) < 200:
@@ -192,6 +194,9 @@ class Checks:
         if not msg.status:
             self.error('diagnostics: no status')
             return
+        self.diag_series.append({'t': time.time(),
+                                 'status': {st.name: [int(st.level), st.message]
+                                            for st in msg.status}})
         s = msg.status[0]
         self.diag_last = {'level': int(s.level), 'name': s.name, 'message': s.message,
                           'values': {kv.key: kv.value for kv in s.values}}
@@ -283,7 +288,8 @@ def listen(args):
     for kind in ('pose', 'ensemble'):
         report[f'min_eig_{kind}'] = None if math.isinf(checks.min_eig[kind]) else checks.min_eig[kind]
         report[f'max_asym_{kind}'] = checks.max_asym[kind]
-    report['diagnostics'] = {'count': len(arrivals['/diagnostics']), 'last': checks.diag_last}
+    report['diagnostics'] = {'count': len(arrivals['/diagnostics']), 'last': checks.diag_last,
+                             'series': checks.diag_series}
     if args.clock:
         report['clock'] = clock_report(clock_ticks, stamps[pose_topic], checks)
     if not arrivals[pose_topic]:
