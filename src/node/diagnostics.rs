@@ -98,7 +98,7 @@ fn recording_status(d: &DiagnosticsInput<'_>, r: &RecordingWindow) -> Diagnostic
     let now = r.now;
     let dropped = now.dropped.saturating_sub(r.dropped_before);
     let w = d.window_s.max(1e-9);
-    let (level, message) = if now.stopped {
+    let verdict = if now.stopped {
         (
             DiagnosticStatus::ERROR,
             "recording stopped at a failed write (see the log); the estimates go on".to_string(),
@@ -121,38 +121,93 @@ fn recording_status(d: &DiagnosticsInput<'_>, r: &RecordingWindow) -> Diagnostic
     } else {
         (DiagnosticStatus::OK, "recording".to_string())
     };
+    let values = vec![
+        kv("written", now.written),
+        kv("dropped", now.dropped),
+        kv("backlog", now.backlog),
+        kv("capacity", now.capacity),
+        kv("stopped", now.stopped),
+    ];
+    status(d, "recording", verdict, values)
+}
+
+/// A status named `<node>: <component>`, its hardware id the models.
+fn status(
+    d: &DiagnosticsInput<'_>,
+    component: &str,
+    (level, message): (u8, String),
+    values: Vec<KeyValue>,
+) -> DiagnosticStatus {
     DiagnosticStatus {
         level,
-        name: format!("{}: recording", d.node),
+        name: format!("{}: {component}", d.node),
         message,
         hardware_id: d.model.to_string(),
-        values: vec![
-            kv("written", now.written),
-            kv("dropped", now.dropped),
-            kv("backlog", now.backlog),
-            kv("capacity", now.capacity),
-            kv("stopped", now.stopped),
-        ],
+        values,
     }
 }
 
 /// `<node>: estimator`: the pipeline's counters and the level they call for.
 fn estimator_status(d: &DiagnosticsInput<'_>) -> DiagnosticStatus {
+    let window = Window::of(d);
+    status(
+        d,
+        "estimator",
+        verdict(d, &window),
+        estimator_values(d, &window),
+    )
+}
+
+/// What happened in the diagnostics window.
+#[derive(Clone, Copy)]
+struct Window {
+    /// Window length, s.
+    w: f64,
+    ticks: u64,
+    steps: u64,
+    /// Share of the steps that predicted only.
+    share: f64,
+    rejected: u64,
+    timeouts: u64,
+    filter_errors: u64,
+    partial: u64,
+    jumps: u64,
+}
+
+impl Window {
+    fn of(d: &DiagnosticsInput<'_>) -> Self {
+        let (now, before) = (d.now, d.before);
+        let steps = now.steps() - before.steps();
+        let predict_only = (now.predicted_only + now.observation_refused)
+            - (before.predicted_only + before.observation_refused);
+        Self {
+            w: d.window_s.max(1e-9),
+            ticks: now.ticks - before.ticks,
+            steps,
+            share: if steps > 0 {
+                predict_only as f64 / steps as f64
+            } else {
+                0.0
+            },
+            rejected: now.rejected_total() - before.rejected_total(),
+            timeouts: now.timeouts - before.timeouts,
+            filter_errors: now.filter_errors - before.filter_errors,
+            partial: now.partial_observations - before.partial_observations,
+            jumps: now.time_jumps - before.time_jumps,
+        }
+    }
+}
+
+/// The estimator status's key-values: the counters in total, the window's rates, per input.
+fn estimator_values(d: &DiagnosticsInput<'_>, window: &Window) -> Vec<KeyValue> {
     let (now, before) = (d.now, d.before);
-    let w = d.window_s.max(1e-9);
-    let ticks = now.ticks - before.ticks;
-    let steps = now.steps() - before.steps();
-    let predict_only = (now.predicted_only + now.observation_refused)
-        - (before.predicted_only + before.observation_refused);
-    let share = if steps > 0 {
-        predict_only as f64 / steps as f64
-    } else {
-        0.0
-    };
-    let rejected = now.rejected_total() - before.rejected_total();
-    let timeouts = now.timeouts - before.timeouts;
-    let filter_errors = now.filter_errors - before.filter_errors;
-    let partial = now.partial_observations - before.partial_observations;
+    let Window {
+        w,
+        ticks,
+        steps,
+        share,
+        ..
+    } = *window;
     let mut values = vec![
         kv("model", d.model),
         kv("rate_hz", d.rate_hz),
@@ -219,7 +274,25 @@ fn estimator_status(d: &DiagnosticsInput<'_>) -> DiagnosticStatus {
             values.push(kv(&format!("input.{topic}.silent"), silent));
         }
     }
-    let jumps = now.time_jumps - before.time_jumps;
+    values
+}
+
+/// The estimator's level and message for the window: ERROR on filter errors; WARN on a time
+/// jump, no estimate, a silent IMU, lost inputs, timeouts, rejections or mostly predict-only
+/// steps; else OK.
+fn verdict(d: &DiagnosticsInput<'_>, window: &Window) -> (u8, String) {
+    let now = d.now;
+    let Window {
+        w,
+        steps,
+        share,
+        rejected,
+        timeouts,
+        filter_errors,
+        partial,
+        jumps,
+        ..
+    } = *window;
     let silent: Vec<&str> = d
         .inputs
         .iter()
@@ -227,7 +300,7 @@ fn estimator_status(d: &DiagnosticsInput<'_>) -> DiagnosticStatus {
         .filter(|(i, _)| *i < 32 && now.silent_imus & (1 << i) != 0)
         .map(|(_, t)| t.as_str())
         .collect();
-    let (level, message) = if filter_errors > 0 {
+    if filter_errors > 0 {
         (
             DiagnosticStatus::ERROR,
             format!("{filter_errors} filter errors in the last {w:.1} s"),
@@ -263,19 +336,36 @@ fn estimator_status(d: &DiagnosticsInput<'_>) -> DiagnosticStatus {
         )
     } else {
         (DiagnosticStatus::OK, "estimating".to_string())
-    };
-    DiagnosticStatus {
-        level,
-        name: format!("{}: estimator", d.node),
-        message,
-        hardware_id: d.model.to_string(),
-        values,
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The message of a node `/denkf` at 30 Hz over a 1 s window.
+    fn message(
+        inputs: &[String],
+        now: &PipelineCounters,
+        before: &PipelineCounters,
+        recording: Option<RecordingWindow>,
+    ) -> DiagnosticArray {
+        diagnostics_message(
+            5,
+            &DiagnosticsInput {
+                node: "/denkf",
+                inputs,
+                model: "m",
+                rate_hz: 30.0,
+                step_on: "timer",
+                now,
+                before,
+                window_s: 1.0,
+                stats: &NodeStats::default(),
+                recording,
+            },
+        )
+    }
 
     #[test]
     fn levels_follow_the_window() {
@@ -285,24 +375,7 @@ mod tests {
             ..Default::default()
         };
         let mut now = before;
-        let stats = NodeStats::default();
-        let input = |now: &PipelineCounters| {
-            diagnostics_message(
-                5,
-                &DiagnosticsInput {
-                    node: "/denkf",
-                    inputs: &inputs,
-                    model: "m",
-                    rate_hz: 30.0,
-                    step_on: "timer",
-                    now,
-                    before: &before,
-                    window_s: 1.0,
-                    stats: &stats,
-                    recording: None,
-                },
-            )
-        };
+        let input = |now: &PipelineCounters| message(&inputs, now, &before, None);
         assert_eq!(input(&now).status[0].level, DiagnosticStatus::WARN);
         now.ticks = 30;
         now.updated = 30;
@@ -333,26 +406,12 @@ mod tests {
             updated: 30,
             ..Default::default()
         };
-        let stats = NodeStats::default();
         let status = |now: RecordingHealth, dropped_before: u64| {
-            let m = diagnostics_message(
-                5,
-                &DiagnosticsInput {
-                    node: "/denkf",
-                    inputs: &inputs,
-                    model: "m",
-                    rate_hz: 30.0,
-                    step_on: "timer",
-                    now: &counters,
-                    before: &counters,
-                    window_s: 1.0,
-                    stats: &stats,
-                    recording: Some(RecordingWindow {
-                        now,
-                        dropped_before,
-                    }),
-                },
-            );
+            let window = RecordingWindow {
+                now,
+                dropped_before,
+            };
+            let m = message(&inputs, &counters, &counters, Some(window));
             assert_eq!(m.status.len(), 2);
             assert_eq!(m.status[1].name, "/denkf: recording");
             m.status[1].clone()

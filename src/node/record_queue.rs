@@ -343,18 +343,11 @@ mod tests {
     #[test]
     fn at_the_stop_a_disk_still_behind_after_the_grace_costs_what_is_left_and_the_sink_closes() {
         const CAPACITY: usize = 8;
-        let (
-            sink,
-            Handles {
-                gate,
-                entered,
-                written,
-            },
-        ) = stalled(None);
+        let (sink, disk) = stalled(None);
         let mut queue = RecordQueue::spawn(sink, CAPACITY).unwrap();
-        let stall = gate.lock().unwrap();
+        let stall = disk.gate.lock().unwrap();
         queue.push(0);
-        assert_eq!(entered.recv_timeout(Duration::from_secs(5)), Ok(0));
+        assert_eq!(disk.entered.recv_timeout(Duration::from_secs(5)), Ok(0));
         for k in 1..=CAPACITY as u32 {
             queue.push(k);
         }
@@ -375,6 +368,6 @@ mod tests {
             (1, CAPACITY as u64, 0)
         );
         assert_eq!(end.outcome, Outcome::Finished("1 records".to_string()));
-        assert_eq!(*written.lock().unwrap(), vec![0]);
+        assert_eq!(*disk.written.lock().unwrap(), vec![0]);
     }
 }
