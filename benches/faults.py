@@ -90,7 +90,7 @@ if [ -n "$SLOW_DISK" ]; then
   until grep -q ready "$DIR/peer.log"; do sleep 0.05; done
 fi
 $PIN "$EXE" run --params-file "$PARAMS" --record "$rec/node.mcap" \
-  --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/node.log" 2>&1 &
+  --ros-args -p inputs.mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/node.log" 2>&1 &
 node=$!
 if [ "$BUSY" -gt 0 ]; then
   ( until grep -q "first estimate published" "$DIR/node.log"; do sleep 0.05; done
@@ -110,7 +110,7 @@ if [ -n "$PARTITION_S" ]; then
 fi
 start_node() {  # $1: log and bag name
   "$EXE" run --params-file "$PARAMS" --record "$DIR/$1.mcap" \
-    --ros-args -p mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/$1.log" 2>&1
+    --ros-args -p inputs.mocap_topic:=/mocap/tip_pose $NODE_ARGS > "$DIR/$1.log" 2>&1
 }
 if [ "$RESTART" = node ]; then
   ( sleep "$HALF"; kill -KILL $node; date +%s%N > "$DIR/fault_end"; start_node node2 ) &

@@ -292,7 +292,7 @@ def params_file(tmp, mode, rate_hz):
     for old, new in [('rate_hz: 30.0', f'rate_hz: {rate_hz:.1f}'),
                      ('policy: approximate', 'policy: exact'),
                      ('model_dir: models/test-paper-sized', f'model_dir: {ROOT / "models/test-paper-sized"}'),
-                     ('sensor_timeout: 0.0', f'sensor_timeout: 0.0\n    step_on: {mode}')]:
+                     ('step_on: timer', f'step_on: {mode}')]:
         assert old in text, old
         text = text.replace(old, new)
     path = tmp / f'{mode}.yaml'

@@ -20,7 +20,7 @@ $denkf sync-report "$bag" --params-file launch_configs/arm_default.yaml --summar
 echo
 echo "== replay through the DEnKF (models/denkf-pe-te), then the sensor model alone for comparison"
 $denkf replay "$bag" --params-file launch_configs/arm_default.yaml --out "$out/estimates.mcap" --plots "$out"
-$denkf replay "$bag" --params-file launch_configs/arm_default.yaml -- --ros-args -p estimator:=sensor_only | grep accuracy
+$denkf replay "$bag" --params-file launch_configs/arm_default.yaml -- --ros-args -p filter.estimator:=sensor_only | grep accuracy
 echo
 echo "== plots"
 .venv/bin/python scripts/plot_run.py "$bag" --out "$out"

@@ -36,7 +36,7 @@ fn refused_with_model(model: &Path) -> String {
         "--",
         "--ros-args",
         "-p",
-        &format!("model_dir:={}", model.display()),
+        &format!("filter.model_dir:={}", model.display()),
     ]);
     assert!(!out.status.success(), "accepted a broken model");
     assert_eq!(out.status.code(), Some(1));
@@ -100,11 +100,13 @@ fn a_manifest_that_does_not_parse_names_the_field() {
 fn params_errors_name_the_key() {
     for (override_, key) in [
         ("rate_hx:=30.0", "rate_hx"),
-        ("rate_hz:=fast", "rate_hz"),
-        ("rate_hz:=-3.0", "rate_hz"),
-        ("ensemble_size:=1", "ensemble_size"),
+        // A key of the flat layout before the sections: refused with where it went.
+        ("rate_hz:=10.0", "is now `schedule.rate_hz`"),
+        ("schedule.rate_hz:=fast", "rate_hz"),
+        ("schedule.rate_hz:=-3.0", "rate_hz"),
+        ("filter.ensemble_size:=1", "ensemble_size"),
         ("sync.queue_size:=0", "sync.queue_size"),
-        ("imu_labels:=[1, 5, 9, 14, 21]", "imu_labels"),
+        ("inputs.imu_labels:=[1, 5, 9, 14, 21]", "imu_labels"),
     ] {
         let out = replay(&["bags/demo_30hz.mcap", "--", "--ros-args", "-p", override_]);
         assert!(!out.status.success(), "{override_} accepted");

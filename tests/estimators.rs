@@ -59,7 +59,7 @@ fn replay_mae(estimator: &str, extra: &[&str]) -> serde_json::Value {
     replay_bag(&["bags/demo_30hz.mcap"], estimator, extra)
 }
 
-/// `denkf replay BAG_ARGS... -- --ros-args -p estimator:=ESTIMATOR EXTRA...`: its summary.
+/// `denkf replay BAG_ARGS... -- --ros-args -p filter.estimator:=ESTIMATOR EXTRA...`: its summary.
 fn replay_bag(bag_args: &[&str], estimator: &str, extra: &[&str]) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("s.json");
@@ -73,7 +73,7 @@ fn replay_bag(bag_args: &[&str], estimator: &str, extra: &[&str]) -> serde_json:
             "--",
             "--ros-args",
             "-p",
-            &format!("estimator:={estimator}"),
+            &format!("filter.estimator:={estimator}"),
         ])
         .args(extra)
         .output()
@@ -117,7 +117,7 @@ fn every_estimator_replays_the_demo_bag() {
         dpf_32 < open_loop,
         "dpf: {dpf_32} mm, open loop {open_loop} mm"
     );
-    let dpf_128 = mae("dpf", &["-p", "ensemble_size:=128"]);
+    let dpf_128 = mae("dpf", &["-p", "filter.ensemble_size:=128"]);
     assert!(
         dpf_128 < dpf_32,
         "dpf: {dpf_128} mm at 128 particles, {dpf_32} at 32"
@@ -137,7 +137,7 @@ fn a_particle_set_that_lost_the_track_is_dropped_and_restarted_from_the_sensor()
     let s = replay_bag(
         &["bags/d3_10hz.mcap", "--from-bag"],
         "dpf",
-        &["-p", "inflation:=1e10"],
+        &["-p", "filter.inflation:=1e10"],
     );
     let dropped = s["ensemble_dropped"].as_u64().unwrap();
     assert!(dropped > 0, "{s}");

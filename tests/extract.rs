@@ -107,7 +107,7 @@ fn extract_ticks_as_replay_does_with_step_on_set() {
     let out = dir.path().join("arrays");
     let summary = dir.path().join("replay.json");
     let params = "launch_configs/replay_test_models.yaml";
-    let set = ["--", "--ros-args", "-p", "step_on:=set"];
+    let set = ["--", "--ros-args", "-p", "schedule.step_on:=set"];
     for (command, flag, path) in [
         ("extract", "--out", &out),
         ("replay", "--summary-json", &summary),

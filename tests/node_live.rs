@@ -104,7 +104,7 @@ fn node_estimates_live_beside_the_simulator() {
             record,
             "--ros-args",
             "-p",
-            "mocap_topic:=/mocap/tip_pose",
+            "inputs.mocap_topic:=/mocap/tip_pose",
         ],
     );
 
@@ -305,7 +305,7 @@ fn run_refuses_bad_ros_args_and_params_before_joining_dds() {
         assert!(!out.status.success(), "{extra:?} accepted");
         String::from_utf8_lossy(&out.stderr).into_owned()
     };
-    let e = run(&["--ros-args", "-p", "rate_hz:=-1.0"]);
+    let e = run(&["--ros-args", "-p", "schedule.rate_hz:=-1.0"]);
     assert!(e.contains("rate_hz"), "{e}");
     let e = run(&["--ros-args", "-p", "no_such_key:=1"]);
     assert!(e.contains("no_such_key"), "{e}");
@@ -344,9 +344,9 @@ fn run_honours_namespace_name_and_sigint() {
         "-r",
         "/diagnostics:=/diag",
         "-p",
-        "rate_hz:=10.0",
+        "schedule.rate_hz:=10.0",
         "-p",
-        "publish_tf:=false",
+        "ros.publish_tf:=false",
     ]);
     let mut node = Logged::spawn(cmd, dir.path(), "denkf-run");
     node.wait_for("ready", Duration::from_secs(30), |_, err| {
@@ -467,11 +467,11 @@ fn run_serves_its_parameters() {
     node.signal("TERM");
     assert!(node.finish(Duration::from_secs(10)).success());
     for name in [
-        "rate_hz",
-        "imu_topics",
+        "schedule.rate_hz",
+        "inputs.imu_topics",
         "sync.queue_size",
-        "model_dir",
-        "seed",
+        "filter.model_dir",
+        "filter.seed",
     ] {
         assert!(
             names.iter().any(|n| n == name),

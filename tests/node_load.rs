@@ -62,7 +62,7 @@ fn run_under(domain: u16, rate_hz: f64, sim_args: &[&str], tag: &str) -> Run {
         "launch_configs/sim_demo.yaml",
         "--ros-args",
     ]);
-    node_cmd.args(["-p", &format!("rate_hz:={rate_hz:.1}")]);
+    node_cmd.args(["-p", &format!("schedule.rate_hz:={rate_hz:.1}")]);
     let mut node = Logged::spawn(node_cmd, dir.path(), &format!("denkf-run-{tag}"));
     node.wait_for("ready", Duration::from_secs(30), |_, err| {
         err.contains("ready: subscribed")

@@ -274,7 +274,11 @@ fn bad_params_fail_with_the_key_named() {
         std::fs::read_to_string(root().join("launch_configs/replay_test_models.yaml")).unwrap();
     for (from, to, key) in [
         ("ensemble_size: 32", "ensemble_sise: 32", "ensemble_sise"),
-        ("p: 10.0", "p: 0.5", "virtual_force.p"),
+        (
+            "contact_threshold: 3.0",
+            "contact_threshold: -1.0",
+            "virtual_force.contact_threshold",
+        ),
         (
             "intra_op_threads: 1",
             "intra_op_threads: 0",
@@ -330,7 +334,7 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
     assert!(base["pos_mae_mm"].as_f64().unwrap() > 0.0);
 
     // -p after --ros-args: another rate gives as many more ticks.
-    let ten = demo_with(params, "rate_hz:=10.0");
+    let ten = demo_with(params, "schedule.rate_hz:=10.0");
     let (t30, t10) = (
         base["ticks"].as_u64().unwrap(),
         ten["ticks"].as_u64().unwrap(),
@@ -342,7 +346,7 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
 
     // A healthy band the ensemble cannot stay in: every ensemble is dropped after its first
     // step and re-initialised from the next set; counted, never fatal.
-    let narrow = demo_with(params, "max_spread:=1e-6");
+    let narrow = demo_with(params, "filter.max_spread:=1e-6");
     let dropped = narrow["ensemble_dropped"].as_u64().unwrap();
     assert!(dropped > 100, "{narrow}");
     assert_eq!(narrow["filter_errors"].as_u64().unwrap(), dropped);
@@ -353,11 +357,11 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
     assert_eq!(base["ensemble_dropped"].as_u64().unwrap(), 0, "{base}");
 
     // The baselines: the open loop never updates, the sensor alone never predicts.
-    let open = demo_with(params, "estimator:=open_loop");
+    let open = demo_with(params, "filter.estimator:=open_loop");
     assert_eq!(open["estimator"], "open_loop");
     assert_eq!(open["updated"], 0);
     assert!(open["predicted_only"].as_u64().unwrap() > 1000);
-    let sensor = demo_with(params, "estimator:=sensor_only");
+    let sensor = demo_with(params, "filter.estimator:=sensor_only");
     assert!(sensor["updated"].as_u64().unwrap() > 1000);
     assert_ne!(sensor["pos_mae_mm"], base["pos_mae_mm"]);
 
@@ -369,7 +373,7 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
         "--",
         "--ros-args",
         "-p",
-        "estimator:=kalman",
+        "filter.estimator:=kalman",
     ]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
@@ -507,7 +511,7 @@ fn a_bag_without_the_configured_inputs_is_an_error_that_says_what_it_has() {
         "--",
         "--ros-args",
         "-p",
-        "pressure_topic:=/arm/pressure/none",
+        "inputs.pressure_topic:=/arm/pressure/none",
     ]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);

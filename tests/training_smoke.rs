@@ -175,9 +175,9 @@ fn train_export_and_replay_a_tiny_model() {
                 "--",
                 "--ros-args",
                 "-p",
-                &format!("model_dir:={}", d(model)),
+                &format!("filter.model_dir:={}", d(model)),
                 "-p",
-                &format!("estimator:={estimator}"),
+                &format!("filter.estimator:={estimator}"),
             ]),
         );
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()

@@ -26,7 +26,7 @@ fuzz_target!(|data: &[u8]| {
             params.validate().is_ok(),
             "accepted parameters fail validation"
         );
-        assert!(params.sensor_timeout_s() > 0.0);
+        assert!(params.schedule.sensor_timeout_s() > 0.0);
         let _ = params.sync_topics();
     }
     if args.is_empty() {

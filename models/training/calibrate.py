@@ -46,7 +46,7 @@ def inflation_sweep(exe: Path, model_dir: Path, bags, estimator: str, pool, tmp:
     label = model_dir.name if estimator == 'denkf' else f'{model_dir.name} {estimator}'
     maes = {}
     for inflation in INFLATIONS_PER_S:
-        extra = ('-p', f'inflation:={inflation}')
+        extra = ('-p', f'filter.inflation:={inflation}')
         rows = [r[0] for r in pool.map(
             lambda bag: replay(exe, bag, model_dir, estimator, tmp, extra=extra), bags)]
         n = sum(r['matched'] for r in rows)
@@ -74,7 +74,7 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
         for window in WINDOWS_S:
             pos, neg, aucs = [], [], []
             extra = ('-p', f'virtual_force.contact_window:={window}',
-                     '-p', f'inflation:={inflation}')
+                     '-p', f'filter.inflation:={inflation}')
             runs = pool.map(
                 lambda bag: replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=extra)[1], bags)
             for bag, est in zip(bags, runs):

@@ -32,7 +32,7 @@ ESTIMATORS = (
     ('dEKF (PE+TE modules)', 'denkf-pe-te', 'dekf', ()),
     ('DPF, 32 particles (PE+TE modules)', 'denkf-pe-te', 'dpf', ()),
     ('DPF, 256 particles (PE+TE modules)', 'denkf-pe-te', 'dpf',
-     ('-p', 'ensemble_size:=256')),
+     ('-p', 'filter.ensemble_size:=256')),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
     ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop', ()),
 )
@@ -152,7 +152,7 @@ def replay(exe: Path, bag: Path, model_dir: Path, estimator: str, tmp: Path, ext
            '--summary-json', str(summary)]
     if estimator == 'denkf':
         cmd += ['--out', str(est)]
-    cmd += ['--', '--ros-args', '-p', f'model_dir:={model_dir}', '-p', f'estimator:={estimator}',
+    cmd += ['--', '--ros-args', '-p', f'filter.model_dir:={model_dir}', '-p', f'filter.estimator:={estimator}',
             *extra]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:

@@ -123,9 +123,9 @@ def extract_all_mounts(exe: Path, bags, out: Path, parts: Path):
             if not todo:
                 continue
             subprocess.run([str(exe), 'extract', *map(str, todo), '--out', str(parts / f'g{g}'),
-                            '--', '--ros-args', '-p', f'imu_topics:=[{topics}]',
-                            '-p', f'imu_labels:=[{",".join(map(str, labels))}]',
-                            '-p', f'rate_hz:={rate}'], check=True)
+                            '--', '--ros-args', '-p', f'inputs.imu_topics:=[{topics}]',
+                            '-p', f'inputs.imu_labels:=[{",".join(map(str, labels))}]',
+                            '-p', f'schedule.rate_hz:={rate}'], check=True)
     for bag in bags:
         merge_groups([parts / f'g{g}' / bag.stem for g in range(len(GROUPS))], out / bag.stem)
 

@@ -109,26 +109,26 @@ pub fn check_inputs(
             format!("{type_name}: {}", names.join(", "))
         }
     };
-    if !params.imu_topics.iter().any(|t| has(t)) {
+    if !params.inputs.imu_topics.iter().any(|t| has(t)) {
         bail!(
             "{}: none of the configured IMU topics ({}) is in the bag; its IMU topics are {}. \
              Pass --from-bag to take the IMU topics, labels and rate from the bag, or set \
              imu_topics and imu_labels in the params file",
             bag.display(),
-            params.imu_topics.join(", "),
+            params.inputs.imu_topics.join(", "),
             of_type(Imu::DEF.type_name)
         );
     }
-    if !has(&params.pressure_topic) {
+    if !has(&params.inputs.pressure_topic) {
         bail!(
             "{}: the pressure topic {} is not in the bag; its pressure topics are {}. Set \
              pressure_topic in the params file (or remap it with -r)",
             bag.display(),
-            params.pressure_topic,
+            params.inputs.pressure_topic,
             of_type(PressureCommand::DEF.type_name)
         );
     }
-    for t in &params.imu_topics {
+    for t in &params.inputs.imu_topics {
         if !has(t) {
             tracing::warn!(topic = %t, "no such IMU topic in the bag: its slot stays absent");
         }
@@ -151,13 +151,13 @@ pub fn configure_from_bag(topics: &[TopicSurvey], params: &mut DenkfParams) -> a
     if rate <= 0.0 {
         bail!("--from-bag: {} has too few messages for a rate", first.name);
     }
-    params.imu_topics = imus.iter().map(|(_, t)| t.name.clone()).collect();
-    params.imu_labels = imus.iter().map(|(l, _)| *l).collect();
-    params.rate_hz = rate;
+    params.inputs.imu_topics = imus.iter().map(|(_, t)| t.name.clone()).collect();
+    params.inputs.imu_labels = imus.iter().map(|(l, _)| *l).collect();
+    params.schedule.rate_hz = rate;
     params
         .validate()
         .context("--from-bag: the bag's IMU topics do not make valid params")?;
-    tracing::info!(labels = ?params.imu_labels, rate_hz = rate, "IMU topics and rate from the bag");
+    tracing::info!(labels = ?params.inputs.imu_labels, rate_hz = rate, "IMU topics and rate from the bag");
     Ok(())
 }
 
@@ -216,8 +216,8 @@ impl OrderedFeed {
         let reader = BagReader::open(bag).with_context(|| format!("opening {}", bag.display()))?;
         Ok(Self {
             reader,
-            imu_topics: params.imu_topics.clone(),
-            pressure_topic: params.pressure_topic.clone(),
+            imu_topics: params.inputs.imu_topics.clone(),
+            pressure_topic: params.inputs.pressure_topic.clone(),
             truth_topic,
             calls: None,
             heap: BinaryHeap::new(),

@@ -73,6 +73,70 @@ struct Rows {
     action: Vec<f32>,
 }
 
+impl Rows {
+    /// The ticks due at `now`, one row each: the stage's observation, presence and action.
+    fn take_ticks(&mut self, stage: &mut InputStage, now: i64, n_act: usize) {
+        while let Some(due) = stage.take_due_tick(now) {
+            self.stamp_ns.push(due.stamp_ns);
+            self.has_obs.push(due.has_observation as u8);
+            self.obs.extend(stage.obs().iter().map(|v| *v as f32));
+            self.present
+                .extend(stage.present().iter().map(|p| *p as u8));
+            match stage.action() {
+                Some(a) => {
+                    self.has_action.push(1);
+                    self.action.extend(a.iter().map(|v| *v as f32));
+                }
+                None => {
+                    self.has_action.push(0);
+                    self.action.extend(std::iter::repeat_n(0f32, n_act));
+                }
+            }
+        }
+    }
+
+    /// The rows and the truth `state` [T, 7] as NumPy arrays in `dir`.
+    fn write(&self, dir: &Path, state: &[f64], n_imu: usize, n_act: usize) -> anyhow::Result<()> {
+        let t = self.stamp_ns.len();
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        write_npy(&dir.join("stamp_ns.npy"), &[t], &self.stamp_ns)?;
+        write_npy(&dir.join("has_obs.npy"), &[t], &self.has_obs)?;
+        write_npy(&dir.join("obs.npy"), &[t, 6 * n_imu], &self.obs)?;
+        write_npy(&dir.join("present.npy"), &[t, n_imu], &self.present)?;
+        write_npy(&dir.join("has_action.npy"), &[t], &self.has_action)?;
+        write_npy(&dir.join("action.npy"), &[t, n_act], &self.action)?;
+        write_npy(&dir.join("state.npy"), &[t, 7], state)?;
+        Ok(())
+    }
+}
+
+/// The truth at each tick of `stamps` ([T, 7]: position, quaternion kept in one hemisphere
+/// along the run; NaN where none is near, the gaps as `accuracy::truth_max_gap_ns`) and the
+/// ticks that have one.
+fn truth_states(mut truth: Vec<StampedPose>, stamps: &[i64], rate_hz: f64) -> (Vec<f64>, usize) {
+    let mut track = TruthTrack::new(tensegrity_denkf::accuracy::truth_max_gap_ns(rate_hz));
+    truth.sort_by_key(|t| t.stamp_ns);
+    truth.into_iter().for_each(|t| track.push(t));
+    let mut state = Vec::with_capacity(stamps.len() * 7);
+    let mut previous: Option<[f64; 4]> = None;
+    let mut with_truth = 0usize;
+    for &t in stamps {
+        match track.at(t) {
+            TruthAt::Pose(mut p) => {
+                let reference = previous.unwrap_or([0.0, 0.0, 0.0, 1.0]);
+                if (0..4).map(|k| p.q[k] * reference[k]).sum::<f64>() < 0.0 {
+                    p.q.iter_mut().for_each(|v| *v = -*v);
+                }
+                previous = Some(p.q);
+                state.extend(p.p.iter().chain(p.q.iter()));
+                with_truth += 1;
+            }
+            _ => state.extend([f64::NAN; 7]),
+        }
+    }
+    (state, with_truth)
+}
+
 pub fn run(args: ExtractArgs) -> anyhow::Result<()> {
     if pascal_factor(&args.action_unit).is_none() {
         bail!(
@@ -129,8 +193,8 @@ fn extract_one(
     params: tensegrity_denkf::params::DenkfParams,
     args: &ExtractArgs,
 ) -> anyhow::Result<usize> {
-    let n_imu = params.imu_topics.len();
-    let n_act = params.pressure_count;
+    let n_imu = params.inputs.imu_topics.len();
+    let n_act = params.inputs.pressure_count;
     let units = vec![args.action_unit.clone(); n_act];
     let mut feed = OrderedFeed::open(bag, &params, Some(args.truth_topic.clone()))?;
     let meta_params = params.clone();
@@ -138,29 +202,10 @@ fn extract_one(
     let mut rows = Rows::default();
     let mut truth = Vec::new();
     let mut undecodable = 0u64;
-    let take_ticks = |stage: &mut InputStage, now: i64, rows: &mut Rows| {
-        while let Some(due) = stage.take_due_tick(now) {
-            rows.stamp_ns.push(due.stamp_ns);
-            rows.has_obs.push(due.has_observation as u8);
-            rows.obs.extend(stage.obs().iter().map(|v| *v as f32));
-            rows.present
-                .extend(stage.present().iter().map(|p| *p as u8));
-            match stage.action() {
-                Some(a) => {
-                    rows.has_action.push(1);
-                    rows.action.extend(a.iter().map(|v| *v as f32));
-                }
-                None => {
-                    rows.has_action.push(0);
-                    rows.action.extend(std::iter::repeat_n(0f32, n_act));
-                }
-            }
-        }
-    };
     for item in feed.by_ref() {
         let (role, m) = item?;
         let now = m.log_time_ns as i64;
-        take_ticks(&mut stage, now, &mut rows);
+        rows.take_ticks(&mut stage, now, n_act);
         let decoded = match role {
             Role::Imu(i) => m.decode::<Imu>().map(|imu| {
                 let _ = stage.push_imu(i, now, &imu);
@@ -177,45 +222,16 @@ fn extract_one(
             undecodable += 1;
         }
     }
-    // Truth at each tick (gaps as `accuracy::truth_max_gap_ns`); one hemisphere along the run.
     let t_count = rows.stamp_ns.len();
-    let mut track = TruthTrack::new(tensegrity_denkf::accuracy::truth_max_gap_ns(
-        meta_params.rate_hz,
-    ));
-    truth.sort_by_key(|t| t.stamp_ns);
-    truth.into_iter().for_each(|t| track.push(t));
-    let mut state = Vec::with_capacity(t_count * 7);
-    let mut previous: Option<[f64; 4]> = None;
-    let mut with_truth = 0usize;
-    for &t in &rows.stamp_ns {
-        match track.at(t) {
-            TruthAt::Pose(mut p) => {
-                let reference = previous.unwrap_or([0.0, 0.0, 0.0, 1.0]);
-                if (0..4).map(|k| p.q[k] * reference[k]).sum::<f64>() < 0.0 {
-                    p.q.iter_mut().for_each(|v| *v = -*v);
-                }
-                previous = Some(p.q);
-                state.extend(p.p.iter().chain(p.q.iter()));
-                with_truth += 1;
-            }
-            _ => state.extend([f64::NAN; 7]),
-        }
-    }
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    write_npy(&dir.join("stamp_ns.npy"), &[t_count], &rows.stamp_ns)?;
-    write_npy(&dir.join("has_obs.npy"), &[t_count], &rows.has_obs)?;
-    write_npy(&dir.join("obs.npy"), &[t_count, 6 * n_imu], &rows.obs)?;
-    write_npy(&dir.join("present.npy"), &[t_count, n_imu], &rows.present)?;
-    write_npy(&dir.join("has_action.npy"), &[t_count], &rows.has_action)?;
-    write_npy(&dir.join("action.npy"), &[t_count, n_act], &rows.action)?;
-    write_npy(&dir.join("state.npy"), &[t_count, 7], &state)?;
+    let (state, with_truth) = truth_states(truth, &rows.stamp_ns, meta_params.schedule.rate_hz);
+    rows.write(dir, &state, n_imu, n_act)?;
     let c = stage.counters();
     let meta = serde_json::json!({
         "bag": bag.display().to_string(),
-        "rate_hz": meta_params.rate_hz,
-        "imu_topics": meta_params.imu_topics,
-        "imu_labels": meta_params.imu_labels,
-        "pressure_topic": meta_params.pressure_topic,
+        "rate_hz": meta_params.schedule.rate_hz,
+        "imu_topics": meta_params.inputs.imu_topics,
+        "imu_labels": meta_params.inputs.imu_labels,
+        "pressure_topic": meta_params.inputs.pressure_topic,
         "truth_topic": args.truth_topic,
         "action_unit": args.action_unit,
         "ticks": t_count,

@@ -23,8 +23,11 @@ use tensegrity_denkf::msg::PressureCommand;
 use tensegrity_denkf::node::{InputLog, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
 use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
 use tensegrity_denkf::outputs::{BagEstimates, EstimateTopics};
+use tensegrity_denkf::params::DenkfParams;
 
-use super::bag_feed::{check_inputs, configure_from_bag, survey, truth_topic, OrderedFeed, Role};
+use super::bag_feed::{
+    check_inputs, configure_from_bag, survey, truth_topic, OrderedFeed, Role, TopicSurvey,
+};
 use super::latency::LatencyHistogram;
 use super::params_load::{load_params, LoadedParams};
 use super::replay_publish::{LivePublisher, PublishOptions, PublishSummary};
@@ -83,7 +86,7 @@ pub struct ReplayArgs {
     #[arg(long, default_value_t = 1.0, requires = "publish")]
     pub delay: f64,
     /// ROS 2 arguments as for `denkf run`: `--ros-args -p name:=value --params-file FILE`
-    /// (e.g. `-p rate_hz:=10 -p estimator:=sensor_only`).
+    /// (e.g. `-p schedule.rate_hz:=10 -p filter.estimator:=sensor_only`).
     #[arg(
         trailing_var_arg = true,
         allow_hyphen_values = true,
@@ -163,6 +166,37 @@ struct Sinks {
 }
 
 impl Sinks {
+    /// Where the estimates go: the `--out` bag, the scorer against the truth, and with
+    /// `--publish` DDS.
+    fn open(
+        args: &ReplayArgs,
+        setup: &NodeSetup,
+        params: &DenkfParams,
+        truth_topic: Option<&str>,
+    ) -> anyhow::Result<Self> {
+        let writer = match &args.out {
+            Some(path) => Some(Writer::create(path, &EstimateTopics::of(setup))?),
+            None => None,
+        };
+        let live = if args.publish {
+            let options = PublishOptions {
+                speed: args.speed,
+                delay_s: args.delay,
+            };
+            Some(LivePublisher::start(setup, params, truth_topic, options)?)
+        } else {
+            None
+        };
+        let max_gap = tensegrity_denkf::accuracy::truth_max_gap_ns(params.schedule.rate_hz);
+        Ok(Self {
+            writer,
+            scorer: Scorer::new(max_gap),
+            live,
+            latency: LatencyHistogram::default(),
+            mark: Instant::now(),
+        })
+    }
+
     /// The ticks due at `now` ([`Pipeline::advance`]), each output taken by [`Self::take`].
     fn advance(
         &mut self,
@@ -264,27 +298,20 @@ fn finite(v: f64) -> Option<f64> {
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let ros = RosArgs::parse(&args.ros_args)?;
-    let params_file = args
-        .params_file
-        .clone()
-        .unwrap_or_else(|| PathBuf::from("launch_configs/arm_default.yaml"));
-    let LoadedParams { mut params, .. } = load_params(&params_file, &ros, DEFAULT_NODE_NAME)?;
-    if let Some(seed) = args.seed {
-        params.seed = seed;
-    }
-    let topics = survey(&args.bag)?;
-    if args.from_bag {
-        configure_from_bag(&topics, &mut params)?;
-    }
-    let model_dir = resolve_model_dir(&params.model_dir, &params_file)?;
+    let (params, params_file, topics) = replay_params(&args, &ros)?;
+    let model_dir = resolve_model_dir(&params.filter.model_dir, &params_file)?;
     let (_, env) = shared_environment().context("loading ONNX Runtime")?;
     let models = OnnxModels::load(&model_dir, env, onnx_options(&params))
         .with_context(|| format!("loading the models of {}", model_dir.display()))?;
     let untrained = untrained(models.manifest());
     let model_name = models.manifest().name.clone();
-    let (rate_hz, seed, estimator) = (params.rate_hz, params.seed, params.estimator);
-    let step_on = params.step_on;
-    let imu_labels = params.imu_labels.clone();
+    let (rate_hz, seed, estimator) = (
+        params.schedule.rate_hz,
+        params.filter.seed,
+        params.filter.estimator,
+    );
+    let step_on = params.schedule.step_on;
+    let imu_labels = params.inputs.imu_labels.clone();
     let sync_topics = params.sync_topics();
     check_inputs(&args.bag, &topics, &params)?;
     let truth_topic = truth_topic(&topics, args.truth_topic.as_deref());
@@ -292,33 +319,8 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
     // The node's wiring: the estimates go out under its resolved and remapped names.
     let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model_name);
-    let writer = match &args.out {
-        Some(path) => Some(Writer::create(path, &EstimateTopics::of(&setup))?),
-        None => None,
-    };
-    let live = if args.publish {
-        let options = PublishOptions {
-            speed: args.speed,
-            delay_s: args.delay,
-        };
-        Some(LivePublisher::start(
-            &setup,
-            &params,
-            truth_topic.as_deref(),
-            options,
-        )?)
-    } else {
-        None
-    };
+    let mut sinks = Sinks::open(&args, &setup, &params, truth_topic.as_deref())?;
     let mut pipeline = Pipeline::new(params, models).context("building the pipeline")?;
-
-    let mut sinks = Sinks {
-        writer,
-        scorer: Scorer::new(tensegrity_denkf::accuracy::truth_max_gap_ns(rate_hz)),
-        live,
-        latency: LatencyHistogram::default(),
-        mark: Instant::now(),
-    };
     let mut log = InputLog::new(sync_topics.clone());
     let fed = replay_messages(&mut feed, &mut pipeline, &mut sinks, &mut log)?;
     let Sinks {
@@ -354,6 +356,32 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         fed,
     };
     report.print();
+    write_report(&args, report)
+}
+
+/// The params of a replay: the file (or the default), `--ros-args`, `--seed`, and with
+/// `--from-bag` the bag's IMU topics, labels and rate; the file's path and the bag's topics.
+fn replay_params(
+    args: &ReplayArgs,
+    ros: &RosArgs,
+) -> anyhow::Result<(DenkfParams, PathBuf, Vec<TopicSurvey>)> {
+    let params_file = args
+        .params_file
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("launch_configs/arm_default.yaml"));
+    let LoadedParams { mut params, .. } = load_params(&params_file, ros, DEFAULT_NODE_NAME)?;
+    if let Some(seed) = args.seed {
+        params.filter.seed = seed;
+    }
+    let topics = survey(&args.bag)?;
+    if args.from_bag {
+        configure_from_bag(&topics, &mut params)?;
+    }
+    Ok((params, params_file, topics))
+}
+
+/// After the summary: the plots, the summary JSON, and the error for a damaged bag.
+fn write_report(args: &ReplayArgs, report: Report<'_>) -> anyhow::Result<()> {
     if let (Some(dir), Some(s)) = (&args.plots, &report.written) {
         if report.fed.damaged.is_none() {
             super::plots::plot_estimates(&s.path, &args.bag, dir)?;

@@ -111,8 +111,9 @@ impl LivePublisher {
             .build()?;
         let spinner = node.start_spinner()?;
         let qos = |t: &str, d| params.qos_overrides.profile(&[t], Endpoint::Publisher, d);
-        let pressure_topic = params.pressure_topic.as_str();
+        let pressure_topic = params.inputs.pressure_topic.as_str();
         let imus = params
+            .inputs
             .imu_topics
             .iter()
             .map(|t| node.publisher(t, &qos(t, QosProfile::sensor_data(5))))

@@ -58,10 +58,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         ..
     } = load_params(&params_file, &ros, DEFAULT_NODE_NAME)?;
     if let Some(seed) = args.seed {
-        params.seed = seed;
+        params.filter.seed = seed;
     }
 
-    let model_dir = resolve_model_dir(&params.model_dir, &params_file)?;
+    let model_dir = resolve_model_dir(&params.filter.model_dir, &params_file)?;
     let (_, env) = shared_environment().context("loading ONNX Runtime")?;
     let models = OnnxModels::load(&model_dir, env, onnx_options(&params))
         .with_context(|| format!("loading the models of {}", model_dir.display()))?;
@@ -73,7 +73,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         tracing::warn!("qos_overrides names {topic}, which is none of this node's topics: ignored");
     }
     let inputs = setup.input_topics();
-    let rate_hz = params.rate_hz;
+    let rate_hz = params.schedule.rate_hz;
     let pipeline = Pipeline::new(params, models).context("building the pipeline")?;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()

@@ -226,12 +226,12 @@ fn create_node(context: &RosContext, setup: &NodeSetup) -> Result<RosNode, NodeE
 /// ([`crate::accuracy::truth_max_gap_ns`]); its stamps are trusted within `max_stamp_lead` (1 s
 /// when that check is off) of their arrival.
 fn live_accuracy(params: &DenkfParams) -> LiveAccuracy {
-    let lead = match params.max_stamp_lead {
+    let lead = match params.checks.max_stamp_lead {
         s if s > 0.0 => s,
         _ => 1.0,
     };
     LiveAccuracy::new(
-        crate::accuracy::truth_max_gap_ns(params.rate_hz),
+        crate::accuracy::truth_max_gap_ns(params.schedule.rate_hz),
         (lead * 1e9) as Nanos,
     )
 }
@@ -248,8 +248,8 @@ fn log_ready(
         node = %node.name(),
         domain_id = context.domain_id(),
         loopback_only = context.loopback_only(),
-        rate_hz = params.rate_hz,
-        step_on = params.step_on.name(),
+        rate_hz = params.schedule.rate_hz,
+        step_on = params.schedule.step_on.name(),
         model = %setup.model,
         "ready: subscribed to {} topics {:?}, publishing {}, {}, {}{}, {}; services {}, {} ({} mapping)",
         inputs.len(),

@@ -94,12 +94,12 @@ impl Recorder {
         let options = crate::bag::BagWriterOptions::default().with_chunk_size(RECORDING_CHUNK_SIZE);
         let mut bag = crate::bag::BagWriter::create(path, options).map_err(fail)?;
         let mut imus = Vec::new();
-        for (t, q) in params.imu_topics.iter().zip(&setup.imu_qos) {
+        for (t, q) in params.inputs.imu_topics.iter().zip(&setup.imu_qos) {
             imus.push(bag.add_topic::<Imu>(t, q).map_err(fail)?);
         }
         let recording = BagRecording {
             pressure: bag
-                .add_topic::<PressureCommand>(&params.pressure_topic, &setup.pressure_qos)
+                .add_topic::<PressureCommand>(&params.inputs.pressure_topic, &setup.pressure_qos)
                 .map_err(fail)?,
             estimates: BagEstimates::add_to(&mut bag, &EstimateTopics::of(setup)).map_err(fail)?,
             diagnostics: bag

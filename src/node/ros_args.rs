@@ -3,7 +3,7 @@
 //!
 //! ```
 //! use tensegrity_denkf::node::RosArgs;
-//! let args = RosArgs::parse(["--ros-args", "-r", "__ns:=/arm1", "-r", "pose:=est/pose", "-p", "rate_hz:=50.0"]).unwrap();
+//! let args = RosArgs::parse(["--ros-args", "-r", "__ns:=/arm1", "-r", "pose:=est/pose", "-p", "schedule.rate_hz:=50.0"]).unwrap();
 //! let names = args.names("denkf");
 //! assert_eq!(names.resolve("~/pose"), "/arm1/denkf/pose");
 //! assert_eq!(names.resolve("/arm/imu/mount_01"), "/arm/imu/mount_01");

@@ -73,35 +73,36 @@ impl NodeSetup {
     ) -> Self {
         let names = args.names(default_name);
         let topic = |t: &str| args.remap(&names, t);
-        let imu_topics: Vec<String> = params.imu_topics.iter().map(|t| topic(t)).collect();
-        let pressure_topic = topic(&params.pressure_topic);
+        let imu_topics: Vec<String> = params.inputs.imu_topics.iter().map(|t| topic(t)).collect();
+        let pressure_topic = topic(&params.inputs.pressure_topic);
         let pose_topic = topic("~/pose");
         let ensemble_topic = topic("~/ensemble");
         let virtual_force_topic = topic("~/virtual_force");
         let tf_topic = topic("/tf");
-        let mocap_topic = (!params.mocap_topic.is_empty()).then(|| topic(&params.mocap_topic));
+        let mocap_topic =
+            (!params.inputs.mocap_topic.is_empty()).then(|| topic(&params.inputs.mocap_topic));
         let o = &params.qos_overrides;
         let sub = |names: &[&str], d| o.profile(names, Endpoint::Subscription, d);
         let publ = |name: &str, d| o.profile(&[name], Endpoint::Publisher, d);
         let imu_qos = imu_topics
             .iter()
-            .zip(&params.imu_topics)
+            .zip(&params.inputs.imu_topics)
             .map(|(resolved, given)| sub(&[resolved, given], QosProfile::sensor_data(5)))
             .collect();
         let pressure_qos = sub(
-            &[&pressure_topic, &params.pressure_topic],
+            &[&pressure_topic, &params.inputs.pressure_topic],
             QosProfile::reliable(10),
         );
         let mut known: Vec<&str> = imu_topics.iter().map(String::as_str).collect();
-        known.extend(params.imu_topics.iter().map(String::as_str));
+        known.extend(params.inputs.imu_topics.iter().map(String::as_str));
         known.extend([
             pressure_topic.as_str(),
-            params.pressure_topic.as_str(),
+            params.inputs.pressure_topic.as_str(),
             pose_topic.as_str(),
             ensemble_topic.as_str(),
             virtual_force_topic.as_str(),
             tf_topic.as_str(),
-            params.mocap_topic.as_str(),
+            params.inputs.mocap_topic.as_str(),
         ]);
         known.extend(mocap_topic.as_deref());
         let unknown_qos_topics = o
@@ -118,7 +119,10 @@ impl NodeSetup {
             tf_qos: publ(&tf_topic, QosProfile::reliable(100)),
             unknown_qos_topics,
             mocap_qos: sub(
-                &[mocap_topic.as_deref().unwrap_or(""), &params.mocap_topic],
+                &[
+                    mocap_topic.as_deref().unwrap_or(""),
+                    &params.inputs.mocap_topic,
+                ],
                 QosProfile::sensor_data(5),
             ),
             mocap_topic,
@@ -127,12 +131,12 @@ impl NodeSetup {
             pose_topic,
             ensemble_topic,
             virtual_force_topic,
-            tf_topic: params.publish_tf.then_some(tf_topic),
+            tf_topic: params.ros.publish_tf.then_some(tf_topic),
             diagnostics_topic: topic("/diagnostics"),
             reset_service: topic("~/reset"),
             set_pose_service: topic("~/set_pose"),
             set_pose_topic: topic("~/set_pose"),
-            service_mapping: match params.service_mapping {
+            service_mapping: match params.ros.service_mapping {
                 ServiceMappingName::Auto => RequestMapping::PerRequest,
                 ServiceMappingName::Cyclone => RequestMapping::Cyclone,
                 ServiceMappingName::Enhanced => RequestMapping::Enhanced,

@@ -151,14 +151,14 @@ impl InputStage {
     /// Builds the synchroniser from validated params; `action_units` (one per pressure, e.g.
     /// `kPa`) is the unit the action is handed out in.
     pub fn new(params: DenkfParams, action_units: &[String]) -> Result<Self, PipelineError> {
-        let n_imu = params.imu_topics.len();
+        let n_imu = params.inputs.imu_topics.len();
         let n_inputs = n_imu + 1;
-        if action_units.len() != params.pressure_count {
+        if action_units.len() != params.inputs.pressure_count {
             return Err(PipelineError::Mismatch {
                 key: "pressure_count",
                 reason: format!(
                     "{} pressures, the transition model takes {} actions",
-                    params.pressure_count,
+                    params.inputs.pressure_count,
                     action_units.len()
                 ),
             });
@@ -175,14 +175,14 @@ impl InputStage {
         };
         Ok(Self {
             schedule: Schedule::new(
-                params.step_on,
-                params.rate_hz,
-                seconds_to_ns(params.sensor_timeout_s()),
+                params.schedule.step_on,
+                params.schedule.rate_hz,
+                seconds_to_ns(params.schedule.sensor_timeout_s()),
             ),
-            labels: params.imu_labels.clone(),
+            labels: params.inputs.imu_labels.clone(),
             obs: vec![0.0; VALUES_PER_IMU * n_imu],
             present: vec![false; n_imu],
-            action: vec![0.0; params.pressure_count],
+            action: vec![0.0; params.inputs.pressure_count],
             action_factor,
             have_action: false,
             last_stamp: vec![None; n_inputs],
@@ -218,7 +218,7 @@ impl InputStage {
 
     /// Input index of the pressure command (after the IMUs).
     pub fn pressure_input(&self) -> usize {
-        self.params.imu_topics.len()
+        self.params.inputs.imu_topics.len()
     }
 
     /// Clock time at which the next tick is due: with `step_on: timer`, the next scheduled one
@@ -276,7 +276,7 @@ impl InputStage {
         if stamp == 0 {
             return Err(Rejection::ZeroStamp);
         }
-        let lead = seconds_to_ns(self.params.max_stamp_lead);
+        let lead = seconds_to_ns(self.params.checks.max_stamp_lead);
         if lead > 0 && stamp.saturating_sub(arrival_ns) > lead {
             return Err(Rejection::FutureStamp {
                 stamp,
@@ -284,7 +284,7 @@ impl InputStage {
             });
         }
         if let Some(previous) = self.last_stamp[input] {
-            let jump = seconds_to_ns(self.params.time_jump);
+            let jump = seconds_to_ns(self.params.checks.time_jump);
             if jump > 0 && stamp < previous.saturating_sub(jump) {
                 self.restart_on_time_jump();
             } else if stamp == previous {
@@ -317,7 +317,7 @@ impl InputStage {
         if let Some(old) = &self.sync {
             self.dropped_before += old.stats().total_dropped();
         }
-        let n_imu = self.params.imu_topics.len();
+        let n_imu = self.params.inputs.imu_topics.len();
         self.sync = if self.live.iter().any(|i| *i < n_imu) {
             // The params were validated and the live inputs are a subset: this cannot fail.
             build_sync(&self.params, &self.live).ok()
@@ -331,7 +331,7 @@ impl InputStage {
     /// `now_ns` (a gap in every input is a late set, not a silent IMU). Rebuilds the
     /// synchroniser when that changes who is live.
     fn update_live(&mut self, input: usize, now_ns: Nanos, previous: Option<Nanos>) {
-        let n_imu = self.params.imu_topics.len();
+        let n_imu = self.params.inputs.imu_topics.len();
         let since = self.first_arrival_ns.unwrap_or(now_ns);
         let steady =
             previous.is_some_and(|p| now_ns.saturating_sub(p) <= self.schedule.timeout_ns());
@@ -381,7 +381,7 @@ impl InputStage {
         };
         // The index is in range by construction: push cannot fail.
         if sync.push(k, stamp, slot, &mut self.emitted).is_ok() {
-            let partial = self.live.len() < self.params.imu_topics.len() + 1;
+            let partial = self.live.len() < self.params.inputs.imu_topics.len() + 1;
             for set in self.emitted.drain(..) {
                 self.counters.sets += 1;
                 if partial {
@@ -404,14 +404,14 @@ impl InputStage {
         arrival_ns: Nanos,
         imu: &Imu,
     ) -> Result<(), Rejection> {
-        if topic_index >= self.params.imu_topics.len() {
+        if topic_index >= self.params.inputs.imu_topics.len() {
             return Err(Rejection::UnknownInput { index: topic_index });
         }
         let stamp = imu.header.stamp.as_nanos();
         if let Err(why) = self.admit(topic_index, arrival_ns, stamp) {
             return Err(self.reject(topic_index, why));
         }
-        if let Some(frame) = self.params.imu_frames.get(topic_index) {
+        if let Some(frame) = self.params.inputs.imu_frames.get(topic_index) {
             if imu.header.frame_id != *frame {
                 return Err(self.reject(topic_index, Rejection::WrongFrame));
             }

@@ -11,7 +11,7 @@
 //!
 //! let text = std::fs::read_to_string("launch_configs/arm_default.yaml")?;
 //! let params = DenkfParams::from_params_file(&text, "denkf")?;
-//! let models = OnnxModels::open(&params.model_dir, onnx_options(&params))?;
+//! let models = OnnxModels::open(&params.filter.model_dir, onnx_options(&params))?;
 //! let mut pipeline = Pipeline::new(params, models)?;
 //! # let (now_ns, imu, command) = (1_i64, Imu::default(), PressureCommand::default());
 //! // What each tick produced: publish it, write it, score it.
@@ -162,10 +162,10 @@ impl PipelineModels for OnnxModels {
 /// The ONNX options the params ask for: ensemble size, seed, intra-op threads.
 pub fn onnx_options(params: &DenkfParams) -> OnnxOptions {
     OnnxOptions::default()
-        .with_ensemble_size(params.ensemble_size)
-        .with_seed(params.seed)
-        .with_intra_threads(params.intra_op_threads)
-        .with_rate_hz(params.rate_hz)
+        .with_ensemble_size(params.filter.ensemble_size)
+        .with_seed(params.filter.seed)
+        .with_intra_threads(params.filter.intra_op_threads)
+        .with_rate_hz(params.schedule.rate_hz)
 }
 
 /// Factor from pascals to `unit`.
@@ -261,7 +261,7 @@ impl<M: PipelineModels> Pipeline<M> {
     /// when they do not fit: 6 values per IMU topic, `pressure_count` actions in a known unit,
     /// `ensemble_size` members.
     pub fn new(params: DenkfParams, models: M) -> Result<Self, PipelineError> {
-        let n_imu = params.imu_topics.len();
+        let n_imu = params.inputs.imu_topics.len();
         if models.obs_raw_dim() != VALUES_PER_IMU * n_imu {
             return Err(PipelineError::Mismatch {
                 key: "imu_topics",
@@ -273,13 +273,13 @@ impl<M: PipelineModels> Pipeline<M> {
             });
         }
         let units = models.action_units();
-        let base = models.base_config(params.estimator);
-        if base.ensemble_size != params.ensemble_size {
+        let base = models.base_config(params.filter.estimator);
+        if base.ensemble_size != params.filter.ensemble_size {
             return Err(PipelineError::Mismatch {
                 key: "ensemble_size",
                 reason: format!(
                     "{} members asked, the models were loaded for {}",
-                    params.ensemble_size, base.ensemble_size
+                    params.filter.ensemble_size, base.ensemble_size
                 ),
             });
         }
@@ -365,7 +365,7 @@ impl<M: PipelineModels> Pipeline<M> {
 
     fn check_pose(&self, pose: &PoseWithCovarianceStamped) -> Result<PendingPose, SetPoseError> {
         let frame = &pose.header.frame_id;
-        let base = &self.params().frames.base;
+        let base = &self.params().ros.frames.base;
         if !frame.is_empty() && frame != base {
             return Err(SetPoseError::WrongFrame {
                 frame: frame.clone(),
@@ -413,8 +413,9 @@ impl<M: PipelineModels> Pipeline<M> {
         })
     }
 
-    /// One IMU message of the IMU topic `topic_index` (params order), arrived at `arrival_ns`
-    /// on the pipeline's clock. A refused message is counted and returned for the caller to log.
+    /// Hands an IMU message (topic `topic_index` in params order, arrived at `arrival_ns` on
+    /// the pipeline's clock) to the input stage, then restarts the filter if its stamp was a
+    /// time jump. A refused message is counted and returned for the caller to log.
     pub fn push_imu(
         &mut self,
         topic_index: usize,
@@ -553,7 +554,7 @@ fn build_messages(
 ) -> OutputMessages {
     let header = Header {
         stamp: Time::from_nanos(stamp_ns),
-        frame_id: params.frames.base.clone(),
+        frame_id: params.ros.frames.base.clone(),
     };
     let position = est.position();
     let [x, y, z] = position;
@@ -565,9 +566,9 @@ fn build_messages(
             covariance.push(est.covariance[(r, c)]);
         }
     }
-    let tf = params.publish_tf.then(|| TransformStamped {
+    let tf = params.ros.publish_tf.then(|| TransformStamped {
         header: header.clone(),
-        child_frame_id: params.frames.tip.clone(),
+        child_frame_id: params.ros.frames.tip.clone(),
         transform: Transform {
             translation: Vector3 { x, y, z },
             rotation: Quaternion::from_xyzw(orientation),
@@ -585,7 +586,7 @@ fn build_messages(
             header: header.clone(),
             ensemble_size: est.ensemble_size as u32,
             state_dim: s as u32,
-            rate_hz: params.rate_hz,
+            rate_hz: params.schedule.rate_hz,
             used_observation: est.used_observation(),
             mean: est.mean.as_slice().to_vec(),
             covariance,

@@ -84,9 +84,10 @@ fn params(policy: &str) -> DenkfParams {
 
 fn params_with(policy: &str, step_on: &str) -> DenkfParams {
     let text = format!(
-        "denkf:\n  ros__parameters:\n    imu_topics: [/i1, /i2, /i3, /i4, /i5]\n    \
-         imu_labels: [1, 5, 9, 14, 18]\n    pressure_topic: /p\n    rate_hz: 10.0\n    \
-         ensemble_size: 8\n    step_on: {step_on}\n    sync:\n      policy: {policy}\n"
+        "denkf:\n  ros__parameters:\n    inputs:\n      imu_topics: [/i1, /i2, /i3, /i4, /i5]\n      \
+         imu_labels: [1, 5, 9, 14, 18]\n      pressure_topic: /p\n    schedule:\n      \
+         rate_hz: 10.0\n      step_on: {step_on}\n    filter:\n      ensemble_size: 8\n    \
+         sync:\n      policy: {policy}\n"
     );
     DenkfParams::from_params_file(&text, "denkf").unwrap()
 }
@@ -267,11 +268,11 @@ fn approximate_policy_and_mismatches() {
     // ApproximateTime emits a set once a later message proves it optimal.
     assert!(p.counters().sets >= 1);
     let mut wrong = params("exact");
-    wrong.pressure_count = 39;
+    wrong.inputs.pressure_count = 39;
     let e = Pipeline::new(wrong, Toy::default()).unwrap_err();
     assert!(e.to_string().contains("pressure_count"), "{e}");
     let mut wrong = params("exact");
-    wrong.ensemble_size = 16;
+    wrong.filter.ensemble_size = 16;
     let e = Pipeline::new(wrong, Toy::default()).unwrap_err();
     assert!(e.to_string().contains("ensemble_size"), "{e}");
     assert_eq!(pascal_factor("kPa"), Some(1e-3));
@@ -509,7 +510,7 @@ fn pipeline_with(edit: impl FnOnce(&mut DenkfParams)) -> Pipeline<Toy> {
 #[test]
 fn future_stamps_and_wrong_frames_are_rejected() {
     let mut p = pipeline_with(|q| {
-        q.imu_frames = (1..=5).map(|l| format!("imu_{l}")).collect();
+        q.inputs.imu_frames = (1..=5).map(|l| format!("imu_{l}")).collect();
     });
     let mut m = imu(2500 * MS, 0.0);
     m.header.frame_id = "imu_1".into();
@@ -527,7 +528,7 @@ fn future_stamps_and_wrong_frames_are_rejected() {
     assert_eq!(c.rejected_for(RejectReason::FutureStamp), 1);
     assert_eq!(c.rejected_for(RejectReason::WrongFrame), 1);
     // Off when 0.
-    let mut q = pipeline_with(|q| q.max_stamp_lead = 0.0);
+    let mut q = pipeline_with(|q| q.checks.max_stamp_lead = 0.0);
     q.push_imu(0, 0, &imu(3600 * 1000 * MS, 0.0)).unwrap();
 }
 

@@ -221,9 +221,10 @@ impl Drop for Logged {
 
 /// What every parameter client's report must say of the node's read-only parameters (the
 /// `parameters` of `tests/interop/rclpy_peer.py session` and `node_peer.py services`, run
-/// against `launch_configs/sim_demo.yaml`): the usual names listed (`names`), `rate_hz` and
-/// `imu_topics` read (`values`), `rate_hz` described as read-only (`descriptors`), its set
-/// refused with the reason (`set`), the value unchanged after it (`rate_hz_after_set`).
+/// against `launch_configs/sim_demo.yaml`): the usual names listed (`names`),
+/// `schedule.rate_hz` and `inputs.imu_topics` read (`values`), `schedule.rate_hz` described as
+/// read-only (`descriptors`), its set refused with the reason (`set`), the value unchanged
+/// after it (`rate_hz_after_set`).
 pub fn assert_read_only_parameters(p: &serde_json::Value) {
     let names: Vec<&str> = p["names"]
         .as_array()
@@ -232,9 +233,9 @@ pub fn assert_read_only_parameters(p: &serde_json::Value) {
         .filter_map(serde_json::Value::as_str)
         .collect();
     for name in [
-        "rate_hz",
-        "imu_topics",
-        "model_dir",
+        "schedule.rate_hz",
+        "inputs.imu_topics",
+        "filter.model_dir",
         "sync.queue_size",
         "use_sim_time",
     ] {
@@ -242,7 +243,7 @@ pub fn assert_read_only_parameters(p: &serde_json::Value) {
     }
     assert_eq!(p["values"][0], 30.0, "{p}");
     assert_eq!(p["values"][1][0], "/arm/imu/mount_01", "{p}");
-    assert_eq!(p["descriptors"][0]["name"], "rate_hz", "{p}");
+    assert_eq!(p["descriptors"][0]["name"], "schedule.rate_hz", "{p}");
     assert_eq!(p["descriptors"][0]["read_only"], true, "{p}");
     assert_eq!(p["set"][0]["successful"], false, "{p}");
     let reason = p["set"][0]["reason"].as_str().unwrap_or_default();

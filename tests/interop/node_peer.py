@@ -400,23 +400,23 @@ def parameter_calls(clients, timeout, errors):
     out['prefixes'] = None if r is None else list(r.result.prefixes)
     r = call('list_parameters', prefixes=['sync'], depth=0)
     out['names_under_sync'] = None if r is None else list(r.result.names)
-    r = call('get_parameters', names=['rate_hz', 'imu_topics', 'no_such_parameter'])
+    r = call('get_parameters', names=['schedule.rate_hz', 'inputs.imu_topics', 'no_such_parameter'])
     out['values'] = None if r is None else [value(v) for v in r.values]
     out['value_types'] = None if r is None else [int(v.type) for v in r.values]
-    r = call('get_parameter_types', names=['rate_hz', 'sync.queue_size', 'use_sim_time'])
+    r = call('get_parameter_types', names=['schedule.rate_hz', 'sync.queue_size', 'use_sim_time'])
     out['types'] = None if r is None else list(r.types)
-    r = call('describe_parameters', names=['rate_hz'])
+    r = call('describe_parameters', names=['schedule.rate_hz'])
     out['descriptors'] = None if r is None else [
         {'name': d.name, 'type': int(d.type), 'read_only': bool(d.read_only),
          'description': d.description} for d in r.descriptors]
-    ten = Parameter(name='rate_hz', value=ParameterValue(type=3, double_value=10.0))
+    ten = Parameter(name='schedule.rate_hz', value=ParameterValue(type=3, double_value=10.0))
     r = call('set_parameters', parameters=[ten])
     out['set'] = None if r is None else [{'successful': bool(x.successful), 'reason': x.reason}
                                          for x in r.results]
     r = call('set_parameters_atomically', parameters=[ten])
     out['set_atomically'] = None if r is None else {'successful': bool(r.result.successful),
                                                     'reason': r.result.reason}
-    r = call('get_parameters', names=['rate_hz'])
+    r = call('get_parameters', names=['schedule.rate_hz'])
     out['rate_hz_after_set'] = None if r is None else r.values[0].double_value
     return out
 

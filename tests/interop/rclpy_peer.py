@@ -310,21 +310,21 @@ def session(args):
     reply, _ = call(executor, client, ListParameters.Request(), 10.0)
     params['names'] = None if reply is None else list(reply.result.names)
     client = tools.create_client(DescribeParameters, '/denkf/describe_parameters')
-    reply, _ = call(executor, client, DescribeParameters.Request(names=['rate_hz', 'imu_topics']), 10.0)
+    reply, _ = call(executor, client, DescribeParameters.Request(names=['schedule.rate_hz', 'inputs.imu_topics']), 10.0)
     params['descriptors'] = None if reply is None else [
         {'name': d.name, 'type': int(d.type), 'read_only': bool(d.read_only),
          'description': d.description} for d in reply.descriptors]
     client = tools.create_client(GetParameters, '/denkf/get_parameters')
-    reply, _ = call(executor, client, GetParameters.Request(names=['rate_hz', 'imu_topics']), 10.0)
+    reply, _ = call(executor, client, GetParameters.Request(names=['schedule.rate_hz', 'inputs.imu_topics']), 10.0)
     params['values'] = None if reply is None else [parameter_value_to_python(v)
                                                    for v in reply.values]
     client = tools.create_client(SetParameters, '/denkf/set_parameters')
     reply, _ = call(executor, client, SetParameters.Request(
-        parameters=[Parameter('rate_hz', Parameter.Type.DOUBLE, 10.0).to_parameter_msg()]), 10.0)
+        parameters=[Parameter('schedule.rate_hz', Parameter.Type.DOUBLE, 10.0).to_parameter_msg()]), 10.0)
     params['set'] = None if reply is None else [
         {'successful': r.successful, 'reason': r.reason} for r in reply.results]
     reply, _ = call(executor, tools.create_client(GetParameters, '/denkf/get_parameters'),
-                    GetParameters.Request(names=['rate_hz']), 10.0)
+                    GetParameters.Request(names=['schedule.rate_hz']), 10.0)
     params['rate_hz_after_set'] = None if reply is None else reply.values[0].double_value
     report['parameters'] = params
 

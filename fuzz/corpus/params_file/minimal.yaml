@@ -1,5 +1,6 @@
 denkf:
   ros__parameters:
-    imu_topics: [/a, /b]
-    imu_labels: [1, 2]
-    pressure_topic: /p
+    inputs:
+      imu_topics: [/a, /b]
+      imu_labels: [1, 2]
+      pressure_topic: /p

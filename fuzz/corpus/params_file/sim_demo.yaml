@@ -1,38 +1,39 @@
-# The node with the random-weight test models (models/test-paper-sized), to run beside the
-# simulator; the weights are untrained, so the estimates mean nothing. In a loopback-only
-# namespace (../shared/tools/loopback-netns bash -c '...'):
+# The node with the shipped model (models/denkf-pe-te), to run beside the simulator (the robot
+# the model was trained for, the placement Z = [1, 5, 9, 14, 18]). In a loopback-only
+# namespace (scripts/loopback-netns bash -c '...'):
 #   denkf run --params-file launch_configs/sim_demo.yaml &
 #   denkf sim --publish --duration 60 --imu-locations 1,5,9,14,18
 # Outputs: /denkf/pose, /denkf/ensemble, /denkf/virtual_force, /tf, /diagnostics (1 Hz).
+# Every other key keeps its default: launch_configs/arm_default.yaml lists and explains them.
 denkf:
   ros__parameters:
-    imu_topics:
-      - /arm/imu/mount_01
-      - /arm/imu/mount_05
-      - /arm/imu/mount_09
-      - /arm/imu/mount_14
-      - /arm/imu/mount_18
-    imu_labels: [1, 5, 9, 14, 18]
-    pressure_topic: /arm/pressure/command
-    pressure_count: 40
-    rate_hz: 30.0
+    inputs:
+      imu_topics:
+        - /arm/imu/mount_01
+        - /arm/imu/mount_05
+        - /arm/imu/mount_09
+        - /arm/imu/mount_14
+        - /arm/imu/mount_18
+      imu_labels: [1, 5, 9, 14, 18]
+      pressure_topic: /arm/pressure/command
+      pressure_count: 40
     sync:
       policy: approximate
       queue_size: 10
       max_interval: 0.01
       age_penalty: 0.1
       inter_message_lower_bound: []
-    # Relative to this file's directory's parent (the repository root).
-    model_dir: models/test-paper-sized
-    ensemble_size: 32
-    seed: 0
-    sensor_timeout: 0.0
-    intra_op_threads: 1
-    virtual_force:
-      p: 10.0
-      position_scale: 1000.0
-      contact_threshold: 50.0
-    frames:
-      base: base
-      tip: tip
-    publish_tf: true
+      partial_min_imus: 3
+    schedule:
+      rate_hz: 30.0
+      step_on: timer
+      sensor_timeout: 0.0
+    filter:
+      # Relative to this file's directory's parent (the repository root).
+      model_dir: models/denkf-pe-te
+      estimator: denkf
+      ensemble_size: 32
+      seed: 0
+      inflation: 0.0             # 0: the model's calibrated one
+      noise_scale: 0.0           # 0: R as learned
+      intra_op_threads: 1
