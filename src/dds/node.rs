@@ -271,13 +271,7 @@ impl RosNode {
             .node
             .create_publisher::<T>(&dds, Some(ros_qos))
             .map_err(creating)?;
-        tracing::debug!(
-            topic,
-            dds_topic,
-            type_name = T::DEF.type_name,
-            ?qos,
-            "publisher"
-        );
+        log_endpoint::<T>("publisher", topic, &dds_topic, qos);
         Ok(RosPublisher {
             inner,
             topic: topic.to_string(),
@@ -290,6 +284,23 @@ impl RosNode {
     pub fn inner_mut(&mut self) -> &mut ros2_client::Node {
         &mut self.node
     }
+}
+
+/// The debug line of a new publisher or subscription (`kind`).
+pub(crate) fn log_endpoint<T: RosMessage>(
+    kind: &'static str,
+    topic: &str,
+    dds_topic: &str,
+    qos: &QosProfile,
+) {
+    tracing::debug!(
+        topic,
+        dds_topic,
+        type_name = T::DEF.type_name,
+        ?qos,
+        kind,
+        "endpoint"
+    );
 }
 
 fn parse_topic_name(topic: &str) -> Result<Name, DdsError> {

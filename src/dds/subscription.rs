@@ -110,13 +110,7 @@ impl RosNode {
         let inner = node
             .create_subscription::<T>(&dds, Some(ros_qos))
             .map_err(creating)?;
-        tracing::debug!(
-            topic,
-            dds_topic,
-            type_name = T::DEF.type_name,
-            ?qos,
-            "subscription"
-        );
+        super::node::log_endpoint::<T>("subscription", topic, &dds_topic, qos);
         Ok(RosSubscription {
             inner,
             topic: topic.to_string(),
