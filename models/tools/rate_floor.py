@@ -12,6 +12,11 @@ shows what the tick's data can know at best:
     box-averaged data describe) as the tip at the tick;
   - `extrapolated`: the same, moved on by half a period at the velocity of the last two period
     means (a constant-velocity guess from perfect period means).
+With --transition MODEL_DIR, the model's transition graph (ONNX Runtime, masks off) takes one
+step from the true state at each tick (pose, and the mean velocity over the last period as the
+shipped state has it) with the tick's pressure command, against the tip at the next tick; beside
+it the constant-position and constant-velocity guesses from the same true state (rates that
+divide 200 Hz only).
 With --replay, the same seed is also simulated at each rate and replayed by the node
 (`denkf replay --from-bag`, the shipped params) as the DEnKF and the sensor model alone, and
 each estimate is compared with the tip at its tick, with the period mean, and with the tip
@@ -50,12 +55,81 @@ def sim(exe: Path, out: Path, rate, seed, seconds):
                    check=True, capture_output=True)
 
 
+def one_step(args, tmp: Path, rates, stamps, fine):
+    """The transition's one-step error from the true state, per rate (see the module doc)."""
+    import json
+
+    import onnxruntime as ort
+    manifest = json.loads((args.transition / 'manifest.json').read_text())
+    norm = manifest['normalisation']
+    sm, ss = np.array(norm['state']['mean']), np.array(norm['state']['std'])
+    am, as_ = np.array(norm['action']['mean']), np.array(norm['action']['std'])
+    module = manifest['modules']['transition']
+    session = ort.InferenceSession(str(args.transition / module['file']),
+                                   providers=['CPUExecutionProvider'])
+    pose = poses_with_orientation(tmp / 'fine.mcap')
+    print('rate Hz | one-step position error mm: learned transition | constant position | '
+          'constant velocity')
+    for hz in rates:
+        k = FINE_HZ / hz
+        if abs(k - round(k)) > 1e-9:
+            continue
+        k = int(round(k))
+        bag = tmp / f't{hz:g}.mcap'
+        sim(args.exe, bag, hz, args.seed, args.seconds)
+        out = tmp / f't{hz:g}'
+        subprocess.run([str(args.exe), 'extract', str(bag), '--from-bag', '--truth-topic',
+                        '/sim/tip_pose_true', '--out', str(out)], check=True,
+                       capture_output=True, cwd=ROOT)
+        arrays = out / bag.stem
+        ticks = np.load(arrays / 'stamp_ns.npy')
+        action, has_action = np.load(arrays / 'action.npy'), np.load(arrays / 'has_action.npy')
+        index = {t: i for i, t in enumerate(stamps)}
+        rows = []
+        for j in range(len(ticks) - 1):
+            i, i_next = index.get(int(ticks[j])), index.get(int(ticks[j + 1]))
+            if not has_action[j] or i is None or i_next is None or i < k:
+                continue
+            p = pose[i].copy()
+            if p[6] < 0:
+                p[3:] *= -1
+            v = (p[:3] - pose[i - k][:3]) * hz
+            rows.append((np.concatenate([p, v]), action[j], pose[i_next][:3]))
+        state = np.array([r[0] for r in rows])
+        feed = {'state': ((state - sm) / ss).astype(np.float32),
+                'action': ((np.array([r[1] for r in rows]) - am) / as_).astype(np.float32),
+                'rate_hz': np.full((len(rows), 1), hz, np.float32)}
+        for m in module['masks']:
+            feed[m['name']] = np.ones((len(rows), m['size']), np.float32)
+        predicted = session.run(None, feed)[0] * ss + sm
+        truth = np.array([r[2] for r in rows])
+        err = lambda guess: np.linalg.norm(guess - truth, axis=1).mean() * 1000.0
+        print(f'{hz:7g} | {err(predicted[:, :3]):47.1f} | {err(state[:, :3]):17.1f} | '
+              f'{err(state[:, :3] + state[:, 7:10] / hz):17.1f}')
+
+
+def poses_with_orientation(bag: Path):
+    """[N, 7] true tip poses (m, quaternion) in stamp order."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out = {}
+    with open(bag, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, msg in reader.iter_decoded_messages(topics=['/sim/tip_pose_true']):
+            p, q = msg.pose.position, msg.pose.orientation
+            out[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = \
+                np.array([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+    return np.array([out[t] for t in sorted(out)])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--exe', type=Path, default=ROOT / 'target' / 'release' / 'denkf')
     ap.add_argument('--seed', type=int, default=4242)
     ap.add_argument('--seconds', type=float, default=120.0)
     ap.add_argument('--rates', default='5,7,10,20,30,50')
+    ap.add_argument('--transition', type=Path, metavar='MODEL_DIR',
+                    help="one step of this model's transition from the true state, per rate")
     ap.add_argument('--replay', action='store_true',
                     help='also replay each rate through the node and say what the estimate follows')
     args = ap.parse_args()
@@ -79,6 +153,8 @@ def main():
             mean_err = np.linalg.norm(x[ticks] - now, axis=1).mean()
             ext_err = np.linalg.norm(x[ticks] - (now + 0.5 * (now - before)), axis=1).mean()
             print(f'{hz:7g} | {mean_err:18.1f} | {ext_err:19.1f}')
+        if args.transition:
+            one_step(args, tmp, rates, stamps, fine)
         if not args.replay:
             return 0
         print('rate Hz | estimator | MAE vs the tip at the tick | vs the period mean | '
