@@ -408,14 +408,22 @@ impl DenkfParams {
             })?;
         let section: NodeSection = serde_yaml::from_value(doc[key].clone())
             .map_err(|e| ParamsError::Syntax(format!("{key}: {e}")))?;
-        if let Some((old, new)) = section.parameters.as_mapping().and_then(|m| {
-            MOVED
-                .iter()
-                .find(|(old, _)| m.contains_key(serde_yaml::Value::from(*old)))
-        }) {
+        let moved: Vec<String> = section
+            .parameters
+            .as_mapping()
+            .map(|m| {
+                MOVED
+                    .iter()
+                    .filter(|(old, _)| m.contains_key(serde_yaml::Value::from(*old)))
+                    .map(|(old, new)| format!("`{old}` is now `{new}`"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        if !moved.is_empty() {
             return Err(ParamsError::Syntax(format!(
-                "{key}.ros__parameters: `{old}` is now `{new}` (the parameters are grouped by \
-                 section: see launch_configs/arm_default.yaml)"
+                "{key}.ros__parameters: {} (the parameters are grouped by section: see \
+                 launch_configs/arm_default.yaml)",
+                moved.join(", ")
             )));
         }
         let params: DenkfParams =
@@ -723,6 +731,25 @@ mod tests {
                 ARM.contains(&format!(" {}:", key.rsplit('.').next().unwrap())),
                 "{new}"
             );
+        }
+    }
+
+    #[test]
+    fn a_file_of_the_flat_layout_is_told_every_key_that_moved() {
+        let flat =
+            "denkf:\n  ros__parameters:\n    imu_topics: [/a, /b]\n    imu_labels: [1, 2]\n    \
+                    pressure_topic: /p\n    rate_hz: 10.0\n    ensemble_size: 16\n";
+        let e = DenkfParams::from_params_file(flat, "denkf")
+            .unwrap_err()
+            .to_string();
+        for (old, new) in [
+            ("imu_topics", "inputs.imu_topics"),
+            ("imu_labels", "inputs.imu_labels"),
+            ("pressure_topic", "inputs.pressure_topic"),
+            ("rate_hz", "schedule.rate_hz"),
+            ("ensemble_size", "filter.ensemble_size"),
+        ] {
+            assert!(e.contains(&format!("`{old}` is now `{new}`")), "{old}: {e}");
         }
     }
 
