@@ -282,7 +282,9 @@ fn update_in_place_does_not_allocate() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// enkf_update against a dense reference (explicit inverse, in this test only).
+// enkf_update against a dense reference (an inverse by LU with partial pivoting, in this test
+// only; nalgebra's closed-form 4 x 4 inverse loses 1e-7 on an S of condition 4500, the case in
+// filter_core.proptest-regressions, where the Cholesky update agrees with 50-digit arithmetic).
 
 fn reference_update(
     x: &DMatrix<f64>,
@@ -295,7 +297,7 @@ fn reference_update(
     let a = x - x * &ones; // A = X - mean(X)
     let ha = hx - hx * &ones; // HA = HX - mean(HX)
     let s = &ha * ha.transpose() / (e - 1.0) + DMatrix::from_diagonal(r); // S
-    let k = &a * ha.transpose() * s.try_inverse().unwrap() / (e - 1.0); // K
+    let k = &a * ha.transpose() * s.lu().try_inverse().unwrap() / (e - 1.0); // K
     x + k * (y - hx)
 }
 
