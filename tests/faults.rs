@@ -69,9 +69,11 @@ fn the_node_rides_through_packet_loss_a_partition_and_restarts() {
     if !faults_can_be_injected() {
         return;
     }
+    // 20 s each, as the table in the README: in 10 s runs the error's run-to-run spread (the
+    // clean run: 6.3 mm there, 9.5 over 20 s) once put 20% loss at 1.22x the clean run.
     let (rows, table) = run_faults(
         "clean,loss-20,partition-2,publisher-restart,node-restart",
-        10,
+        20,
         140,
     );
     let f = |r: &Value, k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
