@@ -669,6 +669,8 @@ mod tests {
             include_str!("../launch_configs/denkf_fix.yaml"),
             include_str!("../launch_configs/denkf_pe.yaml"),
             include_str!("../launch_configs/denkf_pe_te.yaml"),
+            include_str!("../launch_configs/dekf_pe_te.yaml"),
+            include_str!("../launch_configs/dpf_pe_te.yaml"),
             include_str!("../launch_configs/replay_test_models.yaml"),
             include_str!("../launch_configs/sim_demo.yaml"),
         ] {

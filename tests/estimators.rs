@@ -148,3 +148,52 @@ fn a_particle_set_that_lost_the_track_is_dropped_and_restarted_from_the_sensor()
     let calibrated = replay_bag(&["bags/d3_10hz.mcap", "--from-bag"], "dpf", &[]);
     assert_eq!(calibrated["ensemble_dropped"], 0, "{calibrated}");
 }
+
+/// `denkf replay bags/demo_30hz.mcap --params-file launch_configs/CONFIG.yaml`: its summary and
+/// stderr (a user's way to run a shipped baseline).
+fn replay_with_config(config: &str) -> (serde_json::Value, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("s.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_denkf"))
+        .current_dir(common::root())
+        .args(["replay", "bags/demo_30hz.mcap", "--params-file"])
+        .arg(format!("launch_configs/{config}.yaml"))
+        .args(["--summary-json", json.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert!(out.status.success(), "{config}: {stderr}");
+    let summary = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (summary, stderr)
+}
+
+#[test]
+fn the_baselines_trained_end_to_end_run_from_their_launch_configs() {
+    // models/dekf-pe-te and models/dpf-pe-te: the shipped DEnKF's modules trained on through
+    // their own filter. Each launch config runs its model with the filter it was trained
+    // through (no warning), tracks the demo bag as well as that filter on the modules it
+    // started from (within 10%), and beats the open loop.
+    let open_loop = replay_mae("open_loop", &[])["pos_mae_mm"].as_f64().unwrap();
+    // (launch config, its estimator and ensemble size)
+    for (config, estimator, size) in [("dekf_pe_te", "dekf", 32), ("dpf_pe_te", "dpf", 32)] {
+        let (s, stderr) = replay_with_config(config);
+        assert_eq!(s["estimator"], estimator, "{s}");
+        assert_eq!(s["filter_errors"], 0, "{config}: {s}");
+        assert!(!stderr.contains("trained end to end through"), "{stderr}");
+        let (updated, steps) = (s["updated"].as_u64().unwrap(), s["steps"].as_u64().unwrap());
+        assert!(updated >= steps * 95 / 100, "{config}: {s}");
+        let trained = s["pos_mae_mm"].as_f64().unwrap();
+        let start = replay_mae(estimator, &["-p", &format!("filter.ensemble_size:={size}")])
+            ["pos_mae_mm"]
+            .as_f64()
+            .unwrap();
+        assert!(
+            trained < 1.1 * start,
+            "{config}: {trained} mm, its start's modules {start} mm"
+        );
+        assert!(
+            trained < open_loop,
+            "{config}: {trained} mm, open loop {open_loop} mm"
+        );
+    }
+}

@@ -59,10 +59,9 @@ fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
     path
 }
 
-#[test]
-fn train_export_and_replay_a_tiny_model() {
-    let dir = tempfile::tempdir().unwrap();
-    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+/// A 12 s simulated bag at 10 Hz (`DIR/bag.mcap`) and its extracted arrays (`DIR/arrays`).
+fn tiny_runs(dir: &Path) {
+    let d = |p: &str| dir.join(p).to_str().unwrap().to_string();
     ok(
         "denkf sim",
         denkf(&[
@@ -87,6 +86,35 @@ fn train_export_and_replay_a_tiny_model() {
             &d("arrays"),
         ]),
     );
+}
+
+/// `denkf replay DIR/bag.mcap --from-bag` with the model and estimator: (its summary, stderr).
+fn replay_tiny(dir: &Path, model: &str, estimator: &str) -> (serde_json::Value, String) {
+    let json = dir.join("summary.json");
+    let out = denkf(&[
+        "replay",
+        dir.join("bag.mcap").to_str().unwrap(),
+        "--from-bag",
+        "--summary-json",
+        json.to_str().unwrap(),
+        "--",
+        "--ros-args",
+        "-p",
+        &format!("filter.model_dir:={model}"),
+        "-p",
+        &format!("filter.estimator:={estimator}"),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    ok(&format!("denkf replay {model} with {estimator}"), out);
+    let summary = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    (summary, stderr)
+}
+
+#[test]
+fn train_export_and_replay_a_tiny_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    tiny_runs(dir.path());
     let config = tiny_config(dir.path(), "tiny");
     let train = |out: &str| {
         ok(
@@ -162,26 +190,7 @@ fn train_export_and_replay_a_tiny_model() {
     );
 
     // The node loads and runs it.
-    let json = d("summary.json");
-    let replay = |model: &str, estimator: &str| -> serde_json::Value {
-        ok(
-            &format!("denkf replay, {estimator}"),
-            denkf(&[
-                "replay",
-                &d("bag.mcap"),
-                "--from-bag",
-                "--summary-json",
-                &json,
-                "--",
-                "--ros-args",
-                "-p",
-                &format!("filter.model_dir:={}", d(model)),
-                "-p",
-                &format!("filter.estimator:={estimator}"),
-            ]),
-        );
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
-    };
+    let replay = |model: &str, estimator: &str| replay_tiny(dir.path(), &d(model), estimator).0;
     let s = replay("model_a", "denkf");
     assert!(s["updated"].as_u64().unwrap() > 100, "{s}");
     assert_eq!(s["filter_errors"], 0, "{s}");
@@ -285,5 +294,88 @@ fn train_export_and_replay_a_tiny_model() {
             s["pos_mae_mm"].as_f64().unwrap().is_finite(),
             "{estimator}: {s}"
         );
+    }
+}
+
+/// The baselines trained end to end, in miniature: a run that starts from the shipped model's
+/// exported modules (`init_from: {model}`, rebuilt from its ONNX files and checked against
+/// them) and trains a few steps through the dEKF and through the DPF; each export says which
+/// filter it was trained through, the node replays it with that estimator, and warns when it is
+/// run with another.
+#[test]
+fn baselines_train_end_to_end_from_the_shipped_modules() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    tiny_runs(dir.path());
+    let text =
+        std::fs::read_to_string(common::root().join("models/training/configs/dekf-pe-te.json"))
+            .unwrap();
+    for estimator in ["dekf", "dpf"] {
+        let mut c: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let name = format!("tiny-{estimator}");
+        c["name"] = name.clone().into();
+        c["end_to_end_filter"] = estimator.into();
+        c["ensemble"] = 8.into();
+        c["train_runs"] = serde_json::json!(["*"]);
+        c["free_motion_runs"] = serde_json::json!(["*"]);
+        c["window"] = 4.into();
+        c["end_to_end_window"] = 6.into();
+        c["steps"]["end_to_end"] = 3.into();
+        c["batch"]["end_to_end"] = 2.into();
+        let config = dir.path().join(format!("{name}.json"));
+        std::fs::write(&config, c.to_string()).unwrap();
+        let log = ok(
+            &format!("training through the {estimator}"),
+            training(&[
+                "train",
+                "--config",
+                config.to_str().unwrap(),
+                "--data",
+                &d("arrays"),
+                "--out",
+                &d("train"),
+            ]),
+        );
+        assert!(log.contains("trained in"), "{log}");
+        let model = d(&format!("model-{estimator}"));
+        ok(
+            "export",
+            training(&[
+                "export",
+                "--checkpoint",
+                &d(&format!("train/{name}/checkpoint.pt")),
+                "--out",
+                &model,
+            ]),
+        );
+        let manifest: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(Path::new(&model).join("manifest.json")).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(manifest["training"]["trained_through"], estimator);
+        // The config holds the sensor in the stage (`end_to_end_frozen`): rebuilt from the
+        // shipped graphs and exported again, it is the shipped graph byte for byte.
+        let shipped = std::fs::read(common::root().join("models/denkf-pe-te/sensor.onnx")).unwrap();
+        let sensor = std::fs::read(Path::new(&model).join("sensor.onnx")).unwrap();
+        assert!(
+            sensor == shipped,
+            "the held sensor's graph differs from the shipped one"
+        );
+        assert!(
+            std::fs::read(Path::new(&model).join("transition.onnx")).unwrap()
+                != std::fs::read(common::root().join("models/denkf-pe-te/transition.onnx"))
+                    .unwrap(),
+            "the transition did not train"
+        );
+        // The stage validated through the baseline filter.
+        let curve = &manifest["training"]["metrics"]["learning_curves"]["end_to_end"]["val"];
+        assert!(curve.as_array().is_some_and(|v| !v.is_empty()), "{curve}");
+        for run_as in [estimator, "denkf"] {
+            let (s, stderr) = replay_tiny(dir.path(), &model, run_as);
+            assert!(s["updated"].as_u64().unwrap() > 50, "{run_as}: {s}");
+            assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
+            let warned = stderr.contains(&format!("trained end to end through the {estimator}"));
+            assert_eq!(warned, run_as != estimator, "{run_as}: {stderr}");
+        }
     }
 }

@@ -5,7 +5,7 @@
     .venv/bin/python -m models.training export --checkpoint out/train/denkf-pe-te/checkpoint.pt \\
         --out models/denkf-pe-te
     .venv/bin/python -m models.training calibrate --model models/denkf-pe-te  # inflation, contact threshold
-    .venv/bin/python -m models.training all       # the three shipped models: train, export, calibrate
+    .venv/bin/python -m models.training all       # the shipped models: train, export, calibrate
     .venv/bin/python -m models.training evaluate  # models/ABLATION.md, measured by the node in replay
 """
 import argparse
@@ -17,6 +17,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ('denkf-fix', 'denkf-pe', 'denkf-pe-te')
+# Trained end to end from the shipped denkf-pe-te's modules (`init_from: {model}`): the paper's
+# baselines and the DEnKF given the same treatment.
+END_TO_END = ('dekf-pe-te', 'dpf-pe-te', 'denkf-pe-te-e2e')
 
 
 def denkf_binary():
@@ -57,6 +60,15 @@ def ship_best(run_dir: Path, model_dir: Path, calibration: Path):
         for f in best[2].iterdir():
             shutil.copyfile(f, model_dir / f.name)
     print(f'{model_dir.name}: shipped {best[1].name} ({best[0]:.2f} mm)')
+
+
+def ship_end_to_end(run_dir: Path, model_dir: Path, calibration: Path):
+    """Exports a run's end-to-end checkpoint and calibrates it for the filter it was trained
+    through (its start, the shipped modules, is shipped already)."""
+    from .calibrate import calibrate
+    from .export import export
+    export(run_dir / 'checkpoint.pt', model_dir)
+    calibrate(denkf_binary(), model_dir, calibration, baselines=False)
 
 
 def main(argv=None):
@@ -130,6 +142,10 @@ def main(argv=None):
             config = ROOT / 'models' / 'training' / 'configs' / f'{name}.json'
             train(config, args.data, args.out, args.resume, args.threads)
             ship_best(args.out / name, args.models / name, calibration)
+        for name in END_TO_END:
+            config = ROOT / 'models' / 'training' / 'configs' / f'{name}.json'
+            train(config, args.data, args.out, args.resume, args.threads)
+            ship_end_to_end(args.out / name, args.models / name, calibration)
     elif args.command in ('evaluate', 'ablation'):
         from .evaluate import evaluate
         evaluate(args.test, args.models, args.out, denkf_binary(), args.jobs, args.keep)

@@ -61,6 +61,13 @@ def sweep_text(maes):
 
 def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2,
               baselines=True):
+    """The DEnKF's inflation and contact threshold, then (with `baselines`) the baselines'
+    inflation; for modules trained end to end through a baseline (manifest
+    `training.trained_through`) only that baseline's inflation (`calibrate_own_filter`)."""
+    trained = json.loads((model_dir / 'manifest.json').read_text())['training'].get(
+        'trained_through', 'denkf')
+    if trained in BASELINES:
+        return calibrate_own_filter(exe, model_dir, calibration_dir, trained, jobs)
     bags = calibration_bags(calibration_dir)
     truths = {b: bag_truth(b)[1] for b in bags}
     manifest_path = model_dir / 'manifest.json'
@@ -115,6 +122,19 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     if baselines:
         calibrate_baselines(exe, model_dir, calibration_dir, jobs)
     return manifest['filter'], manifest['contact'], maes[inflation]
+
+
+def calibrate_own_filter(exe: Path, model_dir: Path, calibration_dir: Path, estimator, jobs=2):
+    """Modules trained through `estimator` (a baseline): its inflation as the DEnKF's is chosen
+    (manifest `filter.estimators.<estimator>`). The DEnKF's own entry is 1/s (no inflation), said
+    so: the modules were not trained for it. No contact calibration: the node's defaults."""
+    manifest_path = model_dir / 'manifest.json'
+    manifest = json.loads(manifest_path.read_text())
+    manifest['filter'] = {'inflation_per_s': 1.0,
+                          'calibration': f'none: the modules were trained through the {estimator}'}
+    manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
+    chosen = calibrate_baselines(exe, model_dir, calibration_dir, jobs, (estimator,))
+    return chosen[estimator], None, None
 
 
 def calibrate_baselines(exe: Path, model_dir: Path, calibration_dir: Path, jobs=2,

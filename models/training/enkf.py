@@ -35,6 +35,17 @@ def enkf_update(x, hx, y, r_diag):
     return x + gain_innov.transpose(1, 2)
 
 
+def initial_members(state, e, start_error=None, initial_spread=0.1):
+    """[B,E,S] members (or particles) around the first truth x_0 of `state` [B,L+1,S]: spread
+    by `initial_spread`, or with `start_error` ([S]) around x_0 plus an error of that size drawn
+    per window, spread by it."""
+    b, s = state.shape[0], state.shape[2]
+    if start_error is None:
+        return state[:, 0:1, :] + initial_spread * torch.randn(b, e, s)
+    return (state[:, 0:1, :] + start_error * torch.randn(b, 1, s)
+            + start_error * torch.randn(b, e, s))
+
+
 def filter_window(nets, batch, ensemble, p, initial_spread=0.1, stochastic=True,
                   start_error=None):
     """Runs the DEnKF over a window; returns the per-step tensors for the losses.
@@ -48,11 +59,7 @@ def filter_window(nets, batch, ensemble, p, initial_spread=0.1, stochastic=True,
     state, obs, present, action, labels, rate = batch
     b, length, _ = obs.shape
     e = ensemble
-    if start_error is None:
-        x = state[:, 0:1, :] + initial_spread * torch.randn(b, e, state.shape[2])
-    else:
-        x = (state[:, 0:1, :] + start_error * torch.randn(b, 1, state.shape[2])
-             + start_error * torch.randn(b, e, state.shape[2]))
+    x = initial_members(state, e, start_error, initial_spread)
     outs = {'xhat': [], 'f_mean': [], 's_mean': [], 'hf_mean': []}
     for k in range(length):
         a_k = action[:, k:k + 1, :].expand(b, e, -1)

@@ -33,6 +33,12 @@ ESTIMATORS = (
     ('DPF, 32 particles (PE+TE modules)', 'denkf-pe-te', 'dpf', ()),
     ('DPF, 256 particles (PE+TE modules)', 'denkf-pe-te', 'dpf',
      ('-p', 'filter.ensemble_size:=256')),
+    ('dEKF, trained end to end (dekf-pe-te)', 'dekf-pe-te', 'dekf', ()),
+    ('DPF, 32 particles, trained end to end (dpf-pe-te)', 'dpf-pe-te', 'dpf', ()),
+    ('DPF, 256 particles, trained end to end (dpf-pe-te)', 'dpf-pe-te', 'dpf',
+     ('-p', 'filter.ensemble_size:=256')),
+    ('DEnKF, trained end to end as the baselines (denkf-pe-te-e2e)', 'denkf-pe-te-e2e', 'denkf',
+     ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
     ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop', ()),
 )
@@ -363,8 +369,11 @@ def ordering(table, best):
         return ''
     return (f'The paper\'s ordering (DEnKF best, at least 24% below the dEKF): {best}\'s '
             f'position MAE over all test bags ({ours["pos_mae_mm"]:.1f} mm) is ' + ', '.join(parts)
-            + '. The baselines run on the same learned modules, each with its own inflation '
-            'calibrated on the calibration bags (manifest `filter.estimators`).')
+            + '. Rows "(PE+TE modules)" run the DEnKF\'s own modules; rows "trained end to end" '
+            'start from the same modules and train 1000 steps through their own filter (the '
+            'DEnKF row of that kind as well, for the same treatment; configs in '
+            '`models/training/configs`). Each estimator runs with its own inflation calibrated '
+            'on the calibration bags (manifest `filter`).')
 
 
 def plot(report, out: Path):

@@ -164,6 +164,9 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
             'seed': int(c['seed']),
             'epochs': max(1, math.ceil(e2e_samples / windows)),
             'metrics': metrics,
+            # The filter the end-to-end stage trained through (the node's estimator name).
+            **({'trained_through': c.get('end_to_end_filter', 'denkf')}
+               if e2e_samples > 0 else {}),
         },
         **({'free_motion': free_motion} if nets.free_motion is not None else {}),
         'checks': {'jacobians': jacobian_check(nets, norm)},

@@ -10,11 +10,15 @@ Stages, in order (each resumable from the checkpoint):
   free_motion  g(commands at fixed lags) -> position, MSE (the contact score's reference; its
                error std in free motion, measured on the validation ticks, is the score's unit);
                with `free_motion_std: per_step` also its per-step error std (NLL, detached)
-  end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f))
+  end_to_end   the DEnKF over windows: MSE(xhat) + MSE(mean f) + MSE(mean s) + MSE(mean h(f));
+               with `end_to_end_filter` dekf or dpf the paper's baseline filter instead
+               (baselines.py), the same losses, and the transition's process noise sigma
+               learned in the loop (the dEKF's Q and the DPF's process noise);
+               `end_to_end_frozen` names modules the stage leaves as they are
 Before the end-to-end stage the checkpoint is also kept as `checkpoint-modular.pt`: the modules
 as pre-trained one by one, exportable as they are (the end-to-end stage's ablation).
 A config with `init_from` ({config, checkpoint}) starts from that run's checkpoint (trained first
-when missing) and trains on every stage it gives steps (e.g. the sensor with its labels one-hot).
+when missing), or with `init_from` ({model}) from an exported model directory (from_model.py) and trains on every stage it gives steps (e.g. the sensor with its labels one-hot).
 All in normalised units, AdamW with a cosine learning-rate decay per stage. One seed makes a
 run reproducible (CPU, fixed thread count). The learning curves (training loss, and the
 validation loss every `validate_every` steps) go into the checkpoint and the manifest.
@@ -30,12 +34,15 @@ import torch
 from tqdm import tqdm
 
 from .data import FreeMotionSamples, Normalisation, Samples, load_runs, split_run
+from .baselines import ekf_window, pf_window
 from .enkf import filter_window
 from .nets import DenkfNets, convert_label_code, draw_masks
 
 # The NLL term's weight beside g's MSE (the std head's own gradient only).
 FREE_MOTION_NLL_WEIGHT = 0.1
 STAGES = ('sensor', 'transition', 'noise', 'free_motion', 'end_to_end')
+# The filters the end-to-end stage can train through (the node's estimator names).
+END_TO_END_FILTERS = ('denkf', 'dekf', 'dpf')
 
 
 def resolve_runs(patterns, root: Path):
@@ -89,10 +96,7 @@ class Trainer:
         length = int(config['window'])
         long = int(config.get('end_to_end_window', length))
         w = int(config.get('obs_window', 1))
-        self.train = Samples(self.train_runs, self.norm, length, self.fixed, w)
-        self.train_long = Samples(self.train_runs, self.norm, long, self.fixed, w)
-        self.val = Samples(self.val_runs, self.norm, length, self.fixed, w)
-        self.val_long = Samples(self.val_runs, self.norm, long, self.fixed, w)
+        self.build_samples(length, long, w)
         self.trained = {
             'rates_hz': sorted({r.rate_hz for r in runs}, reverse=True),
             'imu_labels': self.trained_placements(runs),
@@ -105,6 +109,10 @@ class Trainer:
             raise SystemExit('end_to_end_start sensor_error needs noise_form calibrated '
                              '(the start error is the calibrated r0)')
         self.nets.transition.set_normalisation(self.norm.state_mean, self.norm.state_std)
+        self.filter_name = config.get('end_to_end_filter', 'denkf')
+        if self.filter_name not in END_TO_END_FILTERS:
+            raise SystemExit(f'end_to_end_filter {self.filter_name!r}: one of '
+                             f'{END_TO_END_FILTERS}')
         self.p = float(config['mask_p'])
         self.stage, self.step = 0, 0
         self.metrics = {'training_windows': self.train.window_count(),
@@ -112,7 +120,18 @@ class Trainer:
         self.seconds = 0.0
         self.init_curves = {}
         if config.get('init_from'):
+            fitted = self.norm.to_json()
             self.init_from(init_checkpoint(config, out_dir.parent))
+            if self.norm.to_json() != fitted:
+                # The start's normalisation, not this data's: the samples in its units.
+                self.build_samples(length, long, w)
+        if self.filter_name != 'denkf':
+            # The baselines learn their process noise in the loop (the paper's dEKF and
+            # dPF-M-lrn): sigma becomes a parameter under the same state-dict name.
+            t = self.nets.transition
+            sigma = t.sigma.detach().clone()
+            del t._buffers['sigma']
+            t.sigma = torch.nn.Parameter(sigma)
         self.curves = {name: {'step': [], 'train': [], 'val_step': [], 'val': []}
                        for name in STAGES}
         # The curves of the stages a continuation does not train are those of its start.
@@ -138,6 +157,14 @@ class Trainer:
             else:
                 free_val = self.val
             self.val_free_motion = free_val.free_motion_batch(vrng, 8192, g.lags_s)
+
+    def build_samples(self, length, long, w):
+        """The training and validation samples (windows of `length` and `long` steps, W = `w`)
+        in the units of `self.norm`."""
+        self.train = Samples(self.train_runs, self.norm, length, self.fixed, w)
+        self.train_long = Samples(self.train_runs, self.norm, long, self.fixed, w)
+        self.val = Samples(self.val_runs, self.norm, length, self.fixed, w)
+        self.val_long = Samples(self.val_runs, self.norm, long, self.fixed, w)
 
     def init_from(self, path: Path):
         """Start from another run's checkpoint (`init_from` in the config): its weights (a
@@ -214,12 +241,16 @@ class Trainer:
         return base * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(self.step, total) / total)))
 
     def make_optimiser(self):
-        params = self.nets.parameters()
-        if STAGES[min(self.stage, len(STAGES) - 1)] == 'end_to_end' and self.noise_calibrated():
-            # Windows that start at the truth (the default start) lower their loss by distrusting
-            # the sensor: r keeps the noise stage's fit (its scale recalibrated after the stage).
-            noise = {id(q) for q in self.nets.noise.parameters()}
-            params = [q for q in self.nets.parameters() if id(q) not in noise]
+        params = list(self.nets.parameters())
+        if STAGES[min(self.stage, len(STAGES) - 1)] == 'end_to_end':
+            held = list(self.config.get('end_to_end_frozen', []))
+            if self.noise_calibrated():
+                # Windows that start at the truth (the default start) lower their loss by
+                # distrusting the sensor: r keeps the noise stage's fit (its scale recalibrated
+                # after the stage).
+                held.append('noise')
+            frozen = {id(q) for name in held for q in getattr(self.nets, name).parameters()}
+            params = [q for q in params if id(q) not in frozen]
         return torch.optim.AdamW(params, lr=self.stage_lr(), weight_decay=1e-4)
 
     def noise_calibrated(self):
@@ -363,9 +394,26 @@ class Trainer:
         start = None
         if c.get('end_to_end_start', 'truth') == 'sensor_error':
             start = self.nets.noise.r0.sqrt()
-        out = filter_window(self.nets, batch, c['ensemble'], self.p, start_error=start)
+        out = self.filter_window(batch, start_error=start)
         gt = batch[0][:, 1:]
-        return sum(torch.mean((out[k] - gt) ** 2) for k in ('xhat', 'f_mean', 's_mean', 'hf_mean'))
+        # The position rows weigh `end_to_end_position_weight` times the others, as in the
+        # sensor's stage (equal weights traded the position, what the node is judged by, for
+        # the velocity rows: 1000 dEKF steps lowered the loss 25% and raised the sensor's
+        # validation position error from 8.20 to 8.75 mm).
+        w = torch.ones(gt.shape[-1])
+        w[:3] = float(c.get('end_to_end_position_weight', 1.0))
+        return sum(torch.mean((out[k] - gt) ** 2 * w) / torch.mean(w)
+                   for k in ('xhat', 'f_mean', 's_mean', 'hf_mean'))
+
+    def filter_window(self, batch, start_error=None):
+        """The end-to-end stage's filter over a window: the DEnKF or a baseline."""
+        c, n = self.config, self.config['ensemble']
+        if self.filter_name == 'dekf':
+            return ekf_window(self.nets, batch, n, self.p, start_error=start_error)
+        if self.filter_name == 'dpf':
+            return pf_window(self.nets, batch, n, self.p, c.get('soft_resampling_alpha', 0.5),
+                             start_error=start_error)
+        return filter_window(self.nets, batch, n, self.p, start_error=start_error)
 
     def free_motion_loss(self, batch=None):
         """MSE of g; with the per-step std also the Gaussian NLL of the detached residual under
@@ -443,9 +491,9 @@ class Trainer:
             rollout.append(x)
         rollout = torch.stack(rollout, 1)
         torch.manual_seed(self.seed + 1)
-        out = filter_window(self.nets, self.val_windows, self.config['ensemble'], self.p)
+        out = self.filter_window(self.val_windows)
         long_batch = self.val_long_windows
-        long_out = filter_window(self.nets, long_batch, self.config['ensemble'], self.p)
+        long_out = self.filter_window(long_batch)
         long_gt = long_batch[0][:, 1:]
         self.nets.train()
         return {
@@ -541,6 +589,16 @@ def init_checkpoint(config, out_root: Path) -> Path:
     """The checkpoint a config's `init_from` names: `{config, checkpoint}` of a run under the
     same output root."""
     init = config['init_from']
+    if 'model' in init:
+        model = Path(init['model'])
+        model = model if model.is_absolute() else Path(__file__).resolve().parents[2] / model
+        path = out_root / f'from-{model.name}' / 'checkpoint.pt'
+        # Rebuilt when missing or older than the model's files (a model exported since).
+        newest = max(f.stat().st_mtime for f in model.iterdir())
+        if not path.is_file() or path.stat().st_mtime < newest:
+            from .from_model import checkpoint_from_model
+            checkpoint_from_model(model, path)
+        return path
     return out_root / init['config'] / init.get('checkpoint', 'checkpoint-modular.pt')
 
 

@@ -122,6 +122,31 @@ pub(crate) fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::
     )
 }
 
+/// The params' model directory resolved and loaded with their ONNX options (shared with `denkf
+/// run`). Models trained end to end through another filter than the params' estimator still
+/// run, with a warning: their modules were fitted to that filter.
+pub(crate) fn load_models(
+    params: &DenkfParams,
+    params_file: &Path,
+) -> anyhow::Result<(PathBuf, OnnxModels)> {
+    let model_dir = resolve_model_dir(&params.filter.model_dir, params_file)?;
+    let (_, env) = shared_environment().context("loading ONNX Runtime")?;
+    let models = OnnxModels::load(&model_dir, env, onnx_options(params))
+        .with_context(|| format!("loading the models of {}", model_dir.display()))?;
+    let estimator = params.filter.estimator;
+    if let Some(trained) = models.manifest().training.trained_through {
+        if trained != estimator {
+            tracing::warn!(
+                "{} was trained end to end through the {}; running it with filter.estimator {}",
+                model_dir.display(),
+                trained.name(),
+                estimator.name()
+            );
+        }
+    }
+    Ok((model_dir, models))
+}
+
 /// Whether the manifest says the weights are not trained (random test models).
 fn untrained(m: &Manifest) -> bool {
     let note = m
@@ -299,10 +324,7 @@ fn finite(v: f64) -> Option<f64> {
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let ros = RosArgs::parse(&args.ros_args)?;
     let (params, params_file, topics) = replay_params(&args, &ros)?;
-    let model_dir = resolve_model_dir(&params.filter.model_dir, &params_file)?;
-    let (_, env) = shared_environment().context("loading ONNX Runtime")?;
-    let models = OnnxModels::load(&model_dir, env, onnx_options(&params))
-        .with_context(|| format!("loading the models of {}", model_dir.display()))?;
+    let (model_dir, models) = load_models(&params, &params_file)?;
     let untrained = untrained(models.manifest());
     let model_name = models.manifest().name.clone();
     let (rate_hz, seed, estimator) = (

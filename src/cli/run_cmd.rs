@@ -6,13 +6,12 @@
 //! loopback. Stops on SIGINT/SIGTERM with exit status 0 and prints a summary.
 
 use super::params_load::{load_params, LoadedParams};
-use super::replay::resolve_model_dir;
+use super::replay::load_models;
 use anyhow::Context;
 use std::path::PathBuf;
 use std::time::Duration;
 use tensegrity_denkf::node::{run_node, termination, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
-use tensegrity_denkf::onnx::{shared_environment, OnnxModels};
-use tensegrity_denkf::pipeline::{onnx_options, Pipeline};
+use tensegrity_denkf::pipeline::Pipeline;
 
 /// Runs the estimator as a ROS 2 node on the live topics.
 ///
@@ -61,10 +60,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         params.filter.seed = seed;
     }
 
-    let model_dir = resolve_model_dir(&params.filter.model_dir, &params_file)?;
-    let (_, env) = shared_environment().context("loading ONNX Runtime")?;
-    let models = OnnxModels::load(&model_dir, env, onnx_options(&params))
-        .with_context(|| format!("loading the models of {}", model_dir.display()))?;
+    let (model_dir, models) = load_models(&params, &params_file)?;
     let model = format!("{} ({})", models.manifest().name, model_dir.display());
     let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model)
         .with_parameters(&declared)

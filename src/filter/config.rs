@@ -71,7 +71,9 @@ impl Normalisation {
 
 /// What `step` estimates with: the DEnKF, or one of its learned parts alone (the baselines an
 /// evaluation compares the filter with).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Deserialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Deserialize, serde::Serialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum FilterMode {
     /// Predict with the transition model, correct with the EnKF update (the paper's filter).

@@ -495,6 +495,11 @@ pub struct Training {
     /// Free-form metrics (e.g. RMSE per placement).
     #[serde(default)]
     pub metrics: serde_json::Value,
+    /// The filter the end-to-end stage trained the modules through (`denkf`, `dekf`, `dpf`);
+    /// absent: no end-to-end stage, or the DEnKF's. Another estimator still runs them (the
+    /// node says so at start-up).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_through: Option<crate::filter::FilterMode>,
 }
 
 /// Why a manifest was refused. Every variant names the manifest file.
