@@ -355,25 +355,40 @@ def render(report, test_dir):
 
 
 def ordering(table, best):
-    """The paper's comparison in one sentence: the DEnKF's position MAE against each baseline
-    filter's over all test bags (the paper: DEnKF 25.78 mm, dEKF 41.96, DPF 34.32, fixed Z)."""
-    ours = table[best]['all']
-    parts = []
-    for label, _, est, _ in ESTIMATORS:
-        other = table[label]['all']
-        if est in ('dekf', 'dpf') and other and ours:
-            gap = 100.0 * (1.0 - ours['pos_mae_mm'] / other['pos_mae_mm'])
-            parts.append(f'{abs(gap):.0f}% {"below" if gap >= 0 else "above"} {label} '
-                         f'({other["pos_mae_mm"]:.1f} mm)')
-    if not parts:
+    """The paper's comparison (the paper: DEnKF 25.78 mm, dEKF 41.96, DPF 34.32, fixed Z): the
+    DEnKF's position MAE over all test bags against each baseline filter's, like with like:
+    on the DEnKF's own modules (`best`'s model), and trained end to end through each filter
+    from those modules (the other models)."""
+    own = next(model for label, model, _, _ in ESTIMATORS if label == best)
+    sentences = []
+    for group, member in (
+            ('on the DEnKF\'s modules', lambda label, model: model == own),
+            ('trained end to end', lambda label, model: 'trained end to end' in label)):
+        rows = [(label, est) for label, model, est, _ in ESTIMATORS
+                if member(label, model) and est in ('denkf', 'dekf', 'dpf')
+                and table[label]['all']]
+        ours = next((label for label, est in rows if est == 'denkf'), None)
+        if ours is None:
+            continue
+        mine = table[ours]['all']['pos_mae_mm']
+        parts = []
+        for label, est in rows:
+            if est == 'denkf':
+                continue
+            other = table[label]['all']['pos_mae_mm']
+            gap = 100.0 * (1.0 - mine / other)
+            parts.append(f'{abs(gap):.1f}% {"below" if gap >= 0 else "above"} {label} '
+                         f'({other:.1f} mm)')
+        if parts:
+            sentences.append(f'{group}, {ours} ({mine:.1f} mm) is ' + ', '.join(parts))
+    if not sentences:
         return ''
-    return (f'The paper\'s ordering (DEnKF best, at least 24% below the dEKF): {best}\'s '
-            f'position MAE over all test bags ({ours["pos_mae_mm"]:.1f} mm) is ' + ', '.join(parts)
-            + '. Rows "(PE+TE modules)" run the DEnKF\'s own modules; rows "trained end to end" '
-            'start from the same modules and train 1000 steps through their own filter (the '
-            'DEnKF row of that kind as well, for the same treatment; configs in '
-            '`models/training/configs`). Each estimator runs with its own inflation calibrated '
-            'on the calibration bags (manifest `filter`).')
+    return ('The paper\'s ordering (DEnKF best, at least 24% below the dEKF), position MAE over '
+            'all test bags: ' + '; '.join(sentences) + '. Rows "(PE+TE modules)" run the '
+            'DEnKF\'s own modules; rows "trained end to end" start from the same modules and '
+            'train 1000 steps through their own filter, the DEnKF\'s row of that kind as well '
+            '(configs in `models/training/configs`). Each estimator runs with its own inflation '
+            'calibrated on the calibration bags (manifest `filter`).')
 
 
 def plot(report, out: Path):
