@@ -397,20 +397,25 @@ def plot(report, out: Path):
     import matplotlib.pyplot as plt
     p = report['protocol']
     rates = p['test_rates_hz']
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for label, _, _, _ in ESTIMATORS:
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.5))
+    colours = plt.get_cmap('tab20').colors
+    for k, (label, _, _, _) in enumerate(ESTIMATORS):
         rows = [r for r in report['runs'] if r['estimator'] == label]
         ys = [pooled([r for r in rows if r['rate_hz'] == hz]) for hz in rates]
-        axes[0].plot(rates, [y['pos_pct_spread'] if y else np.nan for y in ys], 'o-', label=label)
-        axes[1].plot(rates, [y['rot_mae_rad'] if y else np.nan for y in ys], 'o-', label=label)
+        # One colour each; the models trained end to end through their filter dashed.
+        style = dict(color=colours[(2 * k) % 20 + (2 * k) // 20], marker='o', label=label,
+                     ls='--' if 'trained end to end' in label else '-')
+        axes[0].plot(rates, [y['pos_pct_spread'] if y else np.nan for y in ys], **style)
+        axes[1].plot(rates, [y['rot_mae_rad'] if y else np.nan for y in ys], **style)
     for ax, title in zip(axes, ('position MAE, % of the tip\'s RMS spread', 'orientation MAE, rad')):
         ax.set_xlabel('rate, Hz (unseen: ' + ', '.join(map(str, p['unseen_rates_hz'])) + ')')
         ax.set_title(title)
         ax.set_yscale('log')
         ax.grid(alpha=0.3, which='both')
-    axes[0].axhline(1.0, color='k', lw=0.8, ls='--')
-    axes[0].legend(fontsize=7)
+    axes[0].axhline(1.0, color='k', lw=0.8, ls=':')
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='lower center', ncol=3, fontsize=7, frameon=False)
     fig.suptitle('Held-out placements and seeds, measured by denkf replay')
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.13, 1, 1))
     fig.savefig(out, dpi=110)
     plt.close(fig)
