@@ -35,6 +35,23 @@ fn training(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// `python -m models.training train --config CONFIG --data DIR/arrays --out DIR/OUT EXTRA...`
+fn train_tiny(dir: &Path, config: &Path, out: &str, extra: &[&str]) -> Output {
+    let data = dir.join("arrays");
+    let out = dir.join(out);
+    let mut args = vec![
+        "train",
+        "--config",
+        config.to_str().unwrap(),
+        "--data",
+        data.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    training(&args)
+}
+
 /// A copy of the shipped PE+TE config with a handful of steps on the extracted runs.
 fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
     let text =
@@ -116,21 +133,8 @@ fn train_export_and_replay_a_tiny_model() {
     let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
     tiny_runs(dir.path());
     let config = tiny_config(dir.path(), "tiny");
-    let train = |out: &str| {
-        ok(
-            "training",
-            training(&[
-                "train",
-                "--config",
-                config.to_str().unwrap(),
-                "--data",
-                &d("arrays"),
-                "--out",
-                out,
-            ]),
-        )
-    };
-    let log = train(&d("train_a"));
+    let train = |out: &str| ok("training", train_tiny(dir.path(), &config, out, &[]));
+    let log = train("train_a");
     assert!(log.contains("trained in"), "{log}");
     // Every stage ran and validated.
     let ck = dir.path().join("train_a/tiny/checkpoint.pt");
@@ -197,7 +201,7 @@ fn train_export_and_replay_a_tiny_model() {
     assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
 
     // Same seed, same data: the same exported bytes.
-    train(&d("train_b"));
+    train("train_b");
     export(
         &dir.path().join("train_b/tiny/checkpoint.pt"),
         &d("model_b"),
@@ -217,16 +221,7 @@ fn train_export_and_replay_a_tiny_model() {
     // Resume: a finished run resumes at its end and trains nothing more.
     let again = ok(
         "resume",
-        training(&[
-            "train",
-            "--config",
-            config.to_str().unwrap(),
-            "--data",
-            &d("arrays"),
-            "--out",
-            &d("train_a"),
-            "--resume",
-        ]),
+        train_tiny(dir.path(), &config, "train_a", &["--resume"]),
     );
     assert!(again.contains("resumed"), "{again}");
 
@@ -245,15 +240,7 @@ fn train_export_and_replay_a_tiny_model() {
     std::fs::write(&onehot, c.to_string()).unwrap();
     let log = ok(
         "training from another run",
-        training(&[
-            "train",
-            "--config",
-            onehot.to_str().unwrap(),
-            "--data",
-            &d("arrays"),
-            "--out",
-            &d("train_a"),
-        ]),
+        train_tiny(dir.path(), &onehot, "train_a", &[]),
     );
     let diff: f64 = log
         .split("sensor output max |diff| ")
@@ -326,15 +313,7 @@ fn baselines_train_end_to_end_from_the_shipped_modules() {
         std::fs::write(&config, c.to_string()).unwrap();
         let log = ok(
             &format!("training through the {estimator}"),
-            training(&[
-                "train",
-                "--config",
-                config.to_str().unwrap(),
-                "--data",
-                &d("arrays"),
-                "--out",
-                &d("train"),
-            ]),
+            train_tiny(dir.path(), &config, "train", &[]),
         );
         assert!(log.contains("trained in"), "{log}");
         let model = d(&format!("model-{estimator}"));
