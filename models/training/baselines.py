@@ -26,7 +26,6 @@ regularisation kernel (alpha = 1 plus jitter): training's alpha < 1 is its gradi
 import torch
 
 from .enkf import initial_members, run_members
-from .nets import draw_masks
 
 
 def start_moments(state0, b, s, start_error, initial_spread):
@@ -40,13 +39,6 @@ def start_moments(state0, b, s, start_error, initial_spread):
         mu = state0 + start_error * torch.randn(b, s)
     p = torch.diag_embed((sd ** 2).expand(b, s)).clone()
     return mu, p
-
-
-def deterministic(module, b, *inputs):
-    """The module with all-ones masks on [B, .] inputs."""
-    masks = draw_masks(module.mask_sizes, b, 0.0, ones=True) if hasattr(module, 'mask_sizes') \
-        else []
-    return module(*inputs, *masks)
 
 
 def batched_jacobian(fn, x):
@@ -66,8 +58,7 @@ def batched_jacobian(fn, x):
 def sensor_once(nets, p, b, obs_k, labels, present_k, rate, action_k, stochastic):
     """(y [B,O], r_diag [B,O]) of one tick: the sensor's mean over E = 1 draws (the shipped
     sensor is deterministic) and the noise model on its features."""
-    y, features = run_members(nets.sensor, p, b, 1, obs_k[:, None], labels[:, None],
-                              present_k[:, None], rate[:, None], action_k[:, None],
+    y, features = run_members(nets.sensor, p, b, 1, obs_k, labels, present_k, rate, action_k,
                               stochastic=stochastic)
     r = run_members(nets.noise, p, b, 1, features)
     return y[:, 0], r[:, 0]
@@ -91,9 +82,10 @@ def ekf_window(nets, batch, samples, p, initial_spread=0.1, stochastic=True, sta
                             rate[:, None].expand(b, samples, 1), stochastic=stochastic)
         anomalies = draws - draws.mean(dim=1, keepdim=True)
         q = anomalies.transpose(1, 2) @ anomalies / (samples - 1)
-        mu, f = batched_jacobian(lambda x: deterministic(t, b, x, a_k, rate), mu)
+        mu, f = batched_jacobian(
+            lambda x: run_members(t, p, b, 1, x, a_k, rate, stochastic=False)[:, 0], mu)
         cov = f @ cov @ f.transpose(1, 2) + q
-        hx, hj = batched_jacobian(lambda x: h(x), mu)
+        hx, hj = batched_jacobian(h, mu)
         y, r = sensor_once(nets, p, b, obs[:, k], labels, present[:, k], rate, action[:, k],
                            stochastic)
         outs['f_mean'].append(mu)

@@ -127,14 +127,16 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
 def calibrate_own_filter(exe: Path, model_dir: Path, calibration_dir: Path, estimator, jobs=2):
     """Modules trained through `estimator` (a baseline): its inflation as the DEnKF's is chosen
     (manifest `filter.estimators.<estimator>`). The DEnKF's own entry is 1/s (no inflation), said
-    so: the modules were not trained for it. No contact calibration: the node's defaults."""
+    so: the modules were not trained for it. No contact calibration: the node's defaults.
+    Returns as `calibrate`: (the manifest's `filter`, no contact block, no DEnKF MAE)."""
     manifest_path = model_dir / 'manifest.json'
     manifest = json.loads(manifest_path.read_text())
     manifest['filter'] = {'inflation_per_s': 1.0,
                           'calibration': f'none: the modules were trained through the {estimator}'}
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
-    chosen = calibrate_baselines(exe, model_dir, calibration_dir, jobs, (estimator,))
-    return chosen[estimator], None, None
+    manifest['filter']['estimators'] = calibrate_baselines(exe, model_dir, calibration_dir, jobs,
+                                                           (estimator,))
+    return manifest['filter'], None, None
 
 
 def calibrate_baselines(exe: Path, model_dir: Path, calibration_dir: Path, jobs=2,

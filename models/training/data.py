@@ -110,6 +110,18 @@ class Normalisation:
     def from_json(d):
         return Normalisation(**{k: np.asarray(v, dtype=np.float64) for k, v in d.items()})
 
+    def to_manifest(self):
+        """The manifest's `normalisation` block (models/README.md)."""
+        return {name: {'mean': getattr(self, f'{name}_mean').tolist(),
+                       'std': getattr(self, f'{name}_std').tolist()}
+                for name in ('state', 'obs', 'action')}
+
+    @staticmethod
+    def from_manifest(block):
+        """The inverse of `to_manifest`."""
+        return Normalisation(**{f'{name}_{stat}': np.asarray(block[name][stat], dtype=np.float64)
+                                for name in ('state', 'obs', 'action') for stat in ('mean', 'std')})
+
 
 def split_run(run: Run, validation_share: float):
     """The first (1 - share) of a run's ticks for training, the rest for validation."""

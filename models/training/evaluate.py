@@ -42,6 +42,13 @@ ESTIMATORS = (
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
     ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop', ()),
 )
+
+
+def trained_end_to_end(label):
+    """Whether an ESTIMATORS row runs a model trained end to end through its own filter."""
+    return 'trained end to end' in label
+
+
 # The same filter with another contact score, for the contact table only: (label, model, params).
 CONTACT_VARIANTS = (
     ('DEnKF-PE+TE, score from the innovation', 'denkf-pe-te',
@@ -363,7 +370,7 @@ def ordering(table, best):
     sentences = []
     for group, member in (
             ('on the DEnKF\'s modules', lambda label, model: model == own),
-            ('trained end to end', lambda label, model: 'trained end to end' in label)):
+            ('trained end to end', lambda label, model: trained_end_to_end(label))):
         rows = [(label, est) for label, model, est, _ in ESTIMATORS
                 if member(label, model) and est in ('denkf', 'dekf', 'dpf')
                 and table[label]['all']]
@@ -404,7 +411,7 @@ def plot(report, out: Path):
         ys = [pooled([r for r in rows if r['rate_hz'] == hz]) for hz in rates]
         # One colour each; the models trained end to end through their filter dashed.
         style = dict(color=colours[(2 * k) % 20 + (2 * k) // 20], marker='o', label=label,
-                     ls='--' if 'trained end to end' in label else '-')
+                     ls='--' if trained_end_to_end(label) else '-')
         axes[0].plot(rates, [y['pos_pct_spread'] if y else np.nan for y in ys], **style)
         axes[1].plot(rates, [y['rot_mae_rad'] if y else np.nan for y in ys], **style)
     for ax, title in zip(axes, ('position MAE, % of the tip\'s RMS spread', 'orientation MAE, rad')):

@@ -139,11 +139,7 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
                  'features': nets.sensor.l3.out_features,
                  **({'obs_window': nets.sensor.window} if nets.sensor.window > 1 else {})},
         'modules': modules,
-        'normalisation': {
-            'state': {'mean': norm.state_mean.tolist(), 'std': norm.state_std.tolist()},
-            'obs': {'mean': norm.obs_mean.tolist(), 'std': norm.obs_std.tolist()},
-            'action': {'mean': norm.action_mean.tolist(), 'std': norm.action_std.tolist()},
-        },
+        'normalisation': norm.to_manifest(),
         'units': {'state': ['m', 'm', 'm', '1', '1', '1', '1']
                   + ['m/s'] * (nets.state_dim - 7),
                   'obs': ['m/s^2'] * 3 + ['rad/s'] * 3 + ['m/s^2'] * 3 + ['rad/s'] * 3

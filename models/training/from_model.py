@@ -73,12 +73,7 @@ def checkpoint_from_model(model_dir: Path, out_path: Path) -> Path:
     nets.load_state_dict(state)
     nets.eval()
     worst = parity(nets, model_dir, float(config['mask_p']))
-    n = manifest['normalisation']
-    norm = Normalisation(state_mean=np.asarray(n['state']['mean']),
-                         state_std=np.asarray(n['state']['std']),
-                         obs_mean=np.asarray(n['obs']['mean']), obs_std=np.asarray(n['obs']['std']),
-                         action_mean=np.asarray(n['action']['mean']),
-                         action_std=np.asarray(n['action']['std']))
+    norm = Normalisation.from_manifest(manifest['normalisation'])
     metrics = dict(manifest['training']['metrics'])
     curves = metrics.pop('learning_curves', {})
     stages = metrics.get('stages_trained', [])

@@ -99,6 +99,13 @@ class Transition(nn.Module):
     def mask_ps(self, p):
         return (p, p, PROCESS_NOISE_P)
 
+    def learn_process_noise(self):
+        """sigma becomes a parameter (under the same state-dict name, so checkpoints and the
+        export are unchanged): trained in the loop instead of calibrated after the stage."""
+        sigma = self.sigma.detach().clone()
+        del self._buffers['sigma']
+        self.sigma = nn.Parameter(sigma)
+
     def set_normalisation(self, state_mean, state_std):
         """vel_scale = std_v / std_p, vel_bias = mean_v / std_p (per axis)."""
         if self.velocity:

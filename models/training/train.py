@@ -18,7 +18,8 @@ Stages, in order (each resumable from the checkpoint):
 Before the end-to-end stage the checkpoint is also kept as `checkpoint-modular.pt`: the modules
 as pre-trained one by one, exportable as they are (the end-to-end stage's ablation).
 A config with `init_from` ({config, checkpoint}) starts from that run's checkpoint (trained first
-when missing), or with `init_from` ({model}) from an exported model directory (from_model.py) and trains on every stage it gives steps (e.g. the sensor with its labels one-hot).
+when missing), or with `init_from` ({model}) from an exported model directory (from_model.py),
+and trains on every stage it gives steps (e.g. the sensor with its labels one-hot).
 All in normalised units, AdamW with a cosine learning-rate decay per stage. One seed makes a
 run reproducible (CPU, fixed thread count). The learning curves (training loss, and the
 validation loss every `validate_every` steps) go into the checkpoint and the manifest.
@@ -127,11 +128,8 @@ class Trainer:
                 self.build_samples(length, long, w)
         if self.filter_name != 'denkf':
             # The baselines learn their process noise in the loop (the paper's dEKF and
-            # dPF-M-lrn): sigma becomes a parameter under the same state-dict name.
-            t = self.nets.transition
-            sigma = t.sigma.detach().clone()
-            del t._buffers['sigma']
-            t.sigma = torch.nn.Parameter(sigma)
+            # dPF-M-lrn).
+            self.nets.transition.learn_process_noise()
         self.curves = {name: {'step': [], 'train': [], 'val_step': [], 'val': []}
                        for name in STAGES}
         # The curves of the stages a continuation does not train are those of its start.
