@@ -358,3 +358,50 @@ fn baselines_train_end_to_end_from_the_shipped_modules() {
         }
     }
 }
+
+/// A sensor whose window is fixed in time (`obs_window_spacing_s`): the trainer builds the
+/// windows of the shared case as the node does (`src/onnx/window.rs` checks the node's side),
+/// the export declares the window's timing and the node replays the model with it.
+#[test]
+fn a_sensor_window_fixed_in_time_trains_exports_and_replays() {
+    let check = Command::new(common::python())
+        .current_dir(common::root())
+        .args(["models/tools/make_window_case.py", "--check"])
+        .output()
+        .unwrap();
+    ok("the trainer's windows of the shared case", check);
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    tiny_runs(dir.path());
+    let config = tiny_config(dir.path(), "tiny-timed");
+    let mut c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config).unwrap()).unwrap();
+    c["obs_window_spacing_s"] = 0.05.into();
+    c["obs_window_max_gap_s"] = 0.25.into();
+    std::fs::write(&config, c.to_string()).unwrap();
+    ok("training", train_tiny(dir.path(), &config, "train", &[]));
+    let model = d("model-timed");
+    ok(
+        "export",
+        training(&[
+            "export",
+            "--checkpoint",
+            &d("train/tiny-timed/checkpoint.pt"),
+            "--out",
+            &model,
+        ]),
+    );
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(&model).join("manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        manifest["dims"]["obs_window_time"],
+        serde_json::json!({"spacing_s": 0.05, "max_gap_s": 0.25})
+    );
+    for estimator in ["denkf", "sensor_only"] {
+        let (s, _) = replay_tiny(dir.path(), &model, estimator);
+        assert!(s["updated"].as_u64().unwrap() > 50, "{estimator}: {s}");
+        assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
+    }
+}

@@ -22,7 +22,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from models.training.data import Normalisation, Samples, load_runs, split_run  # noqa: E402
+from models.training.data import (Normalisation, Samples, load_runs, split_run,  # noqa: E402
+                                  window_time)
 from models.training.nets import DenkfNets, draw_masks  # noqa: E402
 
 
@@ -49,7 +50,7 @@ def main():
                          'prepare makes them)')
     held_out = [v for _, v in (split_run(r, c.get('validation_share', 0.1))
                                for r in load_runs([Path(d) for d in dirs], True))]
-    samples = Samples(held_out, norm, args.window, None, c.get('obs_window', 1))
+    samples = Samples(held_out, norm, args.window, None, c.get('obs_window', 1), *window_time(c))
     state, obs, present, action, labels, rate = samples.windows(
         np.random.default_rng(0), 0, fixed=samples.fixed_windows(96, args.window))
     b, length, _ = obs.shape

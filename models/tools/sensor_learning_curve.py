@@ -71,7 +71,8 @@ def train(args):
     norm = Normalisation.fit(train_runs)
     w = args.window
     lags = [float(v) for v in args.action_lags.split(',')] if args.action_lags else None
-    s_train, s_val = Samples(train_runs, norm, 8, None, w), Samples(val_runs, norm, 8, None, w)
+    s_train, s_val = (Samples(runs, norm, 8, None, w, args.spacing)
+                      for runs in (train_runs, val_runs))
 
     def batch(s, rng, size, augment):
         x, y, present, labels, rate, action = s.ticks_batch(
@@ -118,6 +119,7 @@ def train(args):
         {'rate': args.rate, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
          'label_code': args.label_code, 'action_lags_s': lags,
          'encoder': list(args.encoder), 'hidden': list(args.hidden),
+         'obs_window_spacing_s': args.spacing,
          'curve': [dict(zip(('step', 'val_mae_mm', 'train_mae_mm', 'seconds'), r))
                    for r in curve]}, indent=1) + '\n')
     plot([args.out / 'curve.log'], args.out / 'curve.png')
@@ -130,6 +132,9 @@ def main():
     ap.add_argument('--steps', type=int, default=30000)
     ap.add_argument('--lr', type=float, default=1e-3)
     ap.add_argument('--window', type=int, default=12)
+    ap.add_argument('--spacing', type=float, default=None,
+                    help='a window fixed in time: entries this many seconds apart, interpolated '
+                         '(default: the last --window observations)')
     ap.add_argument('--augment', action='store_true',
                     help="the trainer's IMU drop-outs and cut windows")
     ap.add_argument('--label-code', default='sinusoidal', choices=('sinusoidal', 'one_hot'),

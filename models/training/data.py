@@ -39,6 +39,7 @@ class Run:
     valid: np.ndarray       # [T] bool: new set, command and truth
     meta: dict
     has_obs: np.ndarray     # [T] bool: a new set at the tick
+    stamp_s: np.ndarray     # [T] float64 tick times (s)
 
 
 def with_velocity(pose: np.ndarray, stamp_ns: np.ndarray) -> np.ndarray:
@@ -61,6 +62,7 @@ def load_run(directory: Path, velocity_state: bool = True) -> Run:
     valid = has_obs & has_action & np.isfinite(state).all(axis=1)
     labels = np.asarray(meta['imu_labels'], dtype=np.int64)
     obs = np.load(d / 'obs.npy').reshape(len(valid), len(labels), 6)
+    stamp_ns = np.load(d / 'stamp_ns.npy')
     return Run(
         name=d.name,
         rate_hz=float(meta['rate_hz']),
@@ -72,6 +74,7 @@ def load_run(directory: Path, velocity_state: bool = True) -> Run:
         valid=valid,
         meta=meta,
         has_obs=has_obs,
+        stamp_s=(stamp_ns - stamp_ns[0]).astype(np.float64) * 1e-9,
     )
 
 
@@ -128,7 +131,8 @@ def split_run(run: Run, validation_share: float):
     cut = int(len(run.valid) * (1.0 - validation_share))
     def part(sl):
         return Run(run.name, run.rate_hz, run.labels, run.obs[sl], run.present[sl],
-                   run.action[sl], run.state[sl], run.valid[sl], run.meta, run.has_obs[sl])
+                   run.action[sl], run.state[sl], run.valid[sl], run.meta, run.has_obs[sl],
+                   run.stamp_s[sl])
     return part(slice(0, cut)), part(slice(cut, None))
 
 
@@ -165,20 +169,66 @@ def history(has_obs: np.ndarray, window: int) -> np.ndarray:
     return out.astype(np.int64)
 
 
+# Two window times closer than this are the same instant (tick stamps are whole nanoseconds).
+SNAP_S = 1e-6
+
+
+def window_time(config):
+    """(spacing_s, max_gap_s) of a config's window fixed in time (`obs_window_spacing_s`,
+    `obs_window_max_gap_s`, default 0.5 s), spacing None for the last W observations."""
+    spacing = config.get('obs_window_spacing_s')
+    return (None if spacing is None else float(spacing),
+            float(config.get('obs_window_max_gap_s', 0.5)))
+
+
+def timed_history(has_obs: np.ndarray, stamp_s: np.ndarray, window: int, spacing_s: float,
+                  max_gap_s: float):
+    """The window fixed in time: entry j of tick k's window (newest last) is the observation
+    interpolated at t_n - (W - 1 - j) * spacing_s, t_n the time of the newest observation at or
+    before tick k. Returns (older [T, W], newer [T, W], weight [T, W]): the entry is
+    (1 - weight) * obs[older] + weight * obs[newer], present where both are (an entry within
+    SNAP_S of an observation's time is that observation, weight 0); -1 where no observation
+    pair brackets the time within max_gap_s (before the first observation, across a gap)."""
+    t = len(has_obs)
+    obs_ticks = np.nonzero(has_obs)[0]
+    none = np.full((t, window), -1, dtype=np.int64)
+    if len(obs_ticks) == 0:
+        return none, none.copy(), np.zeros((t, window))
+    t_obs = stamp_s[obs_ticks]
+    newest = np.searchsorted(obs_ticks, np.arange(t), side='right') - 1      # [T] into obs_ticks
+    lag = (window - 1 - np.arange(window))[None, :] * spacing_s              # [1, W]
+    q = t_obs[np.clip(newest, 0, None)][:, None] - lag                       # [T, W]
+    i0 = np.searchsorted(t_obs, q + SNAP_S, side='right') - 1                # last at or before q
+    i0 = np.minimum(i0, newest[:, None])
+    i1 = np.minimum(i0 + 1, newest[:, None])
+    t0 = t_obs[np.clip(i0, 0, None)]
+    t1 = t_obs[np.clip(i1, 0, None)]
+    snap = np.abs(q - t0) <= SNAP_S
+    weight = np.where(snap | (i1 == i0), 0.0, (q - t0) / np.maximum(t1 - t0, 1e-12))
+    ok = (i0 >= 0) & (newest[:, None] >= 0) & (snap | ((t1 - t0) <= max_gap_s)) & \
+        (snap | (i1 > i0))
+    older = np.where(ok, obs_ticks[np.clip(i0, 0, None)], -1)
+    newer = np.where(ok & ~snap, obs_ticks[np.clip(i1, 0, None)], older)
+    return older.astype(np.int64), newer.astype(np.int64), np.where(ok, weight, 0.0)
+
+
 class Samples:
     """The valid ticks and windows of some runs as normalised tensors, gathered on demand with a
     placement drawn per sample (memory stays that of the runs). Each tick's observation is the
     window of the last `obs_window` observations (W entries of 5 IMUs, the newest last)."""
 
     def __init__(self, runs, norm: Normalisation, length: int, fixed_placement=None,
-                 obs_window: int = 1):
+                 obs_window: int = 1, spacing_s=None, max_gap_s: float = 0.5):
         self.length = length
         self.window = obs_window
+        # A window fixed in time (entries spacing_s apart, interpolated) or, None, the last W
+        # observations.
+        self.spacing_s = spacing_s
         self.runs = runs
         self.sampler = PlacementSampler(runs, fixed_placement)
         self.starts, self.ticks = [], []
         obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
-        state, obs, present, action, hist = [], [], [], [], []
+        state, obs, present, action, hist, newer, weight = [], [], [], [], [], [], []
         offset = 0
         self.run_first = []
         for r in runs:
@@ -196,8 +246,14 @@ class Samples:
             obs.append(((r.obs - obs_mean) / obs_std).astype(np.float32))
             present.append(r.present.astype(np.float32))
             action.append(((r.action - norm.action_mean) / norm.action_std).astype(np.float32))
-            h = history(r.has_obs, obs_window)
+            if spacing_s is None:
+                h = history(r.has_obs, obs_window)
+                h1, w1 = h, np.zeros(h.shape)
+            else:
+                h, h1, w1 = timed_history(r.has_obs, r.stamp_s, obs_window, spacing_s, max_gap_s)
             hist.append(np.where(h >= 0, h + offset, -1))
+            newer.append(np.where(h1 >= 0, h1 + offset, -1))
+            weight.append(w1.astype(np.float32))
             offset += t
         # Runs end to end; one extra zero row that the absent window entries (-1) point at.
         n_labels = {len(r.labels) for r in runs}
@@ -208,6 +264,8 @@ class Samples:
         self.present = np.concatenate(present + [np.zeros((1, present[0].shape[1]), np.float32)])
         self.action = np.concatenate(action)
         self.hist = np.concatenate(hist)
+        self.hist_newer = np.concatenate(newer)
+        self.hist_weight = np.concatenate(weight)
         self.labels = np.stack([r.labels for r in runs])
         self.run_of = np.concatenate([np.full(len(s), i) for i, s in enumerate(state)])
         self.run_first = np.asarray(self.run_first, dtype=np.int64)
@@ -268,6 +326,12 @@ class Samples:
         c = cols[:, None, None, :]                                      # [B, 1, 1, 5]
         obs = self.obs[rows, c]                                         # [B, n, W, 5, 6]
         present = self.present[rows, c] * (h >= 0)[..., None]          # [B, n, W, 5]
+        if self.spacing_s is not None:
+            # The entry between two observations: blended, present where both are.
+            rows1 = self.hist_newer[ticks][..., None]
+            wt = self.hist_weight[ticks][..., None, None]               # [B, n, W, 1, 1]
+            obs = (1.0 - wt) * obs + wt * self.obs[rows1, c]
+            present = present * self.present[rows1, c]
         if drop_window > 0:
             hit = np.nonzero(rng.random(b) < drop_window)[0]
             present[hit, :, :, rng.integers(SLOTS, size=len(hit))] = 0.0

@@ -14,7 +14,7 @@ import numpy as np
 import onnxruntime as ort
 import torch
 
-from .data import Normalisation
+from .data import Normalisation, window_time
 from .nets import (DenkfNets, Unmasked, PE_POSITIONS, TE_D_MODEL, TE_HARMONICS, TE_RATE_HIGH_HZ,
                    TE_RATE_LOW_HZ, draw_masks)
 
@@ -74,6 +74,13 @@ def example_inputs(name, inputs, masks, e, p, rng):
     gen = torch.Generator().manual_seed(int(rng.integers(1 << 30)))
     xs += draw_masks([m for _, m, _ in masks], e, [q for _, _, q in masks], generator=gen)
     return xs
+
+
+def window_time_dims(config):
+    """The manifest's `dims.obs_window_time` for a config whose window is fixed in time."""
+    spacing, max_gap = window_time(config)
+    return {} if spacing is None else {
+        'obs_window_time': {'spacing_s': spacing, 'max_gap_s': max_gap}}
 
 
 def export(checkpoint: Path, out_dir: Path, data_note: str = None):
@@ -137,7 +144,8 @@ def export(checkpoint: Path, out_dir: Path, data_note: str = None):
         'dims': {'state': nets.state_dim, 'obs_raw': 30, 'imu_slots': 5,
                  'obs_latent': nets.state_dim, 'action': 40,
                  'features': nets.sensor.l3.out_features,
-                 **({'obs_window': nets.sensor.window} if nets.sensor.window > 1 else {})},
+                 **({'obs_window': nets.sensor.window} if nets.sensor.window > 1 else {}),
+                 **window_time_dims(c)},
         'modules': modules,
         'normalisation': norm.to_manifest(),
         'units': {'state': ['m', 'm', 'm', '1', '1', '1', '1']

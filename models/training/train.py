@@ -34,7 +34,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import FreeMotionSamples, Normalisation, Samples, load_runs, split_run
+from .data import (FreeMotionSamples, Normalisation, Samples, load_runs, split_run,
+                   window_time)
 from .baselines import ekf_window, pf_window
 from .enkf import filter_window
 from .nets import DenkfNets, convert_label_code, draw_masks
@@ -159,10 +160,11 @@ class Trainer:
     def build_samples(self, length, long, w):
         """The training and validation samples (windows of `length` and `long` steps, W = `w`)
         in the units of `self.norm`."""
-        self.train = Samples(self.train_runs, self.norm, length, self.fixed, w)
-        self.train_long = Samples(self.train_runs, self.norm, long, self.fixed, w)
-        self.val = Samples(self.val_runs, self.norm, length, self.fixed, w)
-        self.val_long = Samples(self.val_runs, self.norm, long, self.fixed, w)
+        t = window_time(self.config)
+        self.train = Samples(self.train_runs, self.norm, length, self.fixed, w, *t)
+        self.train_long = Samples(self.train_runs, self.norm, long, self.fixed, w, *t)
+        self.val = Samples(self.val_runs, self.norm, length, self.fixed, w, *t)
+        self.val_long = Samples(self.val_runs, self.norm, long, self.fixed, w, *t)
 
     def init_from(self, path: Path):
         """Start from another run's checkpoint (`init_from` in the config): its weights (a

@@ -17,6 +17,9 @@ pub struct Observation<'a> {
     /// models that read it; empty when not given ([`crate::filter::DenkfFilter::step`] fills in
     /// its own action).
     pub action: &'a [f64],
+    /// The observation's time (ns, the tick it corrects), for sensor models whose window is
+    /// fixed in time; `None` when not given.
+    pub stamp_ns: Option<i64>,
 }
 
 impl<'a> Observation<'a> {
@@ -27,6 +30,15 @@ impl<'a> Observation<'a> {
             imu_labels,
             imu_present,
             action: &[],
+            stamp_ns: None,
+        }
+    }
+
+    /// The same observation stamped with its time (ns).
+    pub fn with_stamp(self, stamp_ns: i64) -> Self {
+        Self {
+            stamp_ns: Some(stamp_ns),
+            ..self
         }
     }
 

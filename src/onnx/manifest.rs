@@ -255,7 +255,7 @@ pub struct ContactCalibration {
 }
 
 /// Dimensions of the state, observations, action and features.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Dims {
     /// State dimension S (7: position xyz, quaternion xyzw).
@@ -275,7 +275,25 @@ pub struct Dims {
     /// first observation after a reset are absent (values 0, present 0). Default 1.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub obs_window: usize,
+    /// A window fixed in time instead of the last W observations: entry j (newest last) is the
+    /// observation interpolated at `t_n - (W - 1 - j) * spacing_s`, `t_n` the newest one's stamp
+    /// (see `crate::onnx::window`). The same input at every rate. None: the last W observations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obs_window_time: Option<WindowTime>,
 }
+
+/// The timing of a window fixed in time (`dims.obs_window_time`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WindowTime {
+    /// Seconds between the window's entries (> 0).
+    pub spacing_s: f64,
+    /// An entry between two observations further apart than this (s) is absent.
+    pub max_gap_s: f64,
+}
+
+/// The longest span a window fixed in time may cover, (W - 1) * spacing_s.
+pub const MAX_WINDOW_SPAN_S: f64 = 10.0;
 
 /// The largest observation window a manifest may ask for.
 pub const MAX_OBS_WINDOW: usize = 256;
@@ -733,6 +751,25 @@ impl Manifest {
                 "dims.obs_window",
                 format!("is {}, expected 1..={MAX_OBS_WINDOW}", d.obs_window),
             ));
+        }
+        if let Some(t) = d.obs_window_time {
+            let span = t.spacing_s * (d.obs_window - 1) as f64;
+            if !(t.spacing_s > 0.0 && span <= MAX_WINDOW_SPAN_S) {
+                return Err(bad(
+                    "dims.obs_window_time.spacing_s",
+                    format!(
+                        "is {}, expected > 0 with a span (obs_window - 1) x spacing_s of at \
+                         most {MAX_WINDOW_SPAN_S} s",
+                        t.spacing_s
+                    ),
+                ));
+            }
+            if !(t.max_gap_s > 0.0 && t.max_gap_s.is_finite()) {
+                return Err(bad(
+                    "dims.obs_window_time.max_gap_s",
+                    format!("is {}, expected a finite time > 0", t.max_gap_s),
+                ));
+            }
         }
         for stage in STAGES {
             if let Some(spec) = self.modules.get(stage) {
@@ -1195,6 +1232,39 @@ mod tests {
         let e = r.unwrap_err();
         assert!(matches!(e, ManifestError::Parse { .. }));
         assert!(e.to_string().contains("only \"E\""), "{e}");
+    }
+
+    #[test]
+    fn a_window_fixed_in_time_round_trips_and_bad_timings_are_refused() {
+        let timed = |spacing: f64, gap: f64| {
+            edited(|v| {
+                v["dims"]["obs_window_time"] =
+                    serde_json::json!({"spacing_s": spacing, "max_gap_s": gap});
+            })
+        };
+        let m = timed(0.05, 0.5).unwrap();
+        assert_eq!(
+            m.dims.obs_window_time,
+            Some(WindowTime {
+                spacing_s: 0.05,
+                max_gap_s: 0.5
+            })
+        );
+        assert_eq!(
+            Manifest::from_json(&m.to_json(), Path::new("x")).unwrap(),
+            m
+        );
+        for spacing in [0.0, -0.1] {
+            let (f, r) = invalid_field(timed(spacing, 0.5));
+            assert_eq!(f, "dims.obs_window_time.spacing_s", "{r}");
+        }
+        let (f, _) = invalid_field(edited(|v| {
+            v["dims"]["obs_window"] = 12.into();
+            v["dims"]["obs_window_time"] = serde_json::json!({"spacing_s": 1.0, "max_gap_s": 0.5});
+        }));
+        assert_eq!(f, "dims.obs_window_time.spacing_s", "an 11 s span");
+        let (f, _) = invalid_field(timed(0.05, 0.0));
+        assert_eq!(f, "dims.obs_window_time.max_gap_s");
     }
 
     #[test]

@@ -10,11 +10,13 @@ pub mod masks;
 pub mod modules;
 pub mod runtime;
 pub mod session;
+pub mod window;
 
 pub use manifest::{
-    EstimatorCalibration, FilterCalibration, Manifest, ManifestError, MANIFEST_FILE,
+    EstimatorCalibration, FilterCalibration, Manifest, ManifestError, WindowTime, MANIFEST_FILE,
 };
 pub use masks::{DropoutRule, MaskSampler};
 pub use modules::{shared_environment, LoadError, OnnxModels, OnnxOptions, RunTiming};
 pub use runtime::{init_runtime, locate_runtime, RuntimeError, RuntimeLocation, RuntimeSource};
 pub use session::{Direction, Optimization, SessionError};
+pub use window::{ObservationWindow, WindowError};

@@ -34,6 +34,7 @@ use crate::onnx::manifest::{stage_key, Manifest, ManifestError, ModuleSpec, Shap
 use crate::onnx::masks::{DropoutRule, MaskSampler};
 use crate::onnx::runtime::{init_runtime, RuntimeLocation};
 use crate::onnx::session::{Direction, ModuleSession, Optimization, SessionError};
+use crate::onnx::window::{ObservationWindow, WindowError};
 
 /// Options of [`OnnxModels`]. Build with `OnnxOptions::default()` and the `with_*` methods.
 #[derive(Debug, Clone, PartialEq)]
@@ -248,15 +249,13 @@ pub struct OnnxModels {
     free_motion: Option<FreeMotionModule>,
     wiring: Wiring,
     sampler: MaskSampler,
-    /// The normalised observation window, `(value - mean) / std` in f64 then rounded to f32:
-    /// W entries of `obs_raw` values, the newest last (one row of `obs`).
-    obs_norm: Vec<f32>,
+    /// The sensor's observation window, normalised `(value - mean) / std` in f64 then rounded
+    /// to f32 (one row of `obs` and of `imu_present`).
+    window: ObservationWindow,
     /// The normalised action, likewise.
     action_norm: Vec<f32>,
     /// IMU labels as f32 (one row of `imu_location`).
     labels: Vec<f32>,
-    /// IMU presence 0/1 of the window's entries, the newest last (one row of `imu_present`).
-    present: Vec<f32>,
 }
 
 /// Load `dir/spec.file` as `stage` with `[batch, width]` tensors and its masks.
@@ -396,10 +395,9 @@ impl OnnxModels {
             .unwrap_or(0);
         let mut models = OnnxModels {
             sampler: MaskSampler::with_capacity(options.seed, largest_mask),
-            obs_norm: vec![0.0; d.obs_raw * d.obs_window],
+            window: ObservationWindow::new(d.obs_raw, d.imu_slots, d.obs_window, d.obs_window_time),
             action_norm: vec![0.0; d.action],
             labels: vec![0.0; d.imu_slots],
-            present: vec![0.0; d.imu_slots * d.obs_window],
             dir,
             manifest,
             options,
@@ -492,8 +490,7 @@ impl OnnxModels {
 
     /// Forget the observation window: its entries are absent until the next observations.
     pub fn clear_window(&mut self) {
-        self.obs_norm.fill(0.0);
-        self.present.fill(0.0);
+        self.window.clear();
     }
 
     /// Switch between drawn masks (true) and all-ones masks (false).
@@ -883,28 +880,31 @@ impl Models for OnnxModels {
                 reason: "not finite after normalisation".into(),
             });
         }
-        // The window moves by one entry, the newest last.
-        let (n, slots) = (d.obs_raw, d.imu_slots);
-        self.obs_norm.copy_within(n.., 0);
-        self.present.copy_within(slots.., 0);
-        let newest = self.obs_norm.len() - n;
-        for (i, v) in obs.values.iter().enumerate() {
-            self.obs_norm[newest + i] = ((v - stats.mean[i]) / stats.std[i]) as f32;
-        }
-        let newest = self.present.len() - slots;
+        self.window
+            .push(
+                obs.stamp_ns,
+                |i| ((obs.values[i] - stats.mean[i]) / stats.std[i]) as f32,
+                |k| obs.imu_present.get(k).copied().unwrap_or(true),
+            )
+            .map_err(|e| ModelError::InvalidInput {
+                what: "observation stamp",
+                reason: match e {
+                    WindowError::NoStamp => {
+                        "this model's window is fixed in time (dims.obs_window_time): \
+                         the observation needs its stamp"
+                    }
+                    WindowError::StampBackwards => "earlier than the previous observation's",
+                }
+                .into(),
+            })?;
         for (k, &l) in obs.imu_labels.iter().enumerate() {
             self.labels[k] = l as f32;
-            self.present[newest + k] = if obs.imu_present.get(k).copied().unwrap_or(true) {
-                1.0
-            } else {
-                0.0
-            };
         }
         let w = self.wiring;
         let s = &mut self.sensor.session;
         broadcast_rows(
             s.input_mut(w.s_obs).map_err(|e| backend(stage, e))?,
-            &self.obs_norm,
+            self.window.obs(),
         );
         broadcast_rows(
             s.input_mut(w.s_loc).map_err(|e| backend(stage, e))?,
@@ -912,7 +912,7 @@ impl Models for OnnxModels {
         );
         broadcast_rows(
             s.input_mut(w.s_present).map_err(|e| backend(stage, e))?,
-            &self.present,
+            self.window.present(),
         );
         if let Some(index) = w.s_rate {
             s.input_mut(index)

@@ -511,8 +511,9 @@ impl<M: PipelineModels> Pipeline<M> {
         have_obs: bool,
     ) -> (TickOutcome, Option<OutputMessages>) {
         let inputs = &self.inputs;
-        let obs =
-            have_obs.then(|| Observation::new(inputs.obs(), inputs.labels(), inputs.present()));
+        let obs = have_obs.then(|| {
+            Observation::new(inputs.obs(), inputs.labels(), inputs.present()).with_stamp(stamp_ns)
+        });
         let result = inputs.action().map(|action| self.filter.step(action, obs));
         let (outcome, messages) = match result {
             None | Some(Err(FilterError::NotInitialised)) => (TickOutcome::Waiting, None),
