@@ -5,6 +5,8 @@
         --out out/sensor-curve            # writes curve.log, curve.json, curve.png there
     .venv/bin/python models/tools/sensor_learning_curve.py --plot out/sensor-curve/curve.log
     .venv/bin/python models/tools/sensor_learning_curve.py --plot A/curve.log B/curve.log --png C.png
+    .venv/bin/python models/tools/sensor_learning_curve.py --rate '*hz' --augment --steps 15000 \
+        --spacing 0.0333333333 --out out/probe-timed/allhz-s30   # the window fixed in time
 
 The sanity check beside the staged trainer (models/training/train.py): the pipeline's own
 `nets.Sensor` (the shipped architecture: the last 12 observations of each IMU with its label's

@@ -115,6 +115,9 @@ def main(argv=None):
         p.add_argument('--jobs', type=int, default=2)
         p.add_argument('--keep', type=Path, default=ROOT / 'out' / 'evaluation',
                        help='where the replays write their summaries')
+        p.add_argument('--only', nargs='+', metavar='LABEL',
+                       help='replay only these rows (estimator labels of evaluate.py), keeping '
+                            "the others' from the previous report (--out's .json)")
     args = ap.parse_args(argv)
 
     if args.command == 'prepare':
@@ -148,7 +151,8 @@ def main(argv=None):
             ship_end_to_end(args.out / name, args.models / name, calibration)
     elif args.command in ('evaluate', 'ablation'):
         from .evaluate import evaluate
-        evaluate(args.test, args.models, args.out, denkf_binary(), args.jobs, args.keep)
+        evaluate(args.test, args.models, args.out, denkf_binary(), args.jobs, args.keep,
+                 args.only)
     return 0
 
 

@@ -202,26 +202,53 @@ CONDITIONS = (
 )
 
 
-def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, keep: Path):
+def previous_rows(out: Path, only):
+    """The rows of the previous report (`out` .json) that `only` does not name, to keep:
+    (runs, contact variant rows). `only` None: none kept (every row replayed)."""
+    if only is None:
+        return [], []
+    unknown = set(only) - {label for label, _, _, _ in ESTIMATORS} - {
+        label for label, _, _ in CONTACT_VARIANTS}
+    if unknown:
+        raise SystemExit(f'--only: no rows {sorted(unknown)} (see ESTIMATORS in evaluate.py)')
+    path = out.with_suffix('.json')
+    if not path.is_file():
+        raise SystemExit(f'--only keeps the other rows of {path}: there is none (evaluate once)')
+    report = json.loads(path.read_text())
+    kept = [r for r in report['runs'] if r['estimator'] not in only]
+    missing = {label for label, _, _, _ in ESTIMATORS if label not in only} - {
+        r['estimator'] for r in kept}
+    if missing:
+        raise SystemExit(f'{path} has no rows {sorted(missing)}: name them in --only')
+    return kept, [r for r in report.get('contact_variants', []) if r['estimator'] not in only]
+
+
+def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, keep: Path,
+             only=None):
+    """Replays every row of ESTIMATORS on every test bag, or with `only` (labels) those rows,
+    keeping the others from the previous report."""
     bags = test_bags(test_dir)
-    for _, model, _, _ in ESTIMATORS:
+    kept, kept_variants = previous_rows(out, only)
+    rows = [r for r in ESTIMATORS if only is None or r[0] in only]
+    variant_rows = [r for r in CONTACT_VARIANTS if only is None or r[0] in only]
+    for _, model, _, _ in rows:
         if not (models_dir / model / 'manifest.json').is_file():
             raise SystemExit(f'{models_dir / model}: no model (python -m models.training all)')
     keep.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(jobs) as pool:
         truths = dict(zip([b for b, _, _ in bags],
                           pool.map(lambda b: bag_truth(b[0]), bags)))
-        work = [(label, model, est, bag, name, rate) for label, model, est, _ in ESTIMATORS
+        work = [(label, model, est, bag, name, rate) for label, model, est, _ in rows
                 for bag, name, rate in bags]
         extras = {label: (extra, f'-{k}') for k, (label, _, _, extra) in enumerate(ESTIMATORS)}
         futures = [pool.submit(replay, exe, bag, models_dir / model, est, keep, *extras[label])
                    for label, model, est, bag, _, _ in work]
-        variants = [(label, model, extra, bag, rate) for label, model, extra in CONTACT_VARIANTS
+        variants = [(label, model, extra, bag, rate) for label, model, extra in variant_rows
                     for bag, _, rate in bags]
         variant_futures = [pool.submit(replay, exe, bag, models_dir / model, 'denkf', keep,
                                        extra, f'-variant{k}')
                            for k, (_, model, extra, bag, _) in enumerate(variants)]
-        results = []
+        results = list(kept)
         for (label, model, est, bag, name, rate), f in tqdm(zip(work, futures), total=len(work),
                                                              desc='replays', unit='bag'):
             s, est_bag = f.result()
@@ -236,7 +263,7 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
                 row['contact'] = contact_figures(est_bag, pushes, rate)
                 est_bag.unlink()
             results.append(row)
-        contact_rows = []
+        contact_rows = list(kept_variants)
         for (label, _, _, bag, rate), f in tqdm(zip(variants, variant_futures),
                                                 total=len(variants), desc='contact variants',
                                                 unit='bag'):
