@@ -71,12 +71,12 @@ fn filter(e: usize) -> DenkfFilter<OnnxModels> {
     f
 }
 
-/// One full step; a (never expected) failure re-initialises instead of aborting the benchmark.
+/// One full step. A failure stops the benchmark: timing a step that failed part-way would
+/// report a step that did not happen.
 fn step(f: &mut DenkfFilter<OnnxModels>, action: &[f64; 40], imu: &[f64; 30]) {
     let obs = Observation::new(imu, &LABELS, &PRESENT);
-    if f.step(action, Some(obs)).is_err() {
-        f.initialise_at_pose([0.0, 0.0, -0.55], [0.0, 0.0, 0.0, 1.0])
-            .expect("re-initialisation");
+    if let Err(e) = f.step(action, Some(obs)) {
+        panic!("a benchmark step failed: {e}");
     }
     black_box(f.estimate());
 }

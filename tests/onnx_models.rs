@@ -1038,6 +1038,70 @@ fn the_sensor_sees_a_window_of_the_last_observations() {
     assert!(err.to_string().contains("action"), "{err}");
 }
 
+/// The default model's sensor reads a window fixed in time (`dims.obs_window_time`): after a
+/// run of observations its entries are the observations at t_n - k * spacing, interpolated
+/// (here exact: observations every spacing); observations given without a stamp come one
+/// period of the filter's rate apart, so the same run unstamped at that rate feeds the same
+/// window; a stamp that goes back is refused with a typed error.
+#[test]
+fn the_default_sensor_reads_a_window_fixed_in_time() {
+    let dir = common::root().join("models/denkf-pe-te-timed");
+    let manifest = tensegrity_denkf::onnx::Manifest::load(&dir).unwrap();
+    let d = manifest.dims;
+    let timing = d.obs_window_time.expect("a window fixed in time");
+    let w = d.obs_window;
+    let rate_hz = 1.0 / timing.spacing_s;
+    let open = || {
+        OnnxModels::open(
+            &dir,
+            OnnxOptions::default()
+                .with_ensemble_size(2)
+                .with_stochastic(false)
+                .with_rate_hz(rate_hz),
+        )
+        .unwrap()
+    };
+    let (mut stamped, mut unstamped) = (open(), open());
+    let (mut y, mut f) = (
+        DMatrix::zeros(d.obs_latent, 2),
+        DMatrix::zeros(d.features, 2),
+    );
+    let labels = PLACEMENTS[0];
+    let period_ns = (1e9 / rate_hz).round() as i64;
+    let t0 = 1_766_000_000_000_000_000_i64;
+    let fed = |m: &OnnxModels| m.last_input(ModelStage::Sensor, "obs").unwrap().to_vec();
+    for t in 0..(w + 3) {
+        let (imu, action) = (imu_at(t), action_at(t));
+        let obs = Observation::new(&imu, &labels, &[true; 5]).with_action(&action);
+        stamped
+            .sensor(&obs.with_stamp(t0 + t as i64 * period_ns), &mut y, &mut f)
+            .unwrap();
+        unstamped.sensor(&obs, &mut y, &mut f).unwrap();
+        assert_eq!(
+            fed(&stamped),
+            fed(&unstamped),
+            "window after observation {t}"
+        );
+    }
+    // Full: entry j is observation t_n - (W - 1 - j).
+    let stats = &manifest.normalisation.obs;
+    let row = fed(&stamped);
+    let newest = w + 2;
+    for j in 0..w {
+        let v = imu_at(newest - (w - 1 - j));
+        for i in 0..30 {
+            let want = ((v[i] - stats.mean[i]) / stats.std[i]) as f32;
+            assert!((row[j * 30 + i] - want).abs() < 1e-5, "entry {j} value {i}");
+        }
+    }
+    let (imu, action) = (imu_at(0), action_at(0));
+    let back = Observation::new(&imu, &labels, &[true; 5])
+        .with_action(&action)
+        .with_stamp(t0);
+    let err = stamped.sensor(&back, &mut y, &mut f).unwrap_err();
+    assert!(err.to_string().contains("earlier"), "{err}");
+}
+
 /// The shipped model's free-motion model (the contact score's reference) reads the commands at
 /// its lags, normalised with the action's statistics, in a batch of one; bad commands are typed
 /// errors; in the filter it runs once per step, allocation-free once warm.

@@ -26,6 +26,8 @@ SEED = 0
 AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
+    ('DEnKF-PE+TE, window fixed in time (denkf-pe-te-timed, the default)', 'denkf-pe-te-timed',
+     'denkf', ()),
     ('DEnKF-PE+TE', 'denkf-pe-te', 'denkf', ()),
     ('DEnKF-PE', 'denkf-pe', 'denkf', ()),
     ('DEnKF-Fix', 'denkf-fix', 'denkf', ()),
@@ -39,6 +41,8 @@ ESTIMATORS = (
      ('-p', 'filter.ensemble_size:=256')),
     ('DEnKF, trained end to end as the baselines (denkf-pe-te-e2e)', 'denkf-pe-te-e2e', 'denkf',
      ()),
+    ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
+     'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
     ('transition alone, open loop (PE+TE modules)', 'denkf-pe-te', 'open_loop', ()),
 )
@@ -351,7 +355,7 @@ def render(report, test_dir):
                  if c else 'n/a' for c in row.values()]
         lines.append(f'| {label} | ' + ' | '.join(cells) + ' |')
     best = ESTIMATORS[0][0]
-    lines += ['', ordering(t, best)]
+    lines += ['', ordering(t)]
     lines += ['', f'{best} by bag (position MAE mm, % of spread; rows: placement, columns: rate):',
               '', '| placement | ' + ' | '.join(f'{r} Hz' for r in p['test_rates_hz']) + ' |',
               '|---|' + '---|' * len(p['test_rates_hz'])]
@@ -388,12 +392,16 @@ def render(report, test_dir):
     return '\n'.join(lines) + '\n'
 
 
-def ordering(table, best):
+# The modules the baselines run on and are trained end to end from.
+MODULES_MODEL = 'denkf-pe-te'
+
+
+def ordering(table):
     """The paper's comparison (the paper: DEnKF 25.78 mm, dEKF 41.96, DPF 34.32, fixed Z): the
     DEnKF's position MAE over all test bags against each baseline filter's, like with like:
-    on the DEnKF's own modules (`best`'s model), and trained end to end through each filter
-    from those modules (the other models)."""
-    own = next(model for label, model, _, _ in ESTIMATORS if label == best)
+    on the same modules (MODULES_MODEL's), and trained end to end through each filter from
+    those modules (the other models)."""
+    own = MODULES_MODEL
     sentences = []
     for group, member in (
             ('on the DEnKF\'s modules', lambda label, model: model == own),

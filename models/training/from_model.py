@@ -61,6 +61,13 @@ def checkpoint_from_model(model_dir: Path, out_path: Path) -> Path:
     if not config_path.is_file():
         raise SystemExit(f'{model_dir}: no training config {config_path} for its architecture')
     config = json.loads(config_path.read_text())
+    # The sensor's window as the model has it (a config may have changed since the export).
+    for key in ('obs_window_spacing_s', 'obs_window_max_gap_s'):
+        config.pop(key, None)
+    timing = manifest['dims'].get('obs_window_time')
+    if timing:
+        config['obs_window_spacing_s'] = timing['spacing_s']
+        config['obs_window_max_gap_s'] = timing['max_gap_s']
     nets = DenkfNets.from_config(config)
     state = {}
     for name, (file, prefix) in GRAPHS.items():

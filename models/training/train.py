@@ -173,6 +173,13 @@ class Trainer:
         Every stage this config gives steps then trains on from there."""
         ck = torch.load(path, weights_only=False)
         state = ck['nets']
+        if (window_time(ck['config']) != window_time(self.config)
+                and not self.config['steps'].get('sensor', 0)):
+            raise SystemExit(
+                f'{path}: its sensor reads windows {window_time(ck["config"])} (spacing_s, '
+                f'max_gap_s; None: the last W observations), this config '
+                f'{window_time(self.config)}: set obs_window_spacing_s / obs_window_max_gap_s '
+                'as the start has them, or train the sensor on the new windows')
         fresh_noise = (ck['config'].get('noise_form', 'square')
                        != self.config.get('noise_form', 'square'))
         optional = ('noise.',) if fresh_noise else ()

@@ -18,7 +18,7 @@ pub struct Observation<'a> {
     /// its own action).
     pub action: &'a [f64],
     /// The observation's time (ns, the tick it corrects), for sensor models whose window is
-    /// fixed in time; `None` when not given.
+    /// fixed in time; `None`: one period of the filter's rate after the previous observation.
     pub stamp_ns: Option<i64>,
 }
 

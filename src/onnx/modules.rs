@@ -880,22 +880,25 @@ impl Models for OnnxModels {
                 reason: "not finite after normalisation".into(),
             });
         }
+        // Unstamped: one period of the filter's rate after the previous observation.
+        let period_ns = (1e9 / self.options.rate_hz).round() as i64;
+        let stamp = obs.stamp_ns.unwrap_or_else(|| {
+            self.window
+                .newest_stamp()
+                .map_or(0, |t| t.saturating_add(period_ns))
+        });
         self.window
             .push(
-                obs.stamp_ns,
+                stamp,
                 |i| ((obs.values[i] - stats.mean[i]) / stats.std[i]) as f32,
                 |k| obs.imu_present.get(k).copied().unwrap_or(true),
             )
-            .map_err(|e| ModelError::InvalidInput {
+            .map_err(|WindowError::StampBackwards| ModelError::InvalidInput {
                 what: "observation stamp",
-                reason: match e {
-                    WindowError::NoStamp => {
-                        "this model's window is fixed in time (dims.obs_window_time): \
-                         the observation needs its stamp"
-                    }
-                    WindowError::StampBackwards => "earlier than the previous observation's",
-                }
-                .into(),
+                reason: format!(
+                    "{stamp} ns is earlier than the previous observation's \
+                     (the window is fixed in time, dims.obs_window_time)"
+                ),
             })?;
         for (k, &l) in obs.imu_labels.iter().enumerate() {
             self.labels[k] = l as f32;

@@ -50,11 +50,9 @@ struct TimedHistory {
     present: Vec<f32>,
 }
 
-/// What a push needs that it did not get.
+/// A push the window refuses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WindowError {
-    /// A window fixed in time needs each observation's stamp.
-    NoStamp,
     /// Stamps must not go back in time (a reset clears the window first).
     StampBackwards,
 }
@@ -88,9 +86,11 @@ impl ObservationWindow {
         }
     }
 
-    /// Whether the window is fixed in time (its pushes need stamps).
-    pub fn is_timed(&self) -> bool {
-        self.timed.is_some()
+    /// The newest observation's stamp in a window fixed in time that holds one.
+    pub fn newest_stamp(&self) -> Option<i64> {
+        self.timed
+            .as_ref()
+            .and_then(|h| (h.len > 0).then(|| h.stamps[h.newest]))
     }
 
     /// The window's values (one row of `obs`).
@@ -113,10 +113,10 @@ impl ObservationWindow {
     }
 
     /// Add the newest observation: `values` (`raw`, normalised), `present` (`slots`), its stamp
-    /// (needed by a window fixed in time). On an error the window is unchanged.
+    /// (read by a window fixed in time). On an error the window is unchanged.
     pub fn push(
         &mut self,
-        stamp_ns: Option<i64>,
+        stamp_ns: i64,
         values: impl Fn(usize) -> f32,
         present: impl Fn(usize) -> bool,
     ) -> Result<(), WindowError> {
@@ -134,7 +134,7 @@ impl ObservationWindow {
             }
             return Ok(());
         };
-        let stamp = stamp_ns.ok_or(WindowError::NoStamp)?;
+        let stamp = stamp_ns;
         if h.len > 0 && stamp < h.stamps[h.newest] {
             return Err(WindowError::StampBackwards);
         }
@@ -249,7 +249,7 @@ mod tests {
             let values = floats(&o["values"]);
             let present = floats(&o["present"]);
             let stamp = o["stamp_ns"].as_i64().unwrap();
-            win.push(Some(stamp), |i| values[i] as f32, |s| present[s] > 0.5)
+            win.push(stamp, |i| values[i] as f32, |s| present[s] > 0.5)
                 .unwrap();
             let want_present = floats(&want["present"]);
             let want_obs = floats(&want["obs"]);
@@ -272,32 +272,34 @@ mod tests {
     }
 
     #[test]
-    fn a_timed_window_needs_stamps_that_do_not_go_back() {
+    fn a_timed_window_refuses_stamps_that_go_back() {
         let time = WindowTime {
             spacing_s: 0.05,
             max_gap_s: 0.2,
         };
         let mut win = ObservationWindow::new(6, 1, 3, Some(time));
-        assert_eq!(win.push(None, |_| 1.0, |_| true), Err(WindowError::NoStamp));
-        win.push(Some(1_000_000_000), |_| 1.0, |_| true).unwrap();
+        assert_eq!(win.newest_stamp(), None);
+        win.push(1_000_000_000, |_| 1.0, |_| true).unwrap();
+        assert_eq!(win.newest_stamp(), Some(1_000_000_000));
         let before = (win.obs().to_vec(), win.present().to_vec());
         assert_eq!(
-            win.push(Some(999_000_000), |_| 2.0, |_| true),
+            win.push(999_000_000, |_| 2.0, |_| true),
             Err(WindowError::StampBackwards)
         );
         assert_eq!((win.obs().to_vec(), win.present().to_vec()), before);
         win.clear();
         assert!(win.present().iter().all(|&p| p == 0.0));
+        assert_eq!(win.newest_stamp(), None);
         // After a reset an earlier stamp is fine.
-        win.push(Some(5), |_| 3.0, |_| true).unwrap();
+        win.push(5, |_| 3.0, |_| true).unwrap();
         assert_eq!(win.present(), &[0.0, 0.0, 1.0]);
     }
 
     #[test]
-    fn the_sample_window_moves_by_one_entry_and_takes_no_stamp() {
+    fn the_sample_window_moves_by_one_entry_whatever_the_stamps() {
         let mut win = ObservationWindow::new(6, 1, 2, None);
-        win.push(None, |i| i as f32, |_| true).unwrap();
-        win.push(None, |i| 10.0 + i as f32, |_| false).unwrap();
+        win.push(0, |i| i as f32, |_| true).unwrap();
+        win.push(0, |i| 10.0 + i as f32, |_| false).unwrap();
         assert_eq!(&win.obs()[..6], &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
         assert_eq!(&win.obs()[6..], &[10.0, 11.0, 12.0, 13.0, 14.0, 15.0]);
         assert_eq!(win.present(), &[1.0, 0.0]);
@@ -314,7 +316,7 @@ mod tests {
         let period_ns = (1e9 / MAX_RATE_HZ) as i64;
         for k in 0..1000 {
             let t = k * period_ns;
-            win.push(Some(t), |_| t as f32 * 1e-9, |_| true).unwrap();
+            win.push(t, |_| t as f32 * 1e-9, |_| true).unwrap();
         }
         // Every entry present, each the time it stands for (the values ramp with time).
         assert!(win.present().iter().all(|&p| p == 1.0));
