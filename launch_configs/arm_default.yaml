@@ -88,7 +88,7 @@ denkf:
     virtual_force:
       p: 10.0                    # Minkowski exponent of delta (paper: 10)
       position_scale: 1000.0     # m -> mm before the norm
-      contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated threshold
+      contact_threshold: 0.0     # contact when contact_score exceeds this; 0: the model's calibrated one (per rate where it has them)
       contact_window: 0.0        # s, the contact score's smoothing window; 0: the model's
       # What the contact score measures the estimate against: free_motion (where the recent
       # pressure commands alone put the tip, the model's free-motion model; the innovation

@@ -294,8 +294,9 @@ pub struct VirtualForceParams {
     pub p: f64,
     /// Factor on the position residual before the norm (1000: metres to mm).
     pub position_scale: f64,
-    /// Contact is flagged when the contact score exceeds this; 0 (the default): the model's
-    /// calibrated threshold (manifest `contact.threshold`).
+    /// Contact is flagged when the contact score exceeds this, at every rate; 0 (the default):
+    /// the model's calibrated threshold (manifest `contact.threshold`, or the one its
+    /// `contact.threshold_by_rate` gives at `schedule.rate_hz`).
     pub contact_threshold: f64,
     /// Time constant (s) of the contact score's window; 0 (the default): the model's
     /// (manifest `contact.window_s`).

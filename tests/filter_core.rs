@@ -942,6 +942,32 @@ fn the_contact_score_measures_the_estimate_against_the_free_motion_model() {
 }
 
 #[test]
+fn the_filter_flags_contact_against_the_threshold_at_its_rate() {
+    // Thresholds per rate: the filter's is the table's at its rate, and follows a rate change;
+    // the flag is the score above it.
+    let config = FilterConfig::default()
+        .with_rate_hz(10.0)
+        .with_contact_window(0.0)
+        .with_contact_threshold_by_rate(vec![(5.0, 1e6), (10.0, 1e-9), (40.0, 1e6)]);
+    let models = WithFreeMotion {
+        inner: Linear::new(3, 0.001, 0.001, 1e-4),
+        g: [0.5, -0.2, 0.3],
+        std: None,
+        commands: vec![],
+        fail: false,
+    };
+    let mut f = DenkfFilter::new(config, models).unwrap();
+    assert_eq!(f.contact_threshold(), 1e-9);
+    f.step(&[0.0; 7], Some(obs(&IDENTITY_POSE))).unwrap();
+    let e = f.step(&[0.0; 7], None).unwrap();
+    assert!(e.contact_score > 1e-9 && e.contact, "{}", e.contact_score);
+    f.set_rate_hz(40.0).unwrap();
+    assert_eq!(f.contact_threshold(), 1e6);
+    let e = f.step(&[0.0; 7], None).unwrap();
+    assert!(!e.contact, "{} against 1e6", e.contact_score);
+}
+
+#[test]
 fn refused_observations_leave_the_prediction_standing() {
     let mut f = filter(1, 1);
     let still = [0.0; 7];

@@ -1,4 +1,5 @@
-//! `denkf replay` as a user runs it, with the random-weight test models: one pose per tick,
+//! `denkf replay` as a user runs it, with the random-weight test models (and the shipped default
+//! for its contact thresholds per rate): one pose per tick,
 //! symmetric PSD covariances, bit-for-bit reproducible per seed, the faults bag's rejections and
 //! predict-only steps reported, bad params refused with the key named.
 
@@ -518,5 +519,50 @@ fn a_bag_without_the_configured_inputs_is_an_error_that_says_what_it_has() {
     assert!(
         err.contains("/arm/pressure/none") && err.contains("/arm/pressure/command"),
         "{err}"
+    );
+}
+
+#[test]
+fn the_default_model_flags_contact_against_its_threshold_at_the_rate() {
+    // The shipped default carries contact thresholds per rate (set for one false-alarm rate at
+    // each training rate); the node publishes and flags against the one at its rate.
+    use tensegrity_denkf::filter::FilterConfig;
+    use tensegrity_denkf::msg::VirtualForce;
+    use tensegrity_denkf::onnx::Manifest;
+    let manifest = Manifest::load(root().join("models/denkf-pe-te-timed")).unwrap();
+    let contact = manifest.contact.expect("the default is calibrated");
+    assert!(contact.threshold_by_rate.len() >= 5, "{contact:?}");
+    let table = FilterConfig::default().with_contact_threshold_by_rate(
+        contact
+            .threshold_by_rate
+            .iter()
+            .map(|r| (r.rate_hz, r.threshold))
+            .collect(),
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let mut seen = Vec::new();
+    for rate in ["7", "30"] {
+        let out = dir.path().join(format!("{rate}.mcap"));
+        replay_ok(&[
+            "bags/demo_30hz.mcap",
+            "--out",
+            out.to_str().unwrap(),
+            "--",
+            "--ros-args",
+            "-p",
+            &format!("schedule.rate_hz:={rate}"),
+        ]);
+        let forces: Vec<VirtualForce> = decoded(&out, "/denkf/virtual_force");
+        let expected = table.contact_threshold_at(rate.parse().unwrap());
+        assert!(!forces.is_empty());
+        for f in &forces {
+            assert_eq!(f.contact_threshold, expected, "at {rate} Hz");
+            assert_eq!(f.contact, f.contact_score > expected);
+        }
+        seen.push(expected);
+    }
+    assert!(
+        seen[0] > seen[1],
+        "the score spreads more at 7 Hz: {seen:?}"
     );
 }

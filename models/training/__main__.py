@@ -107,6 +107,8 @@ def main(argv=None):
     p.add_argument('--calibration', type=Path, default=ROOT / 'out' / 'data' / 'calibration')
     p.add_argument('--baselines-only', action='store_true',
                    help="only the baselines' inflation (dEKF, DPF), the DEnKF's calibration kept")
+    p.add_argument('--contact-only', action='store_true',
+                   help="only the contact block (window, threshold), the manifest's inflation kept")
     for name in ('evaluate', 'ablation'):
         p = sub.add_parser(name, help='the evaluation table and plot on the held-out bags, '
                            'measured by `denkf replay`' + (' (alias of evaluate)' if name == 'ablation' else ''))
@@ -136,7 +138,8 @@ def main(argv=None):
         if args.baselines_only:
             calibrate_baselines(denkf_binary(), args.model, args.calibration)
         else:
-            calibrate(denkf_binary(), args.model, args.calibration)
+            calibrate(denkf_binary(), args.model, args.calibration,
+                      contact_only=args.contact_only)
     elif args.command == 'all':
         from .calibrate import calibrate
         from .export import export

@@ -3,10 +3,12 @@
 The calibration bags (protocol.py: trainable placements, training rates, pushes, run seeds
 3000..) go through `denkf replay --from-bag` with the model: first for each candidate per-second
 inflation of the predicted ensemble, keeping the one with the lowest position MAE pooled over
-the bags (manifest `filter`); then, with it, for each candidate window of the contact score,
-keeping the window with the best median ROC AUC (push steps vs free-motion steps), and the
-threshold is the (1 - rate) quantile of the score over the free-motion steps (manifest
-`contact`); last, the baselines' inflation (dEKF, DPF on the same modules) the same way
+the `C*` bags (manifest `filter`); then, with it, for each candidate window of the contact
+score, keeping the window with the best median ROC AUC (push steps vs free-motion steps) on
+them, and the threshold is the (1 - rate) quantile of the score over the free-motion steps
+(manifest `contact`), pooled and per training rate (`contact.threshold_by_rate`, with the `R*`
+bags, a few at every training rate: the score's spread in free motion grows at low rates, so
+one threshold flags several times the stated rate at 5 Hz); last, the baselines' inflation (dEKF, DPF on the same modules) the same way
 (manifest `filter.estimators`). The node reads all from the manifest. The test bags are never
 used here.
 """
@@ -41,6 +43,32 @@ def calibration_bags(calibration_dir: Path):
     return bags
 
 
+def rate_bags(calibration_dir: Path):
+    """The per-rate calibration bags (`R*`, prepare.rate_calibration_jobs); none: no per-rate
+    thresholds (said so)."""
+    bags = sorted(calibration_dir.glob('R*_*hz.mcap'))
+    if not bags:
+        print(f'no per-rate calibration bags (R*) in {calibration_dir}: one contact threshold '
+              'at every rate (python -m models.training prepare makes them)')
+    return bags
+
+
+def bag_rate(bag: Path) -> float:
+    """The rate of a protocol bag from its name (`C03_8hz.mcap` -> 8)."""
+    return float(bag.stem.rsplit('_', 1)[1].removesuffix('hz'))
+
+
+def thresholds_by_rate(per_bag, rate):
+    """[{rate_hz, threshold, free_steps, bags}] by ascending rate: the (1 - rate) quantile of the
+    free-motion scores of the bags at each rate."""
+    out = []
+    for hz in sorted({r for r, _, _ in per_bag}):
+        neg = np.concatenate([n for r, _, n in per_bag if r == hz])
+        out.append({'rate_hz': hz, 'threshold': float(np.quantile(neg, 1.0 - rate)),
+                    'free_steps': int(len(neg)), 'bags': sum(r == hz for r, _, _ in per_bag)})
+    return out
+
+
 def inflation_sweep(exe: Path, model_dir: Path, bags, estimator: str, pool, tmp: Path):
     """{inflation per s: pooled position MAE mm} of `estimator` over the bags, one replay each."""
     label = model_dir.name if estimator == 'denkf' else f'{model_dir.name} {estimator}'
@@ -60,10 +88,12 @@ def sweep_text(maes):
 
 
 def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALARM_RATE, jobs=2,
-              baselines=True):
+              baselines=True, contact_only=False):
     """The DEnKF's inflation and contact threshold, then (with `baselines`) the baselines'
     inflation; for modules trained end to end through a baseline (manifest
-    `training.trained_through`) only that baseline's inflation (`calibrate_own_filter`)."""
+    `training.trained_through`) only that baseline's inflation (`calibrate_own_filter`).
+    `contact_only`: the contact block alone, with the manifest's inflation (its `filter` block
+    kept)."""
     trained = json.loads((model_dir / 'manifest.json').read_text())['training'].get(
         'trained_through', 'denkf')
     if trained in BASELINES:
@@ -72,23 +102,29 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     truths = {b: bag_truth(b)[1] for b in bags}
     manifest_path = model_dir / 'manifest.json'
     manifest = json.loads(manifest_path.read_text())
-    manifest.pop('filter', None)
+    if contact_only and 'filter' not in manifest:
+        raise SystemExit(f'{model_dir}: no filter block to keep (calibrate it in full first)')
+    if not contact_only:
+        manifest.pop('filter', None)
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
     best = None
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(jobs) as pool:
-        maes = inflation_sweep(exe, model_dir, bags, 'denkf', pool, Path(tmp))
-        inflation = min(maes, key=maes.get)
+        if contact_only:
+            inflation = manifest['filter']['inflation_per_s']
+        else:
+            maes = inflation_sweep(exe, model_dir, bags, 'denkf', pool, Path(tmp))
+            inflation = min(maes, key=maes.get)
         for window in WINDOWS_S:
             pos, neg, aucs = [], [], []
             extra = ('-p', f'virtual_force.contact_window:={window}',
                      '-p', f'filter.inflation:={inflation}')
             runs = pool.map(
                 lambda bag: replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=extra)[1], bags)
+            per_bag = []
             for bag, est in zip(bags, runs):
                 p, n = scores(est, truths[bag])
                 est.unlink()
-                pos.append(p)
-                neg.append(n)
+                per_bag.append((bag_rate(bag), p, n))
                 auc = roc_auc(p, n)
                 if auc is not None:
                     aucs.append(auc)
@@ -96,32 +132,54 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
             print(f'{model_dir.name}: window {window} s: ROC AUC median {median:.3f} '
                   f'(min {min(aucs) if aucs else float("nan"):.3f}) over {len(aucs)} bags')
             if best is None or median > best[1]:
-                best = (window, median, np.concatenate(pos), np.concatenate(neg))
-    window, median, pos, neg = best
+                best = (window, median, per_bag)
+        window, median, per_bag = best
+        rated = rate_bags(calibration_dir)
+        extra = ('-p', f'virtual_force.contact_window:={window}',
+                 '-p', f'filter.inflation:={inflation}')
+        runs = pool.map(
+            lambda bag: replay(exe, bag, model_dir, 'denkf', Path(tmp), extra=extra)[1], rated)
+        for bag, est in zip(rated, runs):
+            p, n = scores(est, bag_truth(bag)[1])
+            est.unlink()
+            per_bag.append((bag_rate(bag), p, n))
+    pos = np.concatenate([p for _, p, _ in per_bag])
+    neg = np.concatenate([n for _, _, n in per_bag])
     threshold = float(np.quantile(neg, 1.0 - rate))
-    manifest['filter'] = {
-        'inflation_per_s': inflation,
-        'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap (trainable placements, '
-                        f'pushes, run seeds 3000..): the lowest pooled position MAE of '
-                        + sweep_text(maes)),
-    }
+    by_rate = thresholds_by_rate(per_bag, rate) if rated else []
+    for r in by_rate:
+        print(f'{model_dir.name}: contact threshold at {r["rate_hz"]:g} Hz: {r["threshold"]:.3f} '
+              f'({r["free_steps"]} free-motion steps, {r["bags"]} bags)')
+    if not contact_only:
+        manifest['filter'] = {
+            'inflation_per_s': inflation,
+            'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap (trainable '
+                            f'placements, pushes, run seeds 3000..): the lowest pooled position '
+                            f'MAE of ' + sweep_text(maes)),
+        }
+    per_rate_text = (f'; per training rate, the same percentile at that rate ({len(rated)} more '
+                     f'bags {calibration_dir.name}/R*.mcap, seeds 3200.., and the C* bags at '
+                     f'that rate)' if by_rate else '')
     manifest['contact'] = {
         'threshold': threshold,
         'window_s': window,
         'false_alarm_rate': rate,
+        **({'threshold_by_rate': [{'rate_hz': r['rate_hz'], 'threshold': r['threshold']}
+                                  for r in by_rate]} if by_rate else {}),
         'calibration': (f'{len(bags)} bags {calibration_dir.name}/C*.mcap (trainable placements, '
                         f'pushes, run seeds 3000..): window with the best median ROC AUC '
                         f'({median:.3f}) of {list(WINDOWS_S)} s; threshold the '
                         f'{100 * (1 - rate):.0f}th percentile of the score on {len(neg)} '
-                        f'free-motion steps; {100 * float((pos > threshold).mean()):.1f}% of '
-                        f'{len(pos)} push steps above it'),
+                        f'free-motion steps of every calibration bag; '
+                        f'{100 * float((pos > threshold).mean()):.1f}% of {len(pos)} push steps '
+                        f'above it' + per_rate_text),
     }
     manifest_path.write_text(json.dumps(manifest, indent=2) + '\n')
     print(f'{model_dir.name}: inflation {inflation:g}/s, contact threshold {threshold:.3f} '
           f'(window {window} s)')
-    if baselines:
+    if baselines and not contact_only:
         calibrate_baselines(exe, model_dir, calibration_dir, jobs)
-    return manifest['filter'], manifest['contact'], maes[inflation]
+    return manifest['filter'], manifest['contact'], None if contact_only else maes[inflation]
 
 
 def calibrate_own_filter(exe: Path, model_dir: Path, calibration_dir: Path, estimator, jobs=2):

@@ -336,7 +336,9 @@ def render(report, test_dir):
         f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (training uses '
         f'{seeds(protocol.TRAIN_SEED_BASE, p["train_bags"]["M"])} in free motion and '
         f'{seeds(protocol.TRAIN_PUSH_SEED_BASE, p["train_bags"]["P"])} with pushes, contact '
-        f'calibration {protocol.CALIBRATION_SEED_BASE}-{protocol.CALIBRATION_SEED_BASE + 7}), '
+        f'calibration {protocol.CALIBRATION_SEED_BASE}-{protocol.CALIBRATION_SEED_BASE + 7} and '
+        f'{protocol.RATE_CALIBRATION_SEED_BASE}-'
+        f'{protocol.RATE_CALIBRATION_SEED_BASE + protocol.RATE_CALIBRATION_BAGS * len(protocol.TRAIN_RATES_HZ) - 1}), '
         'the default simulated robot.',
         'Held-out placements (never drawn in training): ' + ', '.join(
             f'{k} = {v}' for k, v in p['held_out_placements'].items()) + '.',
@@ -389,6 +391,22 @@ def render(report, test_dir):
     if CONTACT_VARIANTS:
         lines += ['', 'A variant keeps its model\'s calibrated threshold and window (set for the '
                   'model\'s own score): of its row only the ROC AUC compares.']
+    default = ESTIMATORS[0][0]
+    lines += ['', f'Contact per test rate, {default} (its threshold at each rate as the node '
+              'takes it: `threshold`, from the manifest\'s per-rate thresholds where it has them):',
+              '', '| rate | threshold | pushes flagged while they act | free-motion steps flagged '
+              '| ROC AUC contact_score, min / median |', '|---|---|---|---|---|']
+    for rate in p['test_rates_hz']:
+        at = [r for r in runs if r['estimator'] == default and r['rate_hz'] == rate]
+        c = contact_summary(at)
+        if not c['bags']:
+            continue
+        thresholds = sorted({r['contact']['threshold'] for r in at if 'contact' in r})
+        fa = f'{100 * c["false_alarm_share"]:.2f}%' if c['false_alarm_share'] is not None else 'n/a'
+        auc = c['auc_min'].get('auc_contact_score'), c['auc_median'].get('auc_contact_score')
+        lines.append(f'| {rate} Hz | {", ".join(f"{t:.3f}" for t in thresholds)} | '
+                     f'{c["flagged"]} of {c["pushes"]} | {fa} | '
+                     + (f'{auc[0]:.3f} / {auc[1]:.3f}' if auc[0] is not None else 'n/a') + ' |')
     return '\n'.join(lines) + '\n'
 
 

@@ -36,7 +36,9 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
       quarter extra at 30 Hz for the single-rate models, their per-tick arrays: `M*` in free
       motion (the free-motion model learns from these), `P*` with pushes (the sensor learns to
       follow the arm the IMUs see, not where the pressures alone would put it);
-    - calibration: trainable placements with pushes (the contact threshold is set on them);
+    - calibration: trainable placements with pushes: `C*` at random training rates (the
+      filter's inflation and the contact window and threshold are set on them), `R*` a few at
+      every training rate (the contact thresholds per rate, `rate_calibration_jobs`);
     - test: every held-out placement at every test rate, with pushes, held-out seeds;
     - `free_motion_bags` more runs in free motion (`F*`, training rates in turn, one fixed
       placement: only their commands and tip are read) for the free-motion model, whose map from
@@ -68,6 +70,7 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
         rate = TRAIN_RATES_HZ[pick.integers(len(TRAIN_RATES_HZ))]
         jobs_list.append((data / 'calibration' / f'C{k:02d}_{rate}hz.mcap', rate,
                           CALIBRATION_SEED_BASE + k, test_seconds, z, True))
+    jobs_list += rate_calibration_jobs(data / 'calibration', test_seconds)
     k = 0
     for name, z in HELD_OUT_PLACEMENTS.items():
         for rate in TEST_RATES_HZ:
@@ -89,6 +92,23 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
     extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts')
     extract_free_motion(exe, sorted((data / 'free_motion').glob('F*.mcap')),
                         out / 'arrays' / 'train', jobs)
+
+
+def rate_calibration_jobs(out: Path, seconds: float):
+    """`sim` jobs of the per-rate calibration bags: RATE_CALIBRATION_BAGS at each training rate,
+    trainable placements, pushes, run seeds from RATE_CALIBRATION_SEED_BASE (`R*`)."""
+    from .protocol import (RATE_CALIBRATION_BAGS, RATE_CALIBRATION_SEED_BASE, TRAIN_RATES_HZ,
+                           trainable_placements)
+    pick = np.random.default_rng(RATE_CALIBRATION_SEED_BASE)
+    placements = trainable_placements()
+    jobs, k = [], 0
+    for rate in TRAIN_RATES_HZ:
+        for _ in range(RATE_CALIBRATION_BAGS):
+            z = placements[pick.integers(len(placements))]
+            jobs.append((out / f'R{k:02d}_{rate}hz.mcap', rate, RATE_CALIBRATION_SEED_BASE + k,
+                         seconds, z, True))
+            k += 1
+    return jobs
 
 
 def extract_free_motion(exe: Path, bags, out: Path, jobs: int):

@@ -28,11 +28,15 @@ TRAIN_RATES_HZ = (5, 6, 8, 10, 12, 15, 25, 30, 35, 45, 50)
 UNSEEN_RATES_HZ = (7, 20, 40)
 TEST_RATES_HZ = (5, 7, 10, 20, 30, 40, 50)
 
-# Run seeds: training bags 1000.. (free motion) and 2000.. (with pushes), contact calibration
-# bags 3000.., test bags 5000.., the free-motion model's extra runs 10000...
+# Run seeds: training bags 1000.. (free motion) and 2000.. (with pushes), calibration bags
+# 3000.. (3000..: filter and contact, 3100..: models/tools/contact_by_rate.py's check, 3200..:
+# the contact thresholds per rate), test bags 5000.., the free-motion model's extra runs 10000...
 TRAIN_SEED_BASE = 1000
 TRAIN_PUSH_SEED_BASE = 2000
 CALIBRATION_SEED_BASE = 3000
+RATE_CALIBRATION_SEED_BASE = 3200
+# Bags per training rate for the contact thresholds per rate (trainable placements, pushes).
+RATE_CALIBRATION_BAGS = 3
 TEST_SEED_BASE = 5000
 FREE_MOTION_SEED_BASE = 10000
 

@@ -172,6 +172,11 @@ pub struct FilterConfig {
     /// Contact is flagged when the contact score (see [`crate::filter::ContactScore`]) exceeds
     /// this. Default 3 (the shipped models carry a calibrated one in their manifest).
     pub contact_threshold: f64,
+    /// Contact thresholds set per rate, `(rate_hz, threshold)` by ascending rate: the filter
+    /// flags against the one at its rate, interpolated in ln(rate) between them and held beyond
+    /// the ends, so that the stated false-alarm rate holds at every rate (the score's spread in
+    /// free motion grows at low rates). Empty (the default): `contact_threshold` at every rate.
+    pub contact_threshold_by_rate: Vec<(f64, f64)>,
     /// Time constant (s) of the contact score's exponential window; 0: no smoothing.
     /// Default 0.3.
     pub contact_window_s: f64,
@@ -214,6 +219,7 @@ impl Default for FilterConfig {
             virtual_force_p: 10.0,
             position_scale: 1000.0,
             contact_threshold: 3.0,
+            contact_threshold_by_rate: Vec::new(),
             contact_window_s: 0.3,
             contact_reference: ContactReference::FreeMotion,
             init_from_observation: true,
@@ -295,10 +301,39 @@ impl FilterConfig {
         self
     }
 
-    /// Set the contact threshold on the contact score.
+    /// Set the contact threshold on the contact score, the same at every rate (any per-rate
+    /// thresholds are dropped).
     pub fn with_contact_threshold(mut self, threshold: f64) -> Self {
         self.contact_threshold = threshold;
+        self.contact_threshold_by_rate.clear();
         self
+    }
+
+    /// Set contact thresholds per rate, `(rate_hz, threshold)` by ascending rate (see
+    /// [`FilterConfig::contact_threshold_at`]); empty: `contact_threshold` at every rate.
+    pub fn with_contact_threshold_by_rate(mut self, table: Vec<(f64, f64)>) -> Self {
+        self.contact_threshold_by_rate = table;
+        self
+    }
+
+    /// The contact threshold at `rate_hz`: `contact_threshold` without a per-rate table; else
+    /// the table's, linear in ln(rate) between its rates and held beyond its ends.
+    pub fn contact_threshold_at(&self, rate_hz: f64) -> f64 {
+        let table = &self.contact_threshold_by_rate;
+        let (Some(first), Some(last)) = (table.first(), table.last()) else {
+            return self.contact_threshold;
+        };
+        if rate_hz <= first.0 {
+            return first.1;
+        }
+        if rate_hz >= last.0 {
+            return last.1;
+        }
+        let k = table.partition_point(|(r, _)| *r <= rate_hz);
+        let ((r0, t0), (r1, t1)) = (table[k - 1], table[k]);
+        // w = (ln f - ln f0) / (ln f1 - ln f0), the position of f between the two rates
+        let w = (rate_hz / r0).ln() / (r1 / r0).ln();
+        t0 + w * (t1 - t0)
     }
 
     /// Enable or disable initialisation from the first observation.
@@ -441,10 +476,79 @@ impl FilterConfig {
                 format!("{} is not a positive number", self.contact_threshold),
             ));
         }
+        let mut previous_rate = 0.0;
+        for &(rate_hz, threshold) in &self.contact_threshold_by_rate {
+            if !(rate_hz.is_finite() && rate_hz > previous_rate) {
+                return Err(invalid(
+                    "contact_threshold_by_rate",
+                    format!("rate {rate_hz} Hz is not finite, > 0 and above the one before"),
+                ));
+            }
+            if !(threshold.is_finite() && threshold > 0.0) {
+                return Err(invalid(
+                    "contact_threshold_by_rate",
+                    format!("threshold {threshold} at {rate_hz} Hz is not a positive number"),
+                ));
+            }
+            previous_rate = rate_hz;
+        }
         Ok(())
     }
 }
 
 fn invalid(field: &'static str, reason: String) -> FilterError {
     FilterError::InvalidConfig { field, reason }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_contact_threshold_follows_the_rate_in_log_rate() {
+        let c = FilterConfig::default()
+            .with_contact_threshold(2.0)
+            .with_contact_threshold_by_rate(vec![(5.0, 6.0), (10.0, 4.0), (40.0, 2.0)]);
+        // Held beyond the ends, exact at the calibrated rates.
+        assert_eq!(c.contact_threshold_at(1.0), 6.0);
+        assert_eq!(c.contact_threshold_at(5.0), 6.0);
+        assert_eq!(c.contact_threshold_at(10.0), 4.0);
+        assert_eq!(c.contact_threshold_at(50.0), 2.0);
+        // 20 Hz is halfway from 10 to 40 in ln(rate); 7.07 Hz halfway from 5 to 10.
+        assert!((c.contact_threshold_at(20.0) - 3.0).abs() < 1e-12);
+        assert!((c.contact_threshold_at(50f64.sqrt()) - 5.0).abs() < 1e-12);
+        // A threshold set by hand holds at every rate.
+        let fixed = c.clone().with_contact_threshold(2.5);
+        assert_eq!(fixed.contact_threshold_at(5.0), 2.5);
+        assert_eq!(fixed.contact_threshold_at(30.0), 2.5);
+        // Without a table, the one threshold.
+        assert_eq!(FilterConfig::default().contact_threshold_at(7.0), 3.0);
+        c.validate().unwrap();
+    }
+
+    #[test]
+    fn a_per_rate_table_out_of_order_or_not_positive_is_refused() {
+        for table in [
+            vec![(10.0, 4.0), (5.0, 6.0)],
+            vec![(5.0, 6.0), (5.0, 4.0)],
+            vec![(0.0, 6.0)],
+            vec![(5.0, f64::NAN)],
+            vec![(5.0, -1.0)],
+        ] {
+            let e = FilterConfig::default()
+                .with_contact_threshold_by_rate(table.clone())
+                .validate()
+                .unwrap_err();
+            assert!(
+                matches!(
+                    e,
+                    FilterError::InvalidConfig {
+                        field: "contact_threshold_by_rate",
+                        ..
+                    }
+                ),
+                "{table:?}: {e}"
+            );
+        }
+    }
 }

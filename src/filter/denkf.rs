@@ -66,6 +66,8 @@ pub struct DenkfFilter<M: Models> {
     contact: ContactScore,
     /// lambda, the per-step inflation of the predicted anomalies (1: none).
     inflation: f64,
+    /// The contact threshold at the filter's rate.
+    contact_threshold: f64,
     /// The free-motion reference of the contact score, when the models have one.
     free_motion: Option<FreeMotionReference>,
     /// The EKF's buffers ([`FilterMode::Dekf`] only).
@@ -125,9 +127,15 @@ impl<M: Models> DenkfFilter<M> {
             last_rejection: None,
             contact: ContactScore::new(config.rate_hz, config.contact_window_s),
             inflation: config.inflation_per_step(),
+            contact_threshold: config.contact_threshold_at(config.rate_hz),
             free_motion,
             config,
         })
+    }
+
+    /// The contact threshold in use: the configuration's at the filter's rate.
+    pub fn contact_threshold(&self) -> f64 {
+        self.contact_threshold
     }
 
     /// The configuration in use.
@@ -184,6 +192,7 @@ impl<M: Models> DenkfFilter<M> {
         }
         self.config.rate_hz = rate_hz;
         self.inflation = self.config.inflation_per_step();
+        self.contact_threshold = self.config.contact_threshold_at(rate_hz);
         self.contact.set_rate(rate_hz, self.config.contact_window_s);
         if let Some(f) = self.free_motion.as_mut() {
             f.history.set_rate(rate_hz);
@@ -488,7 +497,7 @@ impl<M: Models> DenkfFilter<M> {
         } else if kind == StepKind::Updated {
             self.fill_contact_score();
         }
-        self.est.contact = self.est.contact_score > self.config.contact_threshold;
+        self.est.contact = self.est.contact_score > self.contact_threshold;
         Ok(&self.est)
     }
 

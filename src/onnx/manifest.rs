@@ -249,9 +249,24 @@ pub struct ContactCalibration {
     pub window_s: f64,
     /// Share of free-motion steps above the threshold on the calibration data.
     pub false_alarm_rate: f64,
+    /// Thresholds set per rate for the same false-alarm rate, by ascending rate (optional; the
+    /// node interpolates them in ln(rate), see `FilterConfig::contact_threshold_at`);
+    /// `threshold` is then the one over every rate pooled.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub threshold_by_rate: Vec<RateThreshold>,
     /// The data the threshold was set on (free text).
     #[serde(default)]
     pub calibration: String,
+}
+
+/// A contact threshold set on the calibration data at one rate.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RateThreshold {
+    /// The rate (Hz, > 0).
+    pub rate_hz: f64,
+    /// The threshold on the contact score at that rate (> 0).
+    pub threshold: f64,
 }
 
 /// Dimensions of the state, observations, action and features.
@@ -889,6 +904,22 @@ impl Manifest {
                     format!("is {}, expected >= 0", c.window_s),
                 ));
             }
+            let mut previous_rate = 0.0;
+            for (k, r) in c.threshold_by_rate.iter().enumerate() {
+                if !(r.rate_hz.is_finite() && r.rate_hz > previous_rate) {
+                    return Err(bad(
+                        &format!("contact.threshold_by_rate[{k}].rate_hz"),
+                        format!("is {}, expected > 0 and above the one before", r.rate_hz),
+                    ));
+                }
+                if !(r.threshold.is_finite() && r.threshold > 0.0) {
+                    return Err(bad(
+                        &format!("contact.threshold_by_rate[{k}].threshold"),
+                        format!("is {}, expected > 0", r.threshold),
+                    ));
+                }
+                previous_rate = r.rate_hz;
+            }
             if !(0.0..=1.0).contains(&c.false_alarm_rate) {
                 return Err(bad(
                     "contact.false_alarm_rate",
@@ -1208,6 +1239,42 @@ mod tests {
         let back = Manifest::from_json(&m.to_json(), Path::new("x")).unwrap();
         assert_eq!(back, m);
         assert_eq!(m.state_normalisation().mean.len(), 7);
+    }
+
+    #[test]
+    fn contact_thresholds_per_rate_are_optional_ascending_and_positive() {
+        let contact = |by_rate: serde_json::Value| {
+            edited(|v| {
+                v["contact"] = serde_json::json!({"threshold": 2.5, "window_s": 0.1,
+                                                  "false_alarm_rate": 0.01});
+                if !by_rate.is_null() {
+                    v["contact"]["threshold_by_rate"] = by_rate;
+                }
+            })
+        };
+        let older = contact(serde_json::Value::Null).unwrap();
+        assert!(older.contact.unwrap().threshold_by_rate.is_empty());
+        let m = contact(serde_json::json!([{"rate_hz": 5.0, "threshold": 4.0},
+                                           {"rate_hz": 30.0, "threshold": 2.0}]))
+        .unwrap();
+        let c = m.contact.clone().unwrap();
+        assert_eq!(
+            c.threshold_by_rate[1],
+            RateThreshold {
+                rate_hz: 30.0,
+                threshold: 2.0
+            }
+        );
+        assert_eq!(
+            Manifest::from_json(&m.to_json(), Path::new("x")).unwrap(),
+            m
+        );
+        let (field, _) = invalid_field(contact(serde_json::json!([
+            {"rate_hz": 30.0, "threshold": 2.0}, {"rate_hz": 5.0, "threshold": 4.0}])));
+        assert_eq!(field, "contact.threshold_by_rate[1].rate_hz");
+        let (field, _) = invalid_field(contact(serde_json::json!([
+            {"rate_hz": 5.0, "threshold": 0.0}])));
+        assert_eq!(field, "contact.threshold_by_rate[0].threshold");
     }
 
     #[test]

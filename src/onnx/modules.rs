@@ -466,6 +466,12 @@ impl OnnxModels {
         match &self.manifest.contact {
             Some(c) => config
                 .with_contact_threshold(c.threshold)
+                .with_contact_threshold_by_rate(
+                    c.threshold_by_rate
+                        .iter()
+                        .map(|r| (r.rate_hz, r.threshold))
+                        .collect(),
+                )
                 .with_contact_window(c.window_s),
             None => config,
         }

@@ -285,8 +285,8 @@ impl<M: PipelineModels> Pipeline<M> {
         }
         let config = params.filter_config(base);
         let inputs = InputStage::new(params, &units)?;
-        let contact_threshold = config.contact_threshold;
         let filter = DenkfFilter::new(config, models)?;
+        let contact_threshold = filter.contact_threshold();
         Ok(Self {
             contact_threshold,
             inputs,
