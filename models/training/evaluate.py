@@ -26,8 +26,9 @@ SEED = 0
 AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
-    ('DEnKF-PE+TE, window fixed in time (denkf-pe-te-timed, the default)', 'denkf-pe-te-timed',
-     'denkf', ()),
+    ('DEnKF-PE+TE, window fixed in time, sensor on twice the data (denkf-pe-te-timed-more-data, '
+     'the default)', 'denkf-pe-te-timed-more-data', 'denkf', ()),
+    ('DEnKF-PE+TE, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed', 'denkf', ()),
     ('DEnKF-PE+TE', 'denkf-pe-te', 'denkf', ()),
     ('DEnKF-PE', 'denkf-pe', 'denkf', ()),
     ('DEnKF-Fix', 'denkf-fix', 'denkf', ()),
@@ -41,6 +42,8 @@ ESTIMATORS = (
      ('-p', 'filter.ensemble_size:=256')),
     ('DEnKF, trained end to end as the baselines (denkf-pe-te-e2e)', 'denkf-pe-te-e2e', 'denkf',
      ()),
+    ('sensor model alone, window fixed in time, twice the data (denkf-pe-te-timed-more-data)',
+     'denkf-pe-te-timed-more-data', 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
