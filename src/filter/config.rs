@@ -476,24 +476,73 @@ impl FilterConfig {
                 format!("{} is not a positive number", self.contact_threshold),
             ));
         }
-        let mut previous_rate = 0.0;
-        for &(rate_hz, threshold) in &self.contact_threshold_by_rate {
-            if !(rate_hz.is_finite() && rate_hz > previous_rate) {
-                return Err(invalid(
-                    "contact_threshold_by_rate",
-                    format!("rate {rate_hz} Hz is not finite, > 0 and above the one before"),
-                ));
-            }
-            if !(threshold.is_finite() && threshold > 0.0) {
-                return Err(invalid(
-                    "contact_threshold_by_rate",
-                    format!("threshold {threshold} at {rate_hz} Hz is not a positive number"),
-                ));
-            }
-            previous_rate = rate_hz;
-        }
+        check_threshold_table(self.contact_threshold_by_rate.iter().copied()).map_err(|fault| {
+            invalid(
+                "contact_threshold_by_rate",
+                format!("entry {}: {fault}", fault.index()),
+            )
+        })?;
         Ok(())
     }
+}
+
+/// What is wrong with a per-rate contact threshold table, `(rate_hz, threshold)` by ascending
+/// rate: the one rule for the filter's config and the model manifest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ThresholdTableFault {
+    /// Entry `index`'s rate is not finite, > 0 and above the one before.
+    Rate { index: usize, rate_hz: f64 },
+    /// Entry `index`'s threshold is not finite and > 0.
+    Threshold { index: usize, threshold: f64 },
+}
+
+impl ThresholdTableFault {
+    /// The entry at fault.
+    pub fn index(&self) -> usize {
+        match *self {
+            Self::Rate { index, .. } | Self::Threshold { index, .. } => index,
+        }
+    }
+
+    /// The entry's part at fault: `rate_hz` or `threshold`.
+    pub fn part(&self) -> &'static str {
+        match self {
+            Self::Rate { .. } => "rate_hz",
+            Self::Threshold { .. } => "threshold",
+        }
+    }
+}
+
+impl std::fmt::Display for ThresholdTableFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Self::Rate { rate_hz, .. } => write!(
+                f,
+                "rate {rate_hz} Hz is not finite, > 0 and above the one before"
+            ),
+            Self::Threshold { threshold, .. } => {
+                write!(f, "threshold {threshold} is not finite and > 0")
+            }
+        }
+    }
+}
+
+/// Check a per-rate contact threshold table: rates finite, > 0 and strictly ascending,
+/// thresholds finite and > 0. An empty table is valid (one threshold at every rate).
+pub fn check_threshold_table(
+    table: impl IntoIterator<Item = (f64, f64)>,
+) -> Result<(), ThresholdTableFault> {
+    let mut previous_rate = 0.0;
+    for (index, (rate_hz, threshold)) in table.into_iter().enumerate() {
+        if !(rate_hz.is_finite() && rate_hz > previous_rate) {
+            return Err(ThresholdTableFault::Rate { index, rate_hz });
+        }
+        if !(threshold.is_finite() && threshold > 0.0) {
+            return Err(ThresholdTableFault::Threshold { index, threshold });
+        }
+        previous_rate = rate_hz;
+    }
+    Ok(())
 }
 
 fn invalid(field: &'static str, reason: String) -> FilterError {
@@ -550,5 +599,30 @@ mod tests {
                 "{table:?}: {e}"
             );
         }
+    }
+
+    #[test]
+    fn the_table_rule_names_the_entry_and_what_is_wrong_with_it() {
+        assert_eq!(check_threshold_table([]), Ok(()));
+        assert_eq!(check_threshold_table([(5.0, 6.0), (10.0, 4.0)]), Ok(()));
+        assert_eq!(
+            check_threshold_table([(5.0, 6.0), (5.0, 4.0)]),
+            Err(ThresholdTableFault::Rate {
+                index: 1,
+                rate_hz: 5.0
+            })
+        );
+        assert_eq!(
+            check_threshold_table([(5.0, 6.0), (10.0, 0.0)]),
+            Err(ThresholdTableFault::Threshold {
+                index: 1,
+                threshold: 0.0
+            })
+        );
+        let e = FilterConfig::default()
+            .with_contact_threshold_by_rate(vec![(5.0, 6.0), (10.0, 0.0)])
+            .validate()
+            .unwrap_err();
+        assert!(e.to_string().contains("entry 1: threshold 0"), "{e}");
     }
 }

@@ -95,8 +95,8 @@ mod virtual_force;
 
 pub use commands::CommandHistory;
 pub use config::{
-    ContactReference, FilterConfig, FilterMode, Normalisation, POSE_DIM, POSITION_ROWS,
-    QUATERNION_ROW,
+    check_threshold_table, ContactReference, FilterConfig, FilterMode, Normalisation,
+    ThresholdTableFault, POSE_DIM, POSITION_ROWS, QUATERNION_ROW,
 };
 pub use contact::ContactScore;
 pub use denkf::{DenkfFilter, FilterState};

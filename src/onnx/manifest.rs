@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::filter::{ModelStage, Normalisation};
+use crate::filter::{check_threshold_table, ModelStage, Normalisation};
 
 /// The manifest's file name inside a model directory.
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -904,22 +904,14 @@ impl Manifest {
                     format!("is {}, expected >= 0", c.window_s),
                 ));
             }
-            let mut previous_rate = 0.0;
-            for (k, r) in c.threshold_by_rate.iter().enumerate() {
-                if !(r.rate_hz.is_finite() && r.rate_hz > previous_rate) {
-                    return Err(bad(
-                        &format!("contact.threshold_by_rate[{k}].rate_hz"),
-                        format!("is {}, expected > 0 and above the one before", r.rate_hz),
-                    ));
-                }
-                if !(r.threshold.is_finite() && r.threshold > 0.0) {
-                    return Err(bad(
-                        &format!("contact.threshold_by_rate[{k}].threshold"),
-                        format!("is {}, expected > 0", r.threshold),
-                    ));
-                }
-                previous_rate = r.rate_hz;
-            }
+            check_threshold_table(c.threshold_by_rate.iter().map(|r| (r.rate_hz, r.threshold)))
+                .map_err(|fault| {
+                    let (k, part) = (fault.index(), fault.part());
+                    bad(
+                        &format!("contact.threshold_by_rate[{k}].{part}"),
+                        fault.to_string(),
+                    )
+                })?;
             if !(0.0..=1.0).contains(&c.false_alarm_rate) {
                 return Err(bad(
                     "contact.false_alarm_rate",
