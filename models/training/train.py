@@ -47,6 +47,13 @@ STAGES = ('sensor', 'transition', 'noise', 'free_motion', 'end_to_end')
 END_TO_END_FILTERS = ('denkf', 'dekf', 'dpf')
 
 
+# The validation batches' seed, and the ticks of the sensor's and noise model's validation
+# batch: one batch of 2048 moved the sensor's loss by up to 25% from one draw to the next (8192:
+# 12%), and a seed per run made the curves of two runs incomparable.
+VALIDATION_SEED = 20261207
+VALIDATION_TICKS = 8192
+
+
 def resolve_runs(patterns, root: Path):
     dirs = []
     for pattern in patterns:
@@ -137,12 +144,13 @@ class Trainer:
         self.curves.update({name: curve for name, curve in self.init_curves.items()
                             if int(config['steps'].get(name, 0)) == 0})
         self.opt = self.make_optimiser()
-        # Validation batches drawn once with their own seed: the same every time.
-        vrng = np.random.default_rng(self.seed + 7)
+        # Validation batches drawn once with a seed of their own, not the config's: the same for
+        # every run on the same data, so that learning curves compare between runs.
+        vrng = np.random.default_rng(VALIDATION_SEED)
         self.val_windows = self.val.windows(vrng, 0, fixed=self.val.fixed_windows(256, length))
         self.val_long_windows = self.val_long.windows(
             vrng, 0, fixed=self.val_long.fixed_windows(48, long))
-        self.val_ticks = self.val.ticks_batch(vrng, 2048)
+        self.val_ticks = self.val.ticks_batch(vrng, VALIDATION_TICKS)
         # The free-motion model learns from runs without contact (`free_motion_runs`, default
         # the training runs), split in time as the others.
         g = self.nets.free_motion
