@@ -1045,7 +1045,7 @@ fn the_sensor_sees_a_window_of_the_last_observations() {
 /// window; a stamp that goes back is refused with a typed error.
 #[test]
 fn the_default_sensor_reads_a_window_fixed_in_time() {
-    let dir = common::root().join("models/denkf-pe-te-timed-more-data");
+    let dir = common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
     let manifest = tensegrity_denkf::onnx::Manifest::load(&dir).unwrap();
     let d = manifest.dims;
     let timing = d.obs_window_time.expect("a window fixed in time");

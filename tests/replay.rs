@@ -529,7 +529,8 @@ fn the_default_model_flags_contact_against_its_threshold_at_the_rate() {
     use tensegrity_denkf::filter::FilterConfig;
     use tensegrity_denkf::msg::VirtualForce;
     use tensegrity_denkf::onnx::Manifest;
-    let manifest = Manifest::load(root().join("models/denkf-pe-te-timed-more-data")).unwrap();
+    let default_dir = tensegrity_denkf::params::FilterParams::default().model_dir;
+    let manifest = Manifest::load(root().join(default_dir)).unwrap();
     let contact = manifest.contact.expect("the default is calibrated");
     assert!(contact.threshold_by_rate.len() >= 5, "{contact:?}");
     let table = FilterConfig::default().with_contact_threshold_by_rate(

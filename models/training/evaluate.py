@@ -26,8 +26,10 @@ SEED = 0
 AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
-    ('DEnKF-PE+TE, window fixed in time, sensor on twice the data (denkf-pe-te-timed-more-data, '
-     'the default)', 'denkf-pe-te-timed-more-data', 'denkf', ()),
+    ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 steps more '
+     '(denkf-pe-te-timed-more-steps, the default)', 'denkf-pe-te-timed-more-steps', 'denkf', ()),
+    ('DEnKF-PE+TE, window fixed in time, sensor on twice the data (denkf-pe-te-timed-more-data)',
+     'denkf-pe-te-timed-more-data', 'denkf', ()),
     ('DEnKF-PE+TE, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed', 'denkf', ()),
     ('DEnKF-PE+TE', 'denkf-pe-te', 'denkf', ()),
     ('DEnKF-PE', 'denkf-pe', 'denkf', ()),
@@ -44,6 +46,8 @@ ESTIMATORS = (
      ()),
     ('sensor model alone, window fixed in time, twice the data (denkf-pe-te-timed-more-data)',
      'denkf-pe-te-timed-more-data', 'sensor_only', ()),
+    ('sensor model alone, window fixed in time, twice the data, 16000 steps more '
+     '(denkf-pe-te-timed-more-steps)', 'denkf-pe-te-timed-more-steps', 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
@@ -336,9 +340,11 @@ def render(report, test_dir):
         'their matched estimates, against the simulator\'s true tip pose.',
         '',
         f'Test bags (`{rel}`): every held-out placement at every test rate, 120 s each, with',
-        f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (training uses '
+        f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (the training data holds '
         f'{seeds(protocol.TRAIN_SEED_BASE, p["train_bags"]["M"])} in free motion and '
-        f'{seeds(protocol.TRAIN_PUSH_SEED_BASE, p["train_bags"]["P"])} with pushes, contact '
+        f'{seeds(protocol.TRAIN_PUSH_SEED_BASE, p["train_bags"]["P"])} with pushes, of which a '
+        'model\'s manifest, `training.data` and `training.metrics.training_windows`, says how much '
+        'it trained on; contact '
         f'calibration {protocol.CALIBRATION_SEED_BASE}-{protocol.CALIBRATION_SEED_BASE + 7} and '
         f'{protocol.RATE_CALIBRATION_SEED_BASE}-'
         f'{protocol.RATE_CALIBRATION_SEED_BASE + protocol.RATE_CALIBRATION_BAGS * len(protocol.TRAIN_RATES_HZ) - 1}), '
