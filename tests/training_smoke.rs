@@ -26,9 +26,11 @@ fn denkf(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// `python -m models.training ARGS...`, its replays and simulations by the binary under test.
 fn training(args: &[&str]) -> Output {
     Command::new(common::python())
         .current_dir(common::root())
+        .env("DENKF_EXE", env!("CARGO_BIN_EXE_denkf"))
         .args(["-m", "models.training"])
         .args(args)
         .output()
@@ -404,4 +406,80 @@ fn a_sensor_window_fixed_in_time_trains_exports_and_replays() {
         assert!(s["updated"].as_u64().unwrap() > 50, "{estimator}: {s}");
         assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
     }
+}
+
+/// `prepare --sets calibration test` simulates the evaluation sets alone (what calibrating or
+/// evaluating a shipped model needs: no training runs), and `calibrate` refuses a calibration
+/// set that lacks one of the protocol's per-rate bags, naming it, before any replay (a stale
+/// bag of another layout beside them is not counted as one).
+#[test]
+fn prepare_makes_the_evaluation_sets_alone_and_calibrate_names_a_missing_rate_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let prepare = training(&[
+        "prepare",
+        "--out",
+        out,
+        "--sets",
+        "calibration",
+        "test",
+        "--test-seconds",
+        "1",
+    ]);
+    ok("prepare --sets calibration test", prepare);
+    let data = dir.path().join("data");
+    let names = |set: &str| -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(data.join(set))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert!(!data.join("train").exists(), "training runs were simulated");
+    // The protocol's 7 held-out placements at 7 test rates; 8 `C*` bags and 6 `R*` bags at
+    // each of the 11 training rates.
+    assert_eq!(names("test").len(), 49, "{:?}", names("test"));
+    let calibration = names("calibration");
+    assert_eq!(calibration.iter().filter(|n| n.starts_with('C')).count(), 8);
+    assert_eq!(
+        calibration.iter().filter(|n| n.starts_with('R')).count(),
+        66
+    );
+    // Bag k counts over the rates in turn: R05 is the sixth 5 Hz bag, R06 the first at 6 Hz.
+    assert!(
+        calibration.contains(&"R05_5hz.mcap".to_string()),
+        "{calibration:?}"
+    );
+    assert!(
+        calibration.contains(&"R06_6hz.mcap".to_string()),
+        "{calibration:?}"
+    );
+
+    let cal = data.join("calibration");
+    std::fs::rename(cal.join("R05_5hz.mcap"), cal.join("R05_6hz.mcap")).unwrap();
+    let model = dir.path().join("model");
+    let shipped = common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    std::fs::create_dir(&model).unwrap();
+    std::fs::copy(shipped.join("manifest.json"), model.join("manifest.json")).unwrap();
+    let before = std::fs::read(model.join("manifest.json")).unwrap();
+    let calibrate = training(&[
+        "calibrate",
+        "--model",
+        model.to_str().unwrap(),
+        "--calibration",
+        cal.to_str().unwrap(),
+        "--contact-only",
+    ]);
+    assert!(!calibrate.status.success(), "calibrated without R05_5hz");
+    let stderr = String::from_utf8_lossy(&calibrate.stderr);
+    assert!(
+        stderr.contains("1 of the 66 per-rate calibration bags missing (R05_5hz.mcap)"),
+        "{stderr}"
+    );
+    assert_eq!(
+        std::fs::read(model.join("manifest.json")).unwrap(),
+        before,
+        "the manifest was touched"
+    );
 }

@@ -23,8 +23,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 from models.training.evaluate import bag_truth, contact_figures, replay  # noqa: E402
-from models.training.prepare import sim  # noqa: E402
-from models.training.protocol import trainable_placements  # noqa: E402
+from models.training.prepare import rate_bag_jobs, sim  # noqa: E402
 
 EXE = ROOT / 'target' / 'release' / 'denkf'
 SEED_BASE = 3100
@@ -32,15 +31,8 @@ SEED_BASE = 3100
 
 def check_bags(out: Path, rates, per_rate, seconds):
     """`per_rate` bags at each rate, trainable placements drawn with the seed base."""
-    pick = np.random.default_rng(SEED_BASE)
-    placements = trainable_placements()
     out.mkdir(parents=True, exist_ok=True)
-    jobs, k = [], 0
-    for rate in rates:
-        for _ in range(per_rate):
-            z = placements[pick.integers(len(placements))]
-            jobs.append((out / f'R{k:02d}_{rate}hz.mcap', rate, SEED_BASE + k, seconds, z, True))
-            k += 1
+    jobs = rate_bag_jobs(out, rates, per_rate, SEED_BASE, seconds)
     for job in jobs:
         if not job[0].is_file():
             sim(EXE, *job)

@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from .protocol import DATA_SETS
+
 
 ROOT = Path(__file__).resolve().parents[2]
 # In order: denkf-pe-te-timed continues from the exported denkf-pe-te, and
@@ -86,6 +88,9 @@ def main(argv=None):
     p.add_argument('--train-seconds', type=float, default=120)
     p.add_argument('--test-seconds', type=float, default=120)
     p.add_argument('--jobs', type=int, default=2)
+    p.add_argument('--sets', nargs='+', default=list(DATA_SETS), choices=DATA_SETS,
+                   help='which data sets to simulate (default: all); test and calibration are '
+                        'what evaluating or calibrating a shipped model needs')
     p = sub.add_parser('train', help='train one model from a config')
     p.add_argument('--config', type=Path, required=True)
     p.add_argument('--data', type=Path, default=ROOT / 'out' / 'arrays' / 'train',
@@ -128,7 +133,7 @@ def main(argv=None):
     if args.command == 'prepare':
         from .prepare import prepare
         prepare(denkf_binary(), args.out, args.train_bags, args.train_seconds, args.test_seconds,
-                args.jobs, args.free_motion_bags)
+                args.jobs, args.free_motion_bags, args.sets)
     elif args.command == 'train':
         from .train import train
         train(args.config, args.data, args.out, args.resume, args.threads)

@@ -44,12 +44,19 @@ def calibration_bags(calibration_dir: Path):
 
 
 def rate_bags(calibration_dir: Path):
-    """The per-rate calibration bags (`R*`, prepare.rate_calibration_jobs); none: no per-rate
-    thresholds (said so)."""
-    bags = sorted(calibration_dir.glob('R*_*hz.mcap'))
+    """The per-rate calibration bags of the protocol (`R*`, prepare.rate_calibration_jobs),
+    whatever else lies there; none: no per-rate thresholds (said so); some missing: an error."""
+    from .prepare import rate_calibration_jobs
+    wanted = [job[0] for job in rate_calibration_jobs(calibration_dir, 0.0)]
+    bags = [b for b in wanted if b.is_file()]
     if not bags:
         print(f'no per-rate calibration bags (R*) in {calibration_dir}: one contact threshold '
               'at every rate (python -m models.training prepare makes them)')
+    elif len(bags) < len(wanted):
+        missing = ', '.join(b.name for b in wanted if not b.is_file())
+        raise SystemExit(f'{calibration_dir}: {len(wanted) - len(bags)} of the {len(wanted)} '
+                         f'per-rate calibration bags missing ({missing}): python -m '
+                         'models.training prepare --sets calibration')
     return bags
 
 
@@ -99,6 +106,7 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
     if trained in BASELINES:
         return calibrate_own_filter(exe, model_dir, calibration_dir, trained, jobs)
     bags = calibration_bags(calibration_dir)
+    rated = rate_bags(calibration_dir)
     truths = {b: bag_truth(b)[1] for b in bags}
     manifest_path = model_dir / 'manifest.json'
     manifest = json.loads(manifest_path.read_text())
@@ -134,7 +142,6 @@ def calibrate(exe: Path, model_dir: Path, calibration_dir: Path, rate=FALSE_ALAR
             if best is None or median > best[1]:
                 best = (window, median, per_bag)
         window, median, per_bag = best
-        rated = rate_bags(calibration_dir)
         extra = ('-p', f'virtual_force.contact_window:={window}',
                  '-p', f'filter.inflation:={inflation}')
         runs = pool.map(

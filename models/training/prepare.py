@@ -30,7 +30,7 @@ def sim(exe, out: Path, rate, seed, seconds, placement=None, pushes=False):
 
 
 def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_seconds: float, jobs: int,
-            free_motion_bags: int = 0):
+            free_motion_bags: int = 0, sets=protocol.DATA_SETS):
     """The data of the evaluation protocol (protocol.py), simulated by the node's simulator:
     - train: all-mount bags (every sample draws its own placement) at the training rates, a
       quarter extra at 30 Hz for the single-rate models, their per-tick arrays: `M*` in free
@@ -45,6 +45,8 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
       40 held pressures to the tip is short of distinct commands, not of time: on the `M*` runs'
       ticks at rest (2.5 s after a change) an MLP fits its training ticks to 1.7 mm and errs by
       13.8 on the others.
+    `sets`: which of these to simulate (and extract); the test and calibration bags alone are
+    what evaluating or calibrating a shipped model needs.
     """
     from concurrent.futures import ThreadPoolExecutor
 
@@ -54,61 +56,74 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
                            HELD_OUT_PLACEMENTS, TEST_RATES_HZ, TEST_SEED_BASE,
                            TRAIN_PUSH_SEED_BASE, TRAIN_RATES_HZ, TRAIN_SEED_BASE,
                            trainable_placements)
+    unknown = set(sets) - set(protocol.DATA_SETS)
+    if unknown:
+        raise SystemExit(f'unknown data sets {sorted(unknown)}: of {list(protocol.DATA_SETS)}')
     data = out / 'data'
     jobs_list = []
     rates = [TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)] for k in range(train_bags)]
     rates = rates[: train_bags - train_bags // 4] + [30] * (train_bags // 4)
-    for k, rate in enumerate(rates):
+    for k, rate in enumerate(rates if 'train' in sets else []):
         jobs_list.append((data / 'train' / f'M{k:03d}_{rate}hz.mcap', rate, TRAIN_SEED_BASE + k,
                           train_seconds, None, False))
         jobs_list.append((data / 'train' / f'P{k:03d}_{rate}hz.mcap', rate,
                           TRAIN_PUSH_SEED_BASE + k, train_seconds, None, True))
-    pick = np.random.default_rng(CALIBRATION_SEED_BASE)
-    placements = trainable_placements()
-    for k in range(8):
-        z = placements[pick.integers(len(placements))]
-        rate = TRAIN_RATES_HZ[pick.integers(len(TRAIN_RATES_HZ))]
-        jobs_list.append((data / 'calibration' / f'C{k:02d}_{rate}hz.mcap', rate,
-                          CALIBRATION_SEED_BASE + k, test_seconds, z, True))
-    jobs_list += rate_calibration_jobs(data / 'calibration', test_seconds)
+    if 'calibration' in sets:
+        pick = np.random.default_rng(CALIBRATION_SEED_BASE)
+        placements = trainable_placements()
+        for k in range(8):
+            z = placements[pick.integers(len(placements))]
+            rate = TRAIN_RATES_HZ[pick.integers(len(TRAIN_RATES_HZ))]
+            jobs_list.append((data / 'calibration' / f'C{k:02d}_{rate}hz.mcap', rate,
+                              CALIBRATION_SEED_BASE + k, test_seconds, z, True))
+        jobs_list += rate_calibration_jobs(data / 'calibration', test_seconds)
     k = 0
-    for name, z in HELD_OUT_PLACEMENTS.items():
+    for name, z in HELD_OUT_PLACEMENTS.items() if 'test' in sets else ():
         for rate in TEST_RATES_HZ:
             jobs_list.append((data / 'test' / f'{name}_{rate}hz.mcap', rate, TEST_SEED_BASE + k,
                               test_seconds, z, True))
             k += 1
-    for k in range(free_motion_bags):
+    for k in range(free_motion_bags if 'free_motion' in sets else 0):
         rate = TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)]
         jobs_list.append((data / 'free_motion' / f'F{k:04d}_{rate}hz.mcap', rate,
                           FREE_MOTION_SEED_BASE + k, train_seconds, FIXED_PLACEMENT, False))
-    for d in ('train', 'calibration', 'test', 'free_motion'):
+    for d in sets:
         (data / d).mkdir(parents=True, exist_ok=True)
     todo = [j for j in jobs_list if not j[0].is_file()]
     with ThreadPoolExecutor(jobs) as pool:
         for _ in tqdm(pool.map(lambda j: sim(exe, *j), todo), total=len(todo),
                       desc='simulated bags', unit='bag'):
             pass
-    bags = sorted((data / 'train').glob('*.mcap'))
-    extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts')
-    extract_free_motion(exe, sorted((data / 'free_motion').glob('F*.mcap')),
-                        out / 'arrays' / 'train', jobs)
+    if 'train' in sets:
+        bags = sorted((data / 'train').glob('*.mcap'))
+        extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts')
+    if 'free_motion' in sets:
+        extract_free_motion(exe, sorted((data / 'free_motion').glob('F*.mcap')),
+                            out / 'arrays' / 'train', jobs)
+
+
+def rate_bag_jobs(out: Path, rates, per_rate: int, seed_base: int, seconds: float):
+    """`sim` jobs of `per_rate` bags at each rate (`R<k>_<rate>hz.mcap`, k counting over rates
+    in turn): trainable placements drawn in order with `seed_base`, pushes, run seeds
+    `seed_base + k`. Bag k is the same at the same rate whatever `per_rate` is."""
+    from .protocol import trainable_placements
+    pick = np.random.default_rng(seed_base)
+    placements = trainable_placements()
+    jobs, k = [], 0
+    for rate in rates:
+        for _ in range(per_rate):
+            z = placements[pick.integers(len(placements))]
+            jobs.append((out / f'R{k:02d}_{rate}hz.mcap', rate, seed_base + k, seconds, z, True))
+            k += 1
+    return jobs
 
 
 def rate_calibration_jobs(out: Path, seconds: float):
     """`sim` jobs of the per-rate calibration bags: RATE_CALIBRATION_BAGS at each training rate,
-    trainable placements, pushes, run seeds from RATE_CALIBRATION_SEED_BASE (`R*`)."""
-    from .protocol import (RATE_CALIBRATION_BAGS, RATE_CALIBRATION_SEED_BASE, TRAIN_RATES_HZ,
-                           trainable_placements)
-    pick = np.random.default_rng(RATE_CALIBRATION_SEED_BASE)
-    placements = trainable_placements()
-    jobs, k = [], 0
-    for rate in TRAIN_RATES_HZ:
-        for _ in range(RATE_CALIBRATION_BAGS):
-            z = placements[pick.integers(len(placements))]
-            jobs.append((out / f'R{k:02d}_{rate}hz.mcap', rate, RATE_CALIBRATION_SEED_BASE + k,
-                         seconds, z, True))
-            k += 1
-    return jobs
+    run seeds from RATE_CALIBRATION_SEED_BASE (`R*`, `rate_bag_jobs`)."""
+    from .protocol import RATE_CALIBRATION_BAGS, RATE_CALIBRATION_SEED_BASE, TRAIN_RATES_HZ
+    return rate_bag_jobs(out, TRAIN_RATES_HZ, RATE_CALIBRATION_BAGS, RATE_CALIBRATION_SEED_BASE,
+                         seconds)
 
 
 def extract_free_motion(exe: Path, bags, out: Path, jobs: int):

@@ -35,10 +35,13 @@ TRAIN_SEED_BASE = 1000
 TRAIN_PUSH_SEED_BASE = 2000
 CALIBRATION_SEED_BASE = 3000
 RATE_CALIBRATION_SEED_BASE = 3200
-# Bags per training rate for the contact thresholds per rate (trainable placements, pushes).
-RATE_CALIBRATION_BAGS = 3
+# Bags per training rate for the contact thresholds per rate (trainable placements, pushes):
+# with 3 the thresholds at 40-50 Hz flagged about 2% of free motion on other bags for a stated 1%.
+RATE_CALIBRATION_BAGS = 6
 TEST_SEED_BASE = 5000
 FREE_MOTION_SEED_BASE = 10000
+# The data sets `prepare` simulates (out/data/<set>).
+DATA_SETS = ('train', 'calibration', 'test', 'free_motion')
 
 # The placement the fixed-Z model is trained on (the paper's D1 as printed).
 FIXED_PLACEMENT = (1, 4, 9, 14, 18)
