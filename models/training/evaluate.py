@@ -282,6 +282,8 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
             contact_rows.append({'estimator': label, 'bag': bag.name, 'rate_hz': rate,
                                  'contact': contact_figures(est_bag, truths[bag][1], rate)})
             est_bag.unlink()
+    results.sort(key=report_order(bags))
+    contact_rows.sort(key=report_order(bags, CONTACT_VARIANTS))
     table = {label: {name: pooled([r for r in results if r['estimator'] == label and keep_(r)])
                      for name, keep_ in CONDITIONS} for label, _, _, _ in ESTIMATORS}
     report = {'protocol': {
@@ -290,8 +292,7 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
         'unseen_rates_hz': list(protocol.UNSEEN_RATES_HZ),
         'train_rates_hz': list(protocol.TRAIN_RATES_HZ),
         'test_seeds': [protocol.TEST_SEED_BASE, protocol.TEST_SEED_BASE + len(bags) - 1],
-        'train_bags': {kind: len(list((test_dir.parent / 'train').glob(f'{kind}*.mcap')))
-                       for kind in ('M', 'P')},
+        'train_bags': training_bags(test_dir.parent / 'train', models_dir),
         'ensemble': 32, 'replay_seed': SEED}, 'table': table, 'runs': results,
         'contact_variants': contact_rows}
     out.with_suffix('.json').write_text(json.dumps(report, indent=1) + '\n')
@@ -299,6 +300,32 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
     plot(report, out.with_name('evaluation.png'))
     print(out.read_text())
     return report
+
+
+def report_order(bags, rows=ESTIMATORS):
+    """The sort key of a report's runs: by row of `rows`, then by test bag, whichever rows were
+    replayed this time (`--only`) and which kept."""
+    row = {r[0]: k for k, r in enumerate(rows)}
+    bag = {b.name: k for k, (b, _, _) in enumerate(bags)}
+    return lambda run: (row[run['estimator']], bag[run['bag']])
+
+
+def training_bags(train_dir: Path, models: Path):
+    """{'M': free-motion runs, 'P': push runs} of the training data: the bags in `train_dir`,
+    or where none are there (shipped models evaluated on a machine without their training
+    data), the most that the evaluated models' manifests say they trained on."""
+    on_disk = {kind: len(list(train_dir.glob(f'{kind}*.mcap'))) for kind in ('M', 'P')}
+    if any(on_disk.values()):
+        return on_disk
+    counts = {'M': 0, 'P': 0}
+    for model in {name for _, name, _, _ in ESTIMATORS}:
+        metrics = json.loads((models / model / 'manifest.json').read_text())['training'].get(
+            'metrics', {})
+        pushes = [r for r in metrics.get('runs', []) if r.startswith('P')]
+        counts['P'] = max(counts['P'], 1 + max((int(r[1:].split('_')[0]) for r in pushes),
+                                               default=-1))
+        counts['M'] = max(counts['M'], int(metrics.get('free_motion_runs', 0)))
+    return counts
 
 
 def seeds(base, count):
@@ -466,7 +493,7 @@ def plot(report, out: Path):
     import matplotlib.pyplot as plt
     p = report['protocol']
     rates = p['test_rates_hz']
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5.5))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 8))
     colours = plt.get_cmap('tab20').colors
     for k, (label, _, _, _) in enumerate(ESTIMATORS):
         rows = [r for r in report['runs'] if r['estimator'] == label]
@@ -483,8 +510,9 @@ def plot(report, out: Path):
         ax.grid(alpha=0.3, which='both')
     axes[0].axhline(1.0, color='k', lw=0.8, ls=':')
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc='lower center', ncol=3, fontsize=7, frameon=False)
+    # Two columns below the axes: the labels are long (the whole legend in the saved figure).
+    fig.legend(handles, labels, loc='lower center', ncol=2, fontsize=7, frameon=False)
     fig.suptitle('Held-out placements and seeds, measured by denkf replay')
-    fig.tight_layout(rect=(0, 0.13, 1, 1))
-    fig.savefig(out, dpi=110)
+    fig.tight_layout(rect=(0, 0.18, 1, 1))
+    fig.savefig(out, dpi=110, bbox_inches='tight')
     plt.close(fig)
