@@ -80,31 +80,38 @@ fn tiny_config(dir: &Path, name: &str) -> std::path::PathBuf {
 
 /// A 12 s simulated bag at 10 Hz (`DIR/bag.mcap`) and its extracted arrays (`DIR/arrays`).
 fn tiny_runs(dir: &Path) {
+    tiny_runs_at(dir, &[("bag", 10)]);
+}
+
+/// 12 s simulated bags `DIR/NAME.mcap` at their rates (Hz), extracted together into
+/// `DIR/arrays` (one run per bag).
+fn tiny_runs_at(dir: &Path, bags: &[(&str, u32)]) {
     let d = |p: &str| dir.join(p).to_str().unwrap().to_string();
-    ok(
-        "denkf sim",
-        denkf(&[
-            "sim",
-            "--duration",
-            "12",
-            "--rate",
-            "10",
-            "--placement",
-            "2",
-            "--out",
-            &d("bag.mcap"),
-        ]),
-    );
-    ok(
-        "denkf extract",
-        denkf(&[
-            "extract",
-            &d("bag.mcap"),
-            "--from-bag",
-            "--out",
-            &d("arrays"),
-        ]),
-    );
+    let mut paths = Vec::new();
+    for (name, rate) in bags {
+        let bag = d(&format!("{name}.mcap"));
+        let rate = rate.to_string();
+        ok(
+            "denkf sim",
+            denkf(&[
+                "sim",
+                "--duration",
+                "12",
+                "--rate",
+                &rate,
+                "--placement",
+                "2",
+                "--out",
+                &bag,
+            ]),
+        );
+        paths.push(bag);
+    }
+    let mut args: Vec<&str> = vec!["extract"];
+    args.extend(paths.iter().map(String::as_str));
+    let arrays = d("arrays");
+    args.extend(["--from-bag", "--out", &arrays]);
+    ok("denkf extract", denkf(&args));
 }
 
 /// `denkf replay DIR/bag.mcap --from-bag` with the model and estimator: (its summary, stderr).
@@ -406,6 +413,65 @@ fn a_sensor_window_fixed_in_time_trains_exports_and_replays() {
         assert!(s["updated"].as_u64().unwrap() > 50, "{estimator}: {s}");
         assert!(s["pos_mae_mm"].as_f64().unwrap().is_finite(), "{s}");
     }
+}
+
+/// `sensor_rate_weighting: inverse_mse` weighs each training tick by 1 / its rate's current
+/// mean error: on runs at two rates the manifest records one weight per trained rate (averaging
+/// 1, not equal) and the sensor's error per rate; an unknown weighting is refused by name.
+#[test]
+fn the_sensor_can_weigh_each_rate_by_its_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |p: &str| dir.path().join(p).to_str().unwrap().to_string();
+    tiny_runs_at(dir.path(), &[("slow", 5), ("fast", 20)]);
+    let config = tiny_config(dir.path(), "tiny-weighted");
+    let mut c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config).unwrap()).unwrap();
+    c["sensor_rate_weighting"] = "bogus".into();
+    std::fs::write(&config, c.to_string()).unwrap();
+    let refused = train_tiny(dir.path(), &config, "train", &[]);
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("sensor_rate_weighting 'bogus': none or inverse_mse"),
+        "{stderr}"
+    );
+    c["sensor_rate_weighting"] = "inverse_mse".into();
+    std::fs::write(&config, c.to_string()).unwrap();
+    ok("training", train_tiny(dir.path(), &config, "train", &[]));
+    let model = d("model-weighted");
+    ok(
+        "export",
+        training(&[
+            "export",
+            "--checkpoint",
+            &d("train/tiny-weighted/checkpoint.pt"),
+            "--out",
+            &model,
+        ]),
+    );
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(Path::new(&model).join("manifest.json")).unwrap(),
+    )
+    .unwrap();
+    let metrics = &manifest["training"]["metrics"];
+    let weights = metrics["sensor_rate_weight"].as_object().unwrap();
+    let mut rates: Vec<&str> = weights.keys().map(String::as_str).collect();
+    rates.sort();
+    assert_eq!(rates, ["20", "5"], "{weights:?}");
+    let w = |r: &str| weights[r].as_f64().unwrap();
+    assert!(((w("5") + w("20")) / 2.0 - 1.0).abs() < 1e-3, "{weights:?}");
+    assert!(
+        w("5") > 0.0 && w("20") > 0.0 && w("5") != w("20"),
+        "{weights:?}"
+    );
+    let by_rate = metrics["after_sensor"]["sensor_position_mae_mm_by_rate"]
+        .as_object()
+        .unwrap();
+    assert_eq!(by_rate.len(), 2, "{by_rate:?}");
+    assert!(
+        by_rate.values().all(|v| v.as_f64().unwrap() > 0.0),
+        "{by_rate:?}"
+    );
 }
 
 /// `prepare --sets calibration test` simulates the evaluation sets alone (what calibrating or

@@ -54,6 +54,30 @@ VALIDATION_SEED = 20261207
 VALIDATION_TICKS = 8192
 
 
+class RateWeight:
+    """A weight per sampling rate (the training runs come at a few distinct rates)."""
+
+    def __init__(self, rates_hz, weights):
+        self.rates_hz = torch.as_tensor(rates_hz, dtype=torch.float32)
+        self.weights = torch.as_tensor(weights, dtype=torch.float32)
+
+    @staticmethod
+    def inverse_mean(rate_hz, error):
+        """w_r = 1 / mean(error at rate r), scaled to average 1 over the rates present."""
+        rates = torch.unique(rate_hz)
+        inverse = torch.stack([1.0 / error[rate_hz == r].mean() for r in rates])
+        return RateWeight(rates, inverse / inverse.mean())
+
+    def of(self, rate_hz):
+        """[B] the weight of each tick's rate ([B,1] or [B]); 1 for a rate not weighed."""
+        r = rate_hz.reshape(-1, 1)
+        hit = r == self.rates_hz[None, :]
+        return torch.where(hit.any(dim=1), (hit * self.weights[None, :]).sum(dim=1), 1.0)
+
+    def to_json(self):
+        return {f'{float(r):g}': round(float(w), 4) for r, w in zip(self.rates_hz, self.weights)}
+
+
 def resolve_runs(patterns, root: Path):
     dirs = []
     for pattern in patterns:
@@ -123,6 +147,10 @@ class Trainer:
             raise SystemExit(f'end_to_end_filter {self.filter_name!r}: one of '
                              f'{END_TO_END_FILTERS}')
         self.p = float(config['mask_p'])
+        weighting = config.get('sensor_rate_weighting', 'none')
+        if weighting not in ('none', 'inverse_mse'):
+            raise SystemExit(f'sensor_rate_weighting {weighting!r}: none or inverse_mse')
+        self.sensor_rate_weight = None
         self.stage, self.step = 0, 0
         self.metrics = {'training_windows': self.train.window_count(),
                         'validation_windows': self.val.window_count()}
@@ -319,11 +347,34 @@ class Trainer:
         masks = draw_masks(sensor.mask_sizes, x.shape[0], sensor.mask_ps(self.p),
                            ones=batch is not None)
         s, _ = sensor(y, labels, present, rate, action, *masks)
-        # The position rows weigh `sensor_position_weight` times the others (the estimate the
-        # node is judged by; orientation and velocity still shape the features).
+        e2 = self.weighted_sensor_error(s, x)
+        if batch is None and self.sensor_rate_weight is not None:
+            # Each training tick weighs 1 / (its rate's current mean error): every rate's
+            # relative error counts the same (a gradient step on sum over rates of ln MSE_r).
+            e2 = e2 * self.sensor_rate_weight.of(rate)
+        return torch.mean(e2)
+
+    def weighted_sensor_error(self, s, x):
+        """[B] the sensor's squared error per tick, its position rows weighing
+        `sensor_position_weight` times the others (the estimate the node is judged by;
+        orientation and velocity still shape the features), normalised by the weights' mean."""
         w = torch.ones(s.shape[1])
-        w[:3] = float(c.get('sensor_position_weight', 1.0))
-        return torch.mean((s - x) ** 2 * w) / torch.mean(w)
+        w[:3] = float(self.config.get('sensor_position_weight', 1.0))
+        return ((s - x) ** 2 * w).sum(dim=1) / w.sum()
+
+    @torch.no_grad()
+    def refresh_sensor_rate_weight(self, ticks=8192):
+        """With `sensor_rate_weighting: inverse_mse`, the training ticks' weight per rate:
+        1 / the deterministic sensor's mean error at that rate on training ticks (no
+        augmentation, a seed of its own), scaled to average 1 over the rates."""
+        if self.config.get('sensor_rate_weighting', 'none') != 'inverse_mse':
+            return
+        x, y, present, labels, rate, action = self.train.ticks_batch(
+            np.random.default_rng(self.seed + 17 + self.step), ticks)
+        sensor = self.nets.sensor
+        ones = draw_masks(sensor.mask_sizes, x.shape[0], self.p, ones=True)
+        s, _ = sensor(y, labels, present, rate, action, *ones)
+        self.sensor_rate_weight = RateWeight.inverse_mean(rate[:, 0], self.weighted_sensor_error(s, x))
 
     @torch.no_grad()
     def calibrate_process_noise(self, windows=512):
@@ -510,6 +561,7 @@ class Trainer:
         long_batch = self.val_long_windows
         long_out = self.filter_window(long_batch)
         long_gt = long_batch[0][:, 1:]
+        by_rate = self.sensor_mae_by_rate(self.val_ticks)
         self.nets.train()
         return {
             'validation_windows': b, 'window': length,
@@ -521,7 +573,19 @@ class Trainer:
             'long_window': long_batch[0].shape[1] - 1,
             'long_filter_position_mae_mm': position_mae_mm(long_out['xhat'], long_gt, self.norm),
             'long_sensor_position_mae_mm': position_mae_mm(long_out['s_mean'], long_gt, self.norm),
+            'sensor_position_mae_mm_by_rate': by_rate,
         }
+
+    @torch.no_grad()
+    def sensor_mae_by_rate(self, batch):
+        """{rate: the deterministic sensor's position MAE (mm)} on ticks."""
+        x, y, present, labels, rate, action = batch
+        sensor = self.nets.sensor
+        ones = draw_masks(sensor.mask_sizes, x.shape[0], self.p, ones=True)
+        s, _ = sensor(y, labels, present, rate, action, *ones)
+        return {f'{float(r):g}': round(position_mae_mm(s[rate[:, 0] == r], x[rate[:, 0] == r],
+                                                       self.norm), 3)
+                for r in torch.unique(rate[:, 0])}
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, checkpoint_every=200):
@@ -541,6 +605,8 @@ class Trainer:
             smoothed = None
             if name == 'noise' and total > 0 and self.step == 0 and self.noise_calibrated():
                 self.metrics['noise_r0_initial'] = self.fit_noise_base()
+            if name == 'sensor' and self.step < total:
+                self.refresh_sensor_rate_weight()
             while self.step < total:
                 t = time.perf_counter()
                 for group in self.opt.param_groups:
@@ -562,6 +628,8 @@ class Trainer:
                 if self.step % every == 0 or self.step == total:
                     curve['val_step'].append(self.step)
                     curve['val'].append(self.validation_loss(name))
+                    if name == 'sensor' and self.step < total:
+                        self.refresh_sensor_rate_weight()
                 if self.step % checkpoint_every == 0:
                     self.save()
             bar.close()
@@ -582,6 +650,8 @@ class Trainer:
                 shutil.copyfile(self.checkpoint_path(), self.modular_checkpoint_path())
                 continue
             self.metrics[f'after_{name}'] = self.validate()
+            if name == 'sensor' and self.sensor_rate_weight is not None:
+                self.metrics['sensor_rate_weight'] = self.sensor_rate_weight.to_json()
             tqdm.write(f'{name}: {json.dumps(self.metrics[f"after_{name}"])}')
             self.stage += 1
             self.step = 0
