@@ -116,6 +116,9 @@ def main(argv=None):
                    help="only the baselines' inflation (dEKF, DPF), the DEnKF's calibration kept")
     p.add_argument('--contact-only', action='store_true',
                    help="only the contact block (window, threshold), the manifest's inflation kept")
+    p.add_argument('--no-baselines', action='store_true',
+                   help="the DEnKF's inflation and contact block only, not the baselines' "
+                        '(a candidate compared with others on the calibration bags)')
     for name in ('evaluate', 'ablation'):
         p = sub.add_parser(name, help='the evaluation table and plot on the held-out bags, '
                            'measured by `denkf replay`' + (' (alias of evaluate)' if name == 'ablation' else ''))
@@ -146,7 +149,7 @@ def main(argv=None):
             calibrate_baselines(denkf_binary(), args.model, args.calibration)
         else:
             calibrate(denkf_binary(), args.model, args.calibration,
-                      contact_only=args.contact_only)
+                      baselines=not args.no_baselines, contact_only=args.contact_only)
     elif args.command == 'all':
         from .calibrate import calibrate
         from .export import export
