@@ -369,12 +369,10 @@ class Trainer:
         augmentation, a seed of its own), scaled to average 1 over the rates."""
         if self.config.get('sensor_rate_weighting', 'none') != 'inverse_mse':
             return
-        x, y, present, labels, rate, action = self.train.ticks_batch(
-            np.random.default_rng(self.seed + 17 + self.step), ticks)
-        sensor = self.nets.sensor
-        ones = draw_masks(sensor.mask_sizes, x.shape[0], self.p, ones=True)
-        s, _ = sensor(y, labels, present, rate, action, *ones)
-        self.sensor_rate_weight = RateWeight.inverse_mean(rate[:, 0], self.weighted_sensor_error(s, x))
+        batch = self.train.ticks_batch(np.random.default_rng(self.seed + 17 + self.step), ticks)
+        s, _ = self.deterministic_sensor(batch)
+        self.sensor_rate_weight = RateWeight.inverse_mean(
+            batch[4][:, 0], self.weighted_sensor_error(s, batch[0]))
 
     @torch.no_grad()
     def calibrate_process_noise(self, windows=512):
@@ -417,13 +415,17 @@ class Trainer:
         return torch.mean(torch.log(r) + (s - x) ** 2 / r)
 
     @torch.no_grad()
-    def sensor_errors(self, batch):
-        """(squared error of the deterministic sensor [B,O], its features [B,F]) on ticks."""
+    def deterministic_sensor(self, batch):
+        """(the sensor's output [B,O], its features [B,F]) on ticks, all masks ones."""
         x, y, present, labels, rate, action = batch
         sensor = self.nets.sensor
         ones = draw_masks(sensor.mask_sizes, x.shape[0], self.p, ones=True)
-        s, features = sensor(y, labels, present, rate, action, *ones)
-        return (s - x) ** 2, features
+        return sensor(y, labels, present, rate, action, *ones)
+
+    def sensor_errors(self, batch):
+        """(squared error of the deterministic sensor [B,O], its features [B,F]) on ticks."""
+        s, features = self.deterministic_sensor(batch)
+        return (s - batch[0]) ** 2, features
 
     @torch.no_grad()
     def fit_noise_base(self, ticks=8192):
@@ -576,13 +578,10 @@ class Trainer:
             'sensor_position_mae_mm_by_rate': by_rate,
         }
 
-    @torch.no_grad()
     def sensor_mae_by_rate(self, batch):
         """{rate: the deterministic sensor's position MAE (mm)} on ticks."""
-        x, y, present, labels, rate, action = batch
-        sensor = self.nets.sensor
-        ones = draw_masks(sensor.mask_sizes, x.shape[0], self.p, ones=True)
-        s, _ = sensor(y, labels, present, rate, action, *ones)
+        x, rate = batch[0], batch[4]
+        s, _ = self.deterministic_sensor(batch)
         return {f'{float(r):g}': round(position_mae_mm(s[rate[:, 0] == r], x[rate[:, 0] == r],
                                                        self.norm), 3)
                 for r in torch.unique(rate[:, 0])}
