@@ -500,12 +500,15 @@ def plot(report, out: Path):
     p = report['protocol']
     rates = p['test_rates_hz']
     fig, axes = plt.subplots(1, 2, figsize=(12, 8))
-    colours = plt.get_cmap('tab20').colors
-    for k, (label, _, _, _) in enumerate(ESTIMATORS):
+    # One colour per row (tab20 then tab20b: more rows than one map holds); the sensor alone
+    # and the open loop by their marker, the models trained end to end through their filter
+    # dashed.
+    colours = plt.get_cmap('tab20').colors + plt.get_cmap('tab20b').colors
+    markers = {'sensor_only': 's', 'open_loop': 'x'}
+    for k, (label, _, mode, _) in enumerate(ESTIMATORS):
         rows = [r for r in report['runs'] if r['estimator'] == label]
         ys = [pooled([r for r in rows if r['rate_hz'] == hz]) for hz in rates]
-        # One colour each; the models trained end to end through their filter dashed.
-        style = dict(color=colours[(2 * k) % 20 + (2 * k) // 20], marker='o', label=label,
+        style = dict(color=colours[k % len(colours)], marker=markers.get(mode, 'o'), label=label,
                      ls='--' if trained_end_to_end(label) else '-')
         axes[0].plot(rates, [y['pos_pct_spread'] if y else np.nan for y in ys], **style)
         axes[1].plot(rates, [y['rot_mae_rad'] if y else np.nan for y in ys], **style)
@@ -519,6 +522,8 @@ def plot(report, out: Path):
     # Two columns below the axes: the labels are long (the whole legend in the saved figure).
     fig.legend(handles, labels, loc='lower center', ncol=2, fontsize=7, frameon=False)
     fig.suptitle('Held-out placements and seeds, measured by denkf replay')
-    fig.tight_layout(rect=(0, 0.18, 1, 1))
+    # Room below the axes for the legend's rows (two columns), above it for the title.
+    legend_rows = (len(labels) + 1) // 2
+    fig.tight_layout(rect=(0, 0.03 + 0.017 * legend_rows, 1, 0.96))
     fig.savefig(out, dpi=110, bbox_inches='tight')
     plt.close(fig)
