@@ -26,8 +26,11 @@ SEED = 0
 AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
+    ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 + 2 x 12000 steps more, '
+     'the error weighted per rate (denkf-pe-te-timed-rate-weighted-2, the default)',
+     'denkf-pe-te-timed-rate-weighted-2', 'denkf', ()),
     ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 + 12000 steps more, '
-     'the error weighted per rate (denkf-pe-te-timed-rate-weighted, the default)',
+     'the error weighted per rate (denkf-pe-te-timed-rate-weighted)',
      'denkf-pe-te-timed-rate-weighted', 'denkf', ()),
     ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 steps more '
      '(denkf-pe-te-timed-more-steps)', 'denkf-pe-te-timed-more-steps', 'denkf', ()),
@@ -54,6 +57,9 @@ ESTIMATORS = (
     ('sensor model alone, window fixed in time, twice the data, 16000 + 12000 steps more, the '
      'error weighted per rate (denkf-pe-te-timed-rate-weighted)', 'denkf-pe-te-timed-rate-weighted',
      'sensor_only', ()),
+    ('sensor model alone, window fixed in time, twice the data, 16000 + 2 x 12000 steps more, the '
+     'error weighted per rate (denkf-pe-te-timed-rate-weighted-2)',
+     'denkf-pe-te-timed-rate-weighted-2', 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
