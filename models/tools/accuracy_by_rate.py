@@ -22,19 +22,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+from models.training.__main__ import denkf_binary  # noqa: E402
 from models.training.calibrate import bag_rate, rate_bags  # noqa: E402
-from models.training.evaluate import bag_truth, replay  # noqa: E402
+from models.training.evaluate import bag_truth, pooled, replay  # noqa: E402
 
-EXE = ROOT / 'target' / 'release' / 'denkf'
 ESTIMATORS = ('denkf', 'sensor_only')
 GROUPS = {'25-50 Hz': (25.0, 50.0), '5-12 Hz': (5.0, 12.0)}
-
-
-def pooled(rows):
-    """Pooled position MAE (weighted by matched estimates) and the mean % of spread."""
-    n = sum(r['matched'] for r in rows)
-    return {'pos_mae_mm': sum(r['pos_mae_mm'] * r['matched'] for r in rows) / n,
-            'pos_pct_spread': sum(r['pct'] * r['matched'] for r in rows) / n, 'bags': len(rows)}
 
 
 def main():
@@ -49,14 +42,15 @@ def main():
         raise SystemExit(f'no R* bags in {args.calibration}: python -m models.training prepare '
                          '--sets calibration')
     spread = {b: bag_truth(b)[0] for b in bags}
+    exe = denkf_binary()
     report = {}
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(args.jobs) as pool:
         for model in args.models:
             for estimator in ESTIMATORS:
                 rows = list(pool.map(lambda b: dict(
-                    replay(EXE, b, model, estimator, Path(tmp))[0], bag=b), bags))
+                    replay(exe, b, model, estimator, Path(tmp))[0], bag=b), bags))
                 for r in rows:
-                    r['pct'] = 100.0 * r['pos_mae_mm'] / spread[r['bag']]
+                    r['pos_pct_spread'] = 100.0 * r['pos_mae_mm'] / spread[r['bag']]
                     r['rate_hz'] = bag_rate(r['bag'])
                 figures = {f'{hz:g} Hz': pooled([r for r in rows if r['rate_hz'] == hz])
                            for hz in sorted({r['rate_hz'] for r in rows})}

@@ -147,9 +147,10 @@ class Trainer:
             raise SystemExit(f'end_to_end_filter {self.filter_name!r}: one of '
                              f'{END_TO_END_FILTERS}')
         self.p = float(config['mask_p'])
-        weighting = config.get('sensor_rate_weighting', 'none')
-        if weighting not in ('none', 'inverse_mse'):
-            raise SystemExit(f'sensor_rate_weighting {weighting!r}: none or inverse_mse')
+        self.sensor_rate_weighting = config.get('sensor_rate_weighting', 'none')
+        if self.sensor_rate_weighting not in ('none', 'inverse_mse'):
+            raise SystemExit(f'sensor_rate_weighting {self.sensor_rate_weighting!r}: '
+                             'none or inverse_mse')
         self.sensor_rate_weight = None
         self.stage, self.step = 0, 0
         self.metrics = {'training_windows': self.train.window_count(),
@@ -367,7 +368,7 @@ class Trainer:
         """With `sensor_rate_weighting: inverse_mse`, the training ticks' weight per rate:
         1 / the deterministic sensor's mean error at that rate on training ticks (no
         augmentation, a seed of its own), scaled to average 1 over the rates."""
-        if self.config.get('sensor_rate_weighting', 'none') != 'inverse_mse':
+        if self.sensor_rate_weighting != 'inverse_mse':
             return
         batch = self.train.ticks_batch(np.random.default_rng(self.seed + 17 + self.step), ticks)
         s, _ = self.deterministic_sensor(batch)
@@ -580,11 +581,10 @@ class Trainer:
 
     def sensor_mae_by_rate(self, batch):
         """{rate: the deterministic sensor's position MAE (mm)} on ticks."""
-        x, rate = batch[0], batch[4]
+        x, rate = batch[0], batch[4][:, 0]
         s, _ = self.deterministic_sensor(batch)
-        return {f'{float(r):g}': round(position_mae_mm(s[rate[:, 0] == r], x[rate[:, 0] == r],
-                                                       self.norm), 3)
-                for r in torch.unique(rate[:, 0])}
+        return {f'{float(r):g}': round(position_mae_mm(s[rate == r], x[rate == r], self.norm), 3)
+                for r in torch.unique(rate)}
 
     # -- the loop --------------------------------------------------------------------------
     def run(self, checkpoint_every=200):
