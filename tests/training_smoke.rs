@@ -549,3 +549,63 @@ fn prepare_makes_the_evaluation_sets_alone_and_calibrate_names_a_missing_rate_ba
         "the manifest was touched"
     );
 }
+
+/// `prepare --extra-train-bags N` adds push runs `Q*` (training rates in turn, their own run
+/// seeds) beside the first `--train-bags`, whose names stay; a second `prepare` re-merges
+/// nothing already merged; and `--train-bags` beyond what the seeds allow is refused.
+#[test]
+fn prepare_adds_push_runs_without_renaming_the_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().to_str().unwrap();
+    let prepare = |extra: &[&str]| {
+        let mut args = vec![
+            "prepare",
+            "--out",
+            out,
+            "--sets",
+            "train",
+            "--train-seconds",
+            "2",
+        ];
+        args.extend_from_slice(extra);
+        training(&args)
+    };
+    ok(
+        "prepare --train-bags 2 --extra-train-bags 2",
+        prepare(&["--train-bags", "2", "--extra-train-bags", "2"]),
+    );
+    let arrays = dir.path().join("arrays").join("train");
+    let mut runs: Vec<String> = std::fs::read_dir(&arrays)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    runs.sort();
+    assert_eq!(
+        runs,
+        ["M000_5hz", "M001_6hz", "P000_5hz", "P001_6hz", "Q000_5hz", "Q001_6hz"],
+        "{runs:?}"
+    );
+    let state = |run: &str| std::fs::read(arrays.join(run).join("state.npy")).unwrap();
+    assert_ne!(state("P000_5hz"), state("Q000_5hz"), "Q000 is P000 again");
+    let merged = arrays.join("P000_5hz").join("meta.json");
+    let stamp = std::fs::metadata(&merged).unwrap().modified().unwrap();
+    ok(
+        "prepare again",
+        prepare(&["--train-bags", "2", "--extra-train-bags", "2"]),
+    );
+    assert_eq!(
+        std::fs::metadata(&merged).unwrap().modified().unwrap(),
+        stamp,
+        "a merged run was merged again"
+    );
+    let refused = prepare(&["--train-bags", "1001"]);
+    assert!(
+        !refused.status.success(),
+        "1001 training bags were accepted"
+    );
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(
+        stderr.contains("--train-bags 1001: at most 1000"),
+        "{stderr}"
+    );
+}

@@ -86,6 +86,8 @@ def main(argv=None):
     p = sub.add_parser('prepare', help='simulate the data sets and extract their arrays')
     p.add_argument('--out', type=Path, default=ROOT / 'out')
     p.add_argument('--train-bags', type=int, default=64)
+    p.add_argument('--extra-train-bags', type=int, default=0,
+                   help='more push runs beyond --train-bags (Q*, seeds from 20000)')
     p.add_argument('--free-motion-bags', type=int, default=0,
                    help='extra free-motion runs for the free-motion model (F*)')
     p.add_argument('--train-seconds', type=float, default=120)
@@ -139,7 +141,7 @@ def main(argv=None):
     if args.command == 'prepare':
         from .prepare import prepare
         prepare(denkf_binary(), args.out, args.train_bags, args.train_seconds, args.test_seconds,
-                args.jobs, args.free_motion_bags, args.sets)
+                args.jobs, args.free_motion_bags, args.sets, args.extra_train_bags)
     elif args.command == 'train':
         from .train import train
         train(args.config, args.data, args.out, args.resume, args.threads)

@@ -225,6 +225,21 @@ CONDITIONS = (
 )
 
 
+def relabelled(runs):
+    """The previous report's runs under the label their model and mode have in ESTIMATORS now,
+    where a row was renamed (an old default's label loses its "the default"); a run whose model
+    and mode more than one row shares (the DPF at two particle counts) keeps its label."""
+    labels = {label for label, _, _, _ in ESTIMATORS}
+    by_model = {}
+    for label, model, mode, _ in ESTIMATORS:
+        by_model.setdefault((model, mode), []).append(label)
+    for r in runs:
+        now = by_model.get((r.get('model'), r.get('mode')), [])
+        if r['estimator'] not in labels and len(now) == 1:
+            r['estimator'] = now[0]
+    return runs
+
+
 def previous_rows(out: Path, only):
     """The rows of the previous report (`out` .json) that `only` does not name, to keep:
     (runs, contact variant rows). `only` None: none kept (every row replayed)."""
@@ -238,7 +253,7 @@ def previous_rows(out: Path, only):
     if not path.is_file():
         raise SystemExit(f'--only keeps the other rows of {path}: there is none (evaluate once)')
     report = json.loads(path.read_text())
-    kept = [r for r in report['runs'] if r['estimator'] not in only]
+    kept = [r for r in relabelled(report['runs']) if r['estimator'] not in only]
     missing = {label for label, _, _, _ in ESTIMATORS if label not in only} - {
         r['estimator'] for r in kept}
     if missing:
@@ -323,19 +338,20 @@ def report_order(bags, rows=ESTIMATORS):
 
 
 def training_bags(train_dir: Path, models: Path):
-    """{'M': free-motion runs, 'P': push runs} of the training data: the bags in `train_dir`,
-    or where none are there (shipped models evaluated on a machine without their training
-    data), the most that the evaluated models' manifests say they trained on."""
-    on_disk = {kind: len(list(train_dir.glob(f'{kind}*.mcap'))) for kind in ('M', 'P')}
+    """{'M': free-motion runs, 'P': push runs, 'Q': more push runs} of the training data: the
+    bags in `train_dir`, or where none are there (shipped models evaluated on a machine without
+    their training data), the most that the evaluated models' manifests say they trained on."""
+    on_disk = {kind: len(list(train_dir.glob(f'{kind}*.mcap'))) for kind in ('M', 'P', 'Q')}
     if any(on_disk.values()):
         return on_disk
-    counts = {'M': 0, 'P': 0}
+    counts = {'M': 0, 'P': 0, 'Q': 0}
     for model in {name for _, name, _, _ in ESTIMATORS}:
         metrics = json.loads((models / model / 'manifest.json').read_text())['training'].get(
             'metrics', {})
-        pushes = [r for r in metrics.get('runs', []) if r.startswith('P')]
-        counts['P'] = max(counts['P'], 1 + max((int(r[1:].split('_')[0]) for r in pushes),
-                                               default=-1))
+        for kind in ('P', 'Q'):
+            runs = [r for r in metrics.get('runs', []) if r.startswith(kind)]
+            counts[kind] = max(counts[kind], 1 + max((int(r[1:].split('_')[0]) for r in runs),
+                                                     default=-1))
         counts['M'] = max(counts['M'], int(metrics.get('free_motion_runs', 0)))
     return counts
 
@@ -381,7 +397,9 @@ def render(report, test_dir):
         f'Test bags (`{rel}`): every held-out placement at every test rate, 120 s each, with',
         f'random pushes, run seeds {p["test_seeds"][0]}-{p["test_seeds"][1]} (the training data holds '
         f'{seeds(protocol.TRAIN_SEED_BASE, p["train_bags"]["M"])} in free motion and '
-        f'{seeds(protocol.TRAIN_PUSH_SEED_BASE, p["train_bags"]["P"])} with pushes, of which a '
+        f'{seeds(protocol.TRAIN_PUSH_SEED_BASE, p["train_bags"]["P"])} with pushes'
+        + (f' and {seeds(protocol.TRAIN_EXTRA_PUSH_SEED_BASE, p["train_bags"]["Q"])} more'
+           if p['train_bags'].get('Q') else '') + ', of which a '
         'model\'s manifest, `training.data` and `training.metrics.training_windows`, says how much '
         'it trained on; contact '
         f'calibration {protocol.CALIBRATION_SEED_BASE}-{protocol.CALIBRATION_SEED_BASE + 7} and '

@@ -30,7 +30,7 @@ def sim(exe, out: Path, rate, seed, seconds, placement=None, pushes=False):
 
 
 def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_seconds: float, jobs: int,
-            free_motion_bags: int = 0, sets=protocol.DATA_SETS):
+            free_motion_bags: int = 0, sets=protocol.DATA_SETS, extra_train_bags: int = 0):
     """The data of the evaluation protocol (protocol.py), simulated by the node's simulator:
     - train: all-mount bags (every sample draws its own placement) at the training rates, a
       quarter extra at 30 Hz for the single-rate models, their per-tick arrays: `M*` in free
@@ -40,6 +40,9 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
       filter's inflation and the contact window and threshold are set on them), `R*` a few at
       every training rate (the contact thresholds per rate, `rate_calibration_jobs`);
     - test: every held-out placement at every test rate, with pushes, held-out seeds;
+    - `extra_train_bags` more push runs (`Q*`, training rates in turn, run seeds from
+      TRAIN_EXTRA_PUSH_SEED_BASE), so that the push runs can grow without changing the names,
+      rates and seeds of the first `train_bags` (whose seeds stop below the calibration's);
     - `free_motion_bags` more runs in free motion (`F*`, training rates in turn, one fixed
       placement: only their commands and tip are read) for the free-motion model, whose map from
       40 held pressures to the tip is short of distinct commands, not of time: on the `M*` runs'
@@ -54,11 +57,15 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
 
     from .protocol import (CALIBRATION_SEED_BASE, FIXED_PLACEMENT, FREE_MOTION_SEED_BASE,
                            HELD_OUT_PLACEMENTS, TEST_RATES_HZ, TEST_SEED_BASE,
-                           TRAIN_PUSH_SEED_BASE, TRAIN_RATES_HZ, TRAIN_SEED_BASE,
-                           trainable_placements)
+                           TRAIN_EXTRA_PUSH_SEED_BASE, TRAIN_PUSH_SEED_BASE, TRAIN_RATES_HZ,
+                           TRAIN_SEED_BASE, trainable_placements)
     unknown = set(sets) - set(protocol.DATA_SETS)
     if unknown:
         raise SystemExit(f'unknown data sets {sorted(unknown)}: of {list(protocol.DATA_SETS)}')
+    most = TRAIN_PUSH_SEED_BASE - TRAIN_SEED_BASE
+    if train_bags > most:
+        raise SystemExit(f'--train-bags {train_bags}: at most {most}, or the run seeds reach '
+                         'another set\'s (add push runs with --extra-train-bags)')
     data = out / 'data'
     jobs_list = []
     rates = [TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)] for k in range(train_bags)]
@@ -68,6 +75,10 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
                           train_seconds, None, False))
         jobs_list.append((data / 'train' / f'P{k:03d}_{rate}hz.mcap', rate,
                           TRAIN_PUSH_SEED_BASE + k, train_seconds, None, True))
+    for k in range(extra_train_bags if 'train' in sets else 0):
+        rate = TRAIN_RATES_HZ[k % len(TRAIN_RATES_HZ)]
+        jobs_list.append((data / 'train' / f'Q{k:03d}_{rate}hz.mcap', rate,
+                          TRAIN_EXTRA_PUSH_SEED_BASE + k, train_seconds, None, True))
     if 'calibration' in sets:
         pick = np.random.default_rng(CALIBRATION_SEED_BASE)
         placements = trainable_placements()
@@ -162,7 +173,12 @@ def extract_all_mounts(exe: Path, bags, out: Path, parts: Path):
                             '-p', f'inputs.imu_labels:=[{",".join(map(str, labels))}]',
                             '-p', f'schedule.rate_hz:={rate}'], check=True)
     for bag in bags:
-        merge_groups([parts / f'g{g}' / bag.stem for g in range(len(GROUPS))], out / bag.stem)
+        groups = [parts / f'g{g}' / bag.stem for g in range(len(GROUPS))]
+        merged = out / bag.stem / 'meta.json'
+        if merged.is_file() and all(merged.stat().st_mtime >= (d / 'meta.json').stat().st_mtime
+                                    for d in groups):
+            continue  # merged after its parts were extracted
+        merge_groups(groups, out / bag.stem)
 
 
 def merge_groups(dirs, out: Path):

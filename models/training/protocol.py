@@ -33,6 +33,9 @@ TEST_RATES_HZ = (5, 7, 10, 20, 30, 40, 50)
 # the contact thresholds per rate), test bags 5000.., the free-motion model's extra runs 10000...
 TRAIN_SEED_BASE = 1000
 TRAIN_PUSH_SEED_BASE = 2000
+# More push runs beyond the first `--train-bags` (`Q*`, `prepare --extra-train-bags`): seeds
+# 20000.., clear of every other set's (1000.. and 2000.. hold at most 1000 runs each).
+TRAIN_EXTRA_PUSH_SEED_BASE = 20000
 CALIBRATION_SEED_BASE = 3000
 RATE_CALIBRATION_SEED_BASE = 3200
 # Bags per training rate for the contact thresholds per rate (trainable placements, pushes):
