@@ -219,7 +219,6 @@ class Samples:
 
     def __init__(self, runs, norm: Normalisation, length: int, fixed_placement=None,
                  obs_window: int = 1, spacing_s=None, max_gap_s: float = 0.5):
-        self.length = length
         self.window = obs_window
         # A window fixed in time (entries spacing_s apart, interpolated) or, None, the last W
         # observations.
@@ -234,12 +233,6 @@ class Samples:
         for r in runs:
             self.run_first.append(offset)
             t = len(r.valid)
-            v = r.valid.astype(np.int64)
-            c = np.concatenate([[0], np.cumsum(v)])
-            n = t - length
-            ok = np.nonzero(c[length + 1:length + 1 + n] - c[:n] == length + 1)[0] if n > 0 \
-                else np.zeros(0, dtype=np.int64)
-            self.starts.append(ok + offset)
             self.ticks.append(np.nonzero(r.valid)[0] + offset)
             state.append(((np.nan_to_num(r.state) - norm.state_mean) / norm.state_std)
                          .astype(np.float32))
@@ -271,15 +264,35 @@ class Samples:
         self.run_first = np.asarray(self.run_first, dtype=np.int64)
         self.rates = np.array([r.rate_hz for r in runs], dtype=np.float64)
         self.all_ticks = np.concatenate(self.ticks)
-        self.all_starts = np.concatenate(self.starts)
-        self.window_weights = np.array([len(s) for s in self.starts], dtype=np.float64)
         # Runs are drawn by their duration, not their tick count, so that every rate weighs
         # the same per second of data (a 5 Hz run has a tenth of a 50 Hz run's ticks).
-        seconds = np.array([len(r.valid) / r.rate_hz for r in runs])
-        self._tick_index = self._by_duration([len(t) for t in self.ticks], seconds)
-        self._start_index = self._by_duration([len(s) for s in self.starts], seconds)
+        self._seconds = np.array([len(r.valid) / r.rate_hz for r in runs])
+        self._tick_index = self._by_duration([len(t) for t in self.ticks], self._seconds)
+        self._set_windows(length)
+
+    def _set_windows(self, length):
+        """The windows of `length` steps: their first ticks, per run and in all."""
+        self.length = length
+        self.starts = []
+        for r, offset in zip(self.runs, self.run_first):
+            t = len(r.valid)
+            c = np.concatenate([[0], np.cumsum(r.valid.astype(np.int64))])
+            n = t - length
+            ok = np.nonzero(c[length + 1:length + 1 + n] - c[:n] == length + 1)[0] if n > 0 \
+                else np.zeros(0, dtype=np.int64)
+            self.starts.append(ok + offset)
+        self.all_starts = np.concatenate(self.starts)
+        self.window_weights = np.array([len(s) for s in self.starts], dtype=np.float64)
+        self._start_index = self._by_duration([len(s) for s in self.starts], self._seconds)
         if self.window_weights.sum() == 0:
             raise ValueError(f'no window of {length + 1} valid ticks in the runs')
+
+    def with_length(self, length):
+        """The same runs with windows of `length` steps, sharing every array with these samples
+        (a second copy of the runs' ticks would double the trainer's memory)."""
+        other = copy.copy(self)
+        other._set_windows(length)
+        return other
 
     @staticmethod
     def _by_duration(counts, seconds):

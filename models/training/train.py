@@ -198,10 +198,12 @@ class Trainer:
         """The training and validation samples (windows of `length` and `long` steps, W = `w`)
         in the units of `self.norm`."""
         t = window_time(self.config)
+        # The previous samples freed before the new are built.
+        self.train = self.train_long = self.val = self.val_long = None
         self.train = Samples(self.train_runs, self.norm, length, self.fixed, w, *t)
-        self.train_long = Samples(self.train_runs, self.norm, long, self.fixed, w, *t)
+        self.train_long = self.train.with_length(long)
         self.val = Samples(self.val_runs, self.norm, length, self.fixed, w, *t)
-        self.val_long = Samples(self.val_runs, self.norm, long, self.fixed, w, *t)
+        self.val_long = self.val.with_length(long)
 
     def init_from(self, path: Path):
         """Start from another run's checkpoint (`init_from` in the config): its weights (a
