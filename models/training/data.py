@@ -289,7 +289,7 @@ class Samples:
 
     def with_length(self, length):
         """The same runs with windows of `length` steps, sharing every array with these samples
-        (a second copy of the runs' ticks would double the trainer's memory)."""
+        (a second copy would hold the runs' ticks twice)."""
         other = copy.copy(self)
         other._set_windows(length)
         return other

@@ -62,7 +62,10 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
     unknown = set(sets) - set(protocol.DATA_SETS)
     if unknown:
         raise SystemExit(f'unknown data sets {sorted(unknown)}: of {list(protocol.DATA_SETS)}')
-    most = TRAIN_PUSH_SEED_BASE - TRAIN_SEED_BASE
+    # Bag k's seeds are TRAIN_SEED_BASE + k (M) and TRAIN_PUSH_SEED_BASE + k (P): neither may
+    # reach the next set's.
+    most = min(TRAIN_PUSH_SEED_BASE - TRAIN_SEED_BASE,
+               CALIBRATION_SEED_BASE - TRAIN_PUSH_SEED_BASE)
     if train_bags > most:
         raise SystemExit(f'--train-bags {train_bags}: at most {most}, or the run seeds reach '
                          'another set\'s (add push runs with --extra-train-bags)')
