@@ -1,7 +1,8 @@
 //! `denkf replay` as a user runs it, with the random-weight test models (and the shipped default
 //! for its contact thresholds per rate): one pose per tick,
 //! symmetric PSD covariances, bit-for-bit reproducible per seed, the faults bag's rejections and
-//! predict-only steps reported, bad params refused with the key named.
+//! predict-only steps reported, bad params refused with the key named, IMU messages lost on the
+//! bus ridden through.
 
 mod common;
 
@@ -565,5 +566,60 @@ fn the_default_model_flags_contact_against_its_threshold_at_the_rate() {
     assert!(
         seen[0] > seen[1],
         "the score spreads more at 7 Hz: {seen:?}"
+    );
+}
+
+/// A lossy bus, replayed: each of the five IMUs silent in a fifth of its 50 Hz periods (chosen
+/// by a fixed generator, so the same messages are lost every run) costs the default model at
+/// most 5% over the same run with nothing lost; the ticks take the IMUs that arrived. (Before
+/// the window was built IMU by IMU, an IMU missing from one set lost its entries at that time:
+/// 14% here.)
+#[test]
+fn imu_messages_lost_on_the_bus_cost_the_default_model_little() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = |name: &str, extra: &[String]| {
+        let bag = dir.path().join(name);
+        common::run_ok(
+            Command::new(env!("CARGO_BIN_EXE_denkf"))
+                .current_dir(root())
+                .args(["sim", "--duration", "20", "--rate", "50", "--seed", "11"])
+                .args(["--imu-locations", "1,5,9,14,18", "--out"])
+                .arg(&bag)
+                .args(extra),
+        );
+        bag
+    };
+    let mut silent = Vec::new();
+    for label in [1u64, 5, 9, 14, 18] {
+        let mut x = label * 7919 + 1;
+        for k in 25..1000 {
+            x = (x * 1_103_515_245 + 12_345) % (1 << 31);
+            if (x as f64) < 0.2 * (1u64 << 31) as f64 {
+                let t = k as f64 * 0.02;
+                silent.push(format!(
+                    "--silent={label}:{:.3}:{:.3}",
+                    t - 0.005,
+                    t + 0.005
+                ));
+            }
+        }
+    }
+    assert!(silent.len() > 800, "{}", silent.len());
+    let clean = sim("clean.mcap", &[]);
+    let lossy = sim("lossy.mcap", &silent);
+    let run = |bag: &Path| {
+        summary(&[
+            bag.to_str().unwrap(),
+            "--params-file",
+            "launch_configs/sim_demo.yaml",
+        ])
+    };
+    let (c, l) = (run(&clean), run(&lossy));
+    let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+    assert_eq!(f(&c, "partial_observations"), 0.0, "{c}");
+    assert!(f(&l, "partial_observations") > 200.0, "{l}");
+    assert!(
+        f(&l, "pos_mae_mm") <= 1.05 * f(&c, "pos_mae_mm"),
+        "lossy {l}\nclean {c}"
     );
 }

@@ -182,22 +182,26 @@ def window_time(config):
 
 
 def timed_history(has_obs: np.ndarray, stamp_s: np.ndarray, window: int, spacing_s: float,
-                  max_gap_s: float):
+                  max_gap_s: float, holds=None):
     """The window fixed in time: entry j of tick k's window (newest last) is the observation
     interpolated at t_n - (W - 1 - j) * spacing_s, t_n the time of the newest observation at or
     before tick k. Returns (older [T, W], newer [T, W], weight [T, W]): the entry is
     (1 - weight) * obs[older] + weight * obs[newer], present where both are (an entry within
     SNAP_S of an observation's time is that observation, weight 0); -1 where no observation
-    pair brackets the time within max_gap_s (before the first observation, across a gap)."""
+    pair brackets the time within max_gap_s (before the first observation, across a gap).
+    `holds` [T] (bool): only those observations bracket the times (an IMU's, where some lack
+    it); t_n stays the newest observation's."""
     t = len(has_obs)
-    obs_ticks = np.nonzero(has_obs)[0]
     none = np.full((t, window), -1, dtype=np.int64)
+    anchor_ticks = np.nonzero(has_obs)[0]
+    obs_ticks = anchor_ticks if holds is None else np.nonzero(has_obs & holds)[0]
     if len(obs_ticks) == 0:
         return none, none.copy(), np.zeros((t, window))
     t_obs = stamp_s[obs_ticks]
+    anchor = np.searchsorted(anchor_ticks, np.arange(t), side='right') - 1   # [T] into anchor_ticks
     newest = np.searchsorted(obs_ticks, np.arange(t), side='right') - 1      # [T] into obs_ticks
     lag = (window - 1 - np.arange(window))[None, :] * spacing_s              # [1, W]
-    q = t_obs[np.clip(newest, 0, None)][:, None] - lag                       # [T, W]
+    q = stamp_s[anchor_ticks[np.clip(anchor, 0, None)]][:, None] - lag       # [T, W]
     i0 = np.searchsorted(t_obs, q + SNAP_S, side='right') - 1                # last at or before q
     i0 = np.minimum(i0, newest[:, None])
     i1 = np.minimum(i0 + 1, newest[:, None])
@@ -205,11 +209,21 @@ def timed_history(has_obs: np.ndarray, stamp_s: np.ndarray, window: int, spacing
     t1 = t_obs[np.clip(i1, 0, None)]
     snap = np.abs(q - t0) <= SNAP_S
     weight = np.where(snap | (i1 == i0), 0.0, (q - t0) / np.maximum(t1 - t0, 1e-12))
-    ok = (i0 >= 0) & (newest[:, None] >= 0) & (snap | ((t1 - t0) <= max_gap_s)) & \
+    ok = (i0 >= 0) & (anchor[:, None] >= 0) & (snap | ((t1 - t0) <= max_gap_s)) & \
         (snap | (i1 > i0))
     older = np.where(ok, obs_ticks[np.clip(i0, 0, None)], -1)
     newer = np.where(ok & ~snap, obs_ticks[np.clip(i1, 0, None)], older)
     return older.astype(np.int64), newer.astype(np.int64), np.where(ok, weight, 0.0)
+
+
+def timed_history_by_imu(has_obs: np.ndarray, present: np.ndarray, stamp_s: np.ndarray,
+                         window: int, spacing_s: float, max_gap_s: float):
+    """timed_history for each IMU column of `present` [T, N], bracketed by the observations
+    that hold it (an IMU missing from one observation is interpolated between its neighbours
+    there, as the node's window does): (older, newer, weight), each [T, W, N]."""
+    per_imu = [timed_history(has_obs, stamp_s, window, spacing_s, max_gap_s,
+                             holds=present[:, k] > 0.5) for k in range(present.shape[1])]
+    return tuple(np.stack([h[i] for h in per_imu], axis=-1) for i in range(3))
 
 
 class Samples:
@@ -228,6 +242,11 @@ class Samples:
         self.starts, self.ticks = [], []
         obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
         state, obs, present, action, hist, newer, weight = [], [], [], [], [], [], []
+        # A window fixed in time is built IMU by IMU where some observation lacks an IMU (the
+        # histories [T, W, N] then); where every observation holds them all, once for all
+        # ([T, W]: the same windows, a twentieth of the memory).
+        by_imu = spacing_s is not None and any(
+            bool(np.any(r.present[r.has_obs] < 0.5)) for r in runs)
         offset = 0
         self.run_first = []
         for r in runs:
@@ -242,6 +261,9 @@ class Samples:
             if spacing_s is None:
                 h = history(r.has_obs, obs_window)
                 h1, w1 = h, np.zeros(h.shape)
+            elif by_imu:
+                h, h1, w1 = timed_history_by_imu(r.has_obs, r.present, r.stamp_s, obs_window,
+                                                 spacing_s, max_gap_s)
             else:
                 h, h1, w1 = timed_history(r.has_obs, r.stamp_s, obs_window, spacing_s, max_gap_s)
             hist.append(np.where(h >= 0, h + offset, -1))
@@ -327,6 +349,15 @@ class Samples:
                 todo = todo[held]
         return out
 
+    @staticmethod
+    def _entries(a, ticks, cols):
+        """The window histories `a` at `ticks` [B, n] for the placement columns `cols` [B, 5]:
+        [B, n, W, 5] where they are IMU by IMU ([T, W, N]), else [B, n, W, 1]."""
+        if a.ndim == 2:
+            return a[ticks][..., None]
+        w = np.arange(a.shape[1])[None, None, :, None]
+        return a[ticks[:, :, None, None], w, cols[:, None, None, :]]
+
     def _observe(self, rng, ticks, cols, drop_window, drop_tick, truncate):
         """Windows at `ticks` [B, n] for placements `cols` [B, 5]: obs [B, n, W*30] and
         present [B, n, W*5], with the augmentations: one IMU missing throughout a sample
@@ -334,15 +365,14 @@ class Samples:
         the samples, a window cut short (the first updates after a reset)."""
         b, n = ticks.shape
         w = self.window
-        h = self.hist[ticks]                                            # [B, n, W]
-        rows = h[..., None]                                             # [B, n, W, 1]
+        rows = self._entries(self.hist, ticks, cols)                    # [B, n, W, 1 or 5]
         c = cols[:, None, None, :]                                      # [B, 1, 1, 5]
         obs = self.obs[rows, c]                                         # [B, n, W, 5, 6]
-        present = self.present[rows, c] * (h >= 0)[..., None]          # [B, n, W, 5]
+        present = self.present[rows, c] * (rows >= 0)                   # [B, n, W, 5]
         if self.spacing_s is not None:
-            # The entry between two observations: blended, present where both are.
-            rows1 = self.hist_newer[ticks][..., None]
-            wt = self.hist_weight[ticks][..., None, None]               # [B, n, W, 1, 1]
+            # The entry between two observations (of its IMU): blended, present where both are.
+            rows1 = self._entries(self.hist_newer, ticks, cols)
+            wt = self._entries(self.hist_weight, ticks, cols)[..., None]  # [B, n, W, 1 or 5, 1]
             obs = (1.0 - wt) * obs + wt * self.obs[rows1, c]
             present = present * self.present[rows1, c]
         if drop_window > 0:

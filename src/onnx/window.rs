@@ -4,10 +4,12 @@
 //! Two kinds, as the manifest says (`dims.obs_window`, `dims.obs_window_time`):
 //! - **the last W observations** (the default): each observation moves the window by one entry;
 //! - **a window fixed in time**: entry j (newest last) is the observation interpolated at
-//!   `t_n - (W - 1 - j) * spacing`, `t_n` the newest observation's stamp, linear between the
-//!   two observations that bracket that time, present where both are (a time within
-//!   [`SNAP_NS`] of an observation's stamp is that observation). Absent before the oldest
-//!   observation kept and across a gap longer than `max_gap_s`. The same input at every rate.
+//!   `t_n - (W - 1 - j) * spacing`, `t_n` the newest observation's stamp, IMU by IMU: linear
+//!   between the two observations holding that IMU that bracket that time (a time within
+//!   [`SNAP_NS`] of an observation's stamp is that observation), so an IMU missing from one
+//!   observation (a message lost) is interpolated across it. Absent before the oldest
+//!   observation kept, after the IMU's newest one, and across a gap of the IMU's longer than
+//!   `max_gap_s`. The same input at every rate.
 //!
 //! The trainer builds the same windows (`models/training/data.py`: `history`, `timed_history`);
 //! `tests/data/timed_window_case.json` holds one case both must reproduce.
@@ -58,8 +60,8 @@ pub enum WindowError {
 }
 
 impl ObservationWindow {
-    /// An empty window of `window` entries of `raw` values over `slots` IMUs; fixed in time
-    /// when `time` is given.
+    /// An empty window of `window` entries of `raw` values over `slots` IMUs (`raw / slots`
+    /// values each, IMU by IMU, as the manifest's dims hold); fixed in time when `time` is given.
     pub fn new(raw: usize, slots: usize, window: usize, time: Option<WindowTime>) -> Self {
         let timed = time.map(|t| {
             let span_s = t.spacing_s * (window.saturating_sub(1)) as f64;
@@ -163,49 +165,58 @@ impl TimedHistory {
     }
 
     /// Interpolate the window's W entries from the ring, in ages before the newest stamp
-    /// (exact integer nanoseconds; the lag of entry j is (W - 1 - j) * spacing).
+    /// (exact integer nanoseconds; the lag of entry j is (W - 1 - j) * spacing), each IMU from
+    /// the observations that hold it: an IMU missing from one observation is interpolated
+    /// between its neighbours there, as if that observation had not been made for it.
     fn fill(&self, window: usize, raw: usize, slots: usize, obs: &mut [f32], present: &mut [f32]) {
+        let per = raw / slots;
         let t_n = self.stamps[self.newest];
         let age = |back: usize| (t_n - self.stamps[self.slot(back)]) as f64;
+        let holds = |back: usize, k: usize| self.present[self.slot(back) * slots + k] > 0.0;
         let snap = SNAP_NS as f64;
-        // `back` walks from the newest entry to older ones as the lags grow.
-        let mut back = 0;
-        for j in (0..window).rev() {
-            let lag = (window - 1 - j) as f64 * self.spacing_ns;
-            // The newest entry at or before the time (within SNAP_NS).
-            while back < self.len && age(back) < lag - snap {
-                back += 1;
-            }
-            let o = &mut obs[j * raw..(j + 1) * raw];
-            let p = &mut present[j * slots..(j + 1) * slots];
-            if back >= self.len {
+        for k in 0..slots {
+            // `back` walks from the newest observation to older ones as the lags grow; `newer`
+            // is the oldest observation newer than `back` that holds IMU k.
+            let mut back = 0;
+            let mut newer = None;
+            for j in (0..window).rev() {
+                let lag = (window - 1 - j) as f64 * self.spacing_ns;
+                // The newest observation holding IMU k at or before the time (within SNAP_NS).
+                while back < self.len && (age(back) < lag - snap || !holds(back, k)) {
+                    if holds(back, k) {
+                        newer = Some(back);
+                    }
+                    back += 1;
+                }
+                let at = j * raw + k * per;
+                let o = &mut obs[at..at + per];
+                let p = &mut present[j * slots + k];
+                *p = 0.0;
                 o.fill(0.0);
-                p.fill(0.0);
-                continue;
-            }
-            let older = self.slot(back);
-            let a0 = age(back);
-            if (a0 - lag).abs() <= snap {
-                o.copy_from_slice(&self.values[older * raw..(older + 1) * raw]);
-                p.copy_from_slice(&self.present[older * slots..(older + 1) * slots]);
-                continue;
-            }
-            // The time lies after `older`: back > 0 here (lag >= 0), a newer entry brackets it.
-            let newer = self.slot(back - 1);
-            let a1 = age(back - 1);
-            if a0 - a1 > self.max_gap_ns {
-                o.fill(0.0);
-                p.fill(0.0);
-                continue;
-            }
-            // w = (q - t0) / (t1 - t0): entry = (1 - w) * older + w * newer
-            let w = (a0 - lag) / (a0 - a1);
-            for (i, v) in o.iter_mut().enumerate() {
-                let (x0, x1) = (self.values[older * raw + i], self.values[newer * raw + i]);
-                *v = ((1.0 - w) * f64::from(x0) + w * f64::from(x1)) as f32;
-            }
-            for (k, f) in p.iter_mut().enumerate() {
-                *f = self.present[older * slots + k] * self.present[newer * slots + k];
+                if back >= self.len {
+                    continue;
+                }
+                let older = self.slot(back) * raw + k * per;
+                let a0 = age(back);
+                if (a0 - lag).abs() <= snap {
+                    o.copy_from_slice(&self.values[older..older + per]);
+                    *p = 1.0;
+                    continue;
+                }
+                // The time lies after `older`: absent unless an observation of IMU k brackets it.
+                let Some(nb) = newer else { continue };
+                let a1 = age(nb);
+                if a0 - a1 > self.max_gap_ns {
+                    continue;
+                }
+                let newer_at = self.slot(nb) * raw + k * per;
+                // w = (q - t0) / (t1 - t0): entry = (1 - w) * older + w * newer
+                let w = (a0 - lag) / (a0 - a1);
+                for (i, v) in o.iter_mut().enumerate() {
+                    let (x0, x1) = (self.values[older + i], self.values[newer_at + i]);
+                    *v = ((1.0 - w) * f64::from(x0) + w * f64::from(x1)) as f32;
+                }
+                *p = 1.0;
             }
         }
     }
@@ -293,6 +304,38 @@ mod tests {
         // After a reset an earlier stamp is fine.
         win.push(5, |_| 3.0, |_| true).unwrap();
         assert_eq!(win.present(), &[0.0, 0.0, 1.0]);
+    }
+
+    /// A lost message: the IMU missing from one observation is interpolated between its own
+    /// neighbours there, the others as before; missing from the newest, only its newest entry
+    /// is absent.
+    #[test]
+    fn an_imu_missing_from_one_observation_is_interpolated_across_it() {
+        let time = WindowTime {
+            spacing_s: 0.1,
+            max_gap_s: 0.5,
+        };
+        let mut win = ObservationWindow::new(12, 2, 3, Some(time));
+        let ms = 1_000_000;
+        // Values ramp with time (slot 1 ten above slot 0); slot 1 lost at 100 ms.
+        let ramp =
+            |t_ms: i64| move |i: usize| (t_ms as f32) * 1e-3 + if i < 6 { 0.0 } else { 10.0 };
+        win.push(0, ramp(0), |_| true).unwrap();
+        win.push(100 * ms, ramp(100), |s| s == 0).unwrap();
+        // Entries at -100 (none yet), 0 and 100 ms: slot 1 absent after its newest message.
+        assert_eq!(win.present(), &[0.0, 0.0, 1.0, 1.0, 1.0, 0.0]);
+        win.push(200 * ms, ramp(200), |_| true).unwrap();
+        // Entries at 0, 100 and 200 ms: all present, slot 1 at 100 ms from 0 and 200 ms.
+        assert_eq!(win.present(), &[1.0; 6]);
+        for (j, t) in [0.0f32, 0.1, 0.2].iter().enumerate() {
+            assert!((win.obs()[j * 12] - t).abs() < 1e-6, "slot 0, entry {j}");
+            assert!(
+                (win.obs()[j * 12 + 6] - (t + 10.0)).abs() < 1e-5,
+                "slot 1, entry {j}"
+            );
+        }
+        win.push(300 * ms, ramp(300), |s| s == 0).unwrap();
+        assert_eq!(win.present(), &[1.0, 1.0, 1.0, 1.0, 1.0, 0.0]);
     }
 
     #[test]
