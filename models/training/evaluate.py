@@ -27,7 +27,10 @@ AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
     ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs (denkf-pe-te-timed-more-runs-2, the default)',
+     'then 1920 push runs, then 24000 more (denkf-pe-te-timed-more-runs-3, the default)',
+     'denkf-pe-te-timed-more-runs-3', 'denkf', ()),
+    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
+     'then 1920 push runs (denkf-pe-te-timed-more-runs-2)',
      'denkf-pe-te-timed-more-runs-2', 'denkf', ()),
     ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 + 2 x 12000 steps more, '
      'the error weighted per rate (denkf-pe-te-timed-rate-weighted-2)',
@@ -66,6 +69,9 @@ ESTIMATORS = (
     ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
      'then 1920 push runs (denkf-pe-te-timed-more-runs-2)',
      'denkf-pe-te-timed-more-runs-2', 'sensor_only', ()),
+    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
+     'then 1920 push runs, then 24000 more (denkf-pe-te-timed-more-runs-3)',
+     'denkf-pe-te-timed-more-runs-3', 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
