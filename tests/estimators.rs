@@ -169,13 +169,27 @@ fn replay_with_config(config: &str) -> (serde_json::Value, String) {
 
 #[test]
 fn the_baselines_trained_end_to_end_run_from_their_launch_configs() {
-    // models/dekf-pe-te and models/dpf-pe-te: the shipped DEnKF's modules trained on through
+    // models/dekf-pe-te and models/dpf-pe-te: a shipped DEnKF's modules trained on through
     // their own filter. Each launch config runs its model with the filter it was trained
     // through (no warning), tracks the demo bag as well as that filter on the modules it
-    // started from (within 10%), and beats the open loop.
-    let open_loop = replay_mae("open_loop", &[])["pos_mae_mm"].as_f64().unwrap();
-    // (launch config, its estimator and ensemble size)
-    for (config, estimator, size) in [("dekf_pe_te", "dekf", 32), ("dpf_pe_te", "dpf", 32)] {
+    // started from (within 10%; the start named by its manifest, not the default model), and
+    // beats the open loop.
+    // (launch config, its model, its estimator and ensemble size)
+    for (config, model, estimator, size) in [
+        ("dekf_pe_te", "models/dekf-pe-te", "dekf", 32),
+        ("dpf_pe_te", "models/dpf-pe-te", "dpf", 32),
+    ] {
+        let manifest: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(common::root().join(model).join("manifest.json")).unwrap(),
+        )
+        .unwrap();
+        let start_name = manifest["training"]["metrics"]["init_from"]["config"]
+            .as_str()
+            .unwrap_or_else(|| panic!("{model}: no training.metrics.init_from.config"));
+        let start_dir = format!("filter.model_dir:=models/{start_name}");
+        let open_loop = replay_mae("open_loop", &["-p", &start_dir])["pos_mae_mm"]
+            .as_f64()
+            .unwrap();
         let (s, stderr) = replay_with_config(config);
         assert_eq!(s["estimator"], estimator, "{s}");
         assert_eq!(s["filter_errors"], 0, "{config}: {s}");
@@ -183,13 +197,13 @@ fn the_baselines_trained_end_to_end_run_from_their_launch_configs() {
         let (updated, steps) = (s["updated"].as_u64().unwrap(), s["steps"].as_u64().unwrap());
         assert!(updated >= steps * 95 / 100, "{config}: {s}");
         let trained = s["pos_mae_mm"].as_f64().unwrap();
-        let start = replay_mae(estimator, &["-p", &format!("filter.ensemble_size:={size}")])
-            ["pos_mae_mm"]
+        let ensemble = format!("filter.ensemble_size:={size}");
+        let start = replay_mae(estimator, &["-p", &start_dir, "-p", &ensemble])["pos_mae_mm"]
             .as_f64()
             .unwrap();
         assert!(
             trained < 1.1 * start,
-            "{config}: {trained} mm, its start's modules {start} mm"
+            "{config}: {trained} mm, its start's modules ({start_name}) {start} mm"
         );
         assert!(
             trained < open_loop,
