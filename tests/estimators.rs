@@ -179,11 +179,8 @@ fn the_baselines_trained_end_to_end_run_from_their_launch_configs() {
         ("dekf_pe_te", "models/dekf-pe-te", "dekf", 32),
         ("dpf_pe_te", "models/dpf-pe-te", "dpf", 32),
     ] {
-        let manifest: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(common::root().join(model).join("manifest.json")).unwrap(),
-        )
-        .unwrap();
-        let start_name = manifest["training"]["metrics"]["init_from"]["config"]
+        let manifest = tensegrity_denkf::onnx::Manifest::load(common::root().join(model)).unwrap();
+        let start_name = manifest.training.metrics["init_from"]["config"]
             .as_str()
             .unwrap_or_else(|| panic!("{model}: no training.metrics.init_from.config"));
         let start_dir = format!("filter.model_dir:=models/{start_name}");

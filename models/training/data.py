@@ -199,7 +199,8 @@ def timed_history(has_obs: np.ndarray, stamp_s: np.ndarray, window: int, spacing
         return none, none.copy(), np.zeros((t, window))
     t_obs = stamp_s[obs_ticks]
     anchor = np.searchsorted(anchor_ticks, np.arange(t), side='right') - 1   # [T] into anchor_ticks
-    newest = np.searchsorted(obs_ticks, np.arange(t), side='right') - 1      # [T] into obs_ticks
+    newest = anchor if holds is None else \
+        np.searchsorted(obs_ticks, np.arange(t), side='right') - 1          # [T] into obs_ticks
     lag = (window - 1 - np.arange(window))[None, :] * spacing_s              # [1, W]
     q = stamp_s[anchor_ticks[np.clip(anchor, 0, None)]][:, None] - lag       # [T, W]
     i0 = np.searchsorted(t_obs, q + SNAP_S, side='right') - 1                # last at or before q
