@@ -68,11 +68,15 @@ if [ "$train" = 1 ]; then
   train_want=$(sha256sum requirements-train.txt | cut -d' ' -f1)
   if [ "$(cat "$train_stamp" 2>/dev/null)" != "$train_want" ]; then
     # requirements-train.txt pins torch's whole dependency closure (less triton): --no-deps.
-    # No wheel cache: the ~3 GB of downloads would stay on disk beside the installed copy.
-    need_free_gib 8 "PyTorch (~3 GB download, ~4.5 GB installed)"
+    # One wheel per pip call and no wheel cache: pip keeps every download of a call until the
+    # call ends, so at most one wheel (torch's, under 1 GB) sits beside the installed copy; the
+    # ~3 GB of downloads in one call would need them all there at once.
+    need_free_gib 6 "PyTorch (~4.5 GB installed, one wheel of up to 1 GB downloaded at a time)"
     echo "setup: pip install -r requirements-train.txt (PyTorch: ~3 GB, a few minutes)"
-    .venv/bin/pip install -q --disable-pip-version-check --no-cache-dir --no-deps \
-      -r requirements-train.txt
+    sed -e 's/#.*//' -e 's/[[:space:]]//g' requirements-train.txt | grep -v '^$' |
+      while read -r requirement; do
+        .venv/bin/pip install -q --disable-pip-version-check --no-cache-dir --no-deps "$requirement"
+      done
     # Every requirement met but the one left out on purpose.
     missing=$(.venv/bin/pip check --disable-pip-version-check | grep -v -e '^No broken' -e ' triton' || true)
     if [ -n "$missing" ]; then
