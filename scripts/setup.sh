@@ -69,9 +69,9 @@ if [ "$train" = 1 ]; then
   if [ "$(cat "$train_stamp" 2>/dev/null)" != "$train_want" ]; then
     # requirements-train.txt pins torch's whole dependency closure (less triton): --no-deps.
     # One wheel per pip call and no wheel cache: pip keeps every download of a call until the
-    # call ends, so at most one wheel (torch's, under 1 GB) sits beside the installed copy; the
-    # ~3 GB of downloads in one call would need them all there at once.
-    need_free_gib 6 "PyTorch (~4.5 GB installed, one wheel of up to 1 GB downloaded at a time)"
+    # call ends, so at most one wheel (the largest, torch's, 0.54 GB) sits beside the installed
+    # copy; the ~3 GB of downloads in one call would need them all there at once.
+    need_free_gib 6 "PyTorch (~4.5 GB installed, one wheel of up to 0.54 GB downloaded at a time)"
     echo "setup: pip install -r requirements-train.txt (PyTorch: ~3 GB, a few minutes)"
     sed -e 's/#.*//' -e 's/[[:space:]]//g' requirements-train.txt | grep -v '^$' |
       while read -r requirement; do
