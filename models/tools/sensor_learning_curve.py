@@ -11,7 +11,7 @@
 The sanity check beside the staged trainer (models/training/train.py): the pipeline's own
 `nets.Sensor` (the shipped architecture: the last 12 observations of each IMU with its label's
 positional embedding through one shared encoder, the newest pressure command) fitted to the tip
-position only, on the push runs `P*_<rate>` of `out/arrays/train` (python -m models.training
+position only, on the push runs `P*_<rate>` (`--runs 'P*,Q*'`: both push sets) of `out/arrays/train` (python -m models.training
 prepare), with a placement drawn per sample (never a held-out one). Validation is the last 10%
 of every run, as in the trainer; no test or calibration bag is read. Every 1000 steps it logs
 the position MAE (mm) on 8192 validation ticks and on 8192 training ticks (no augmentation),
@@ -65,9 +65,11 @@ def train(args):
     from models.training.data import Normalisation, Samples, load_runs, split_run
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
-    dirs = sorted(glob.glob(str(args.data / f'P*_{args.rate}')))
+    dirs = sorted(d for prefix in args.runs.split(',')
+                  for d in glob.glob(str(args.data / f'{prefix}_{args.rate}')))
     if not dirs:
-        raise SystemExit(f'no runs {args.data}/P*_{args.rate} (python -m models.training prepare)')
+        raise SystemExit(f'no runs {args.runs} at {args.data}/*_{args.rate} '
+                         '(python -m models.training prepare)')
     split = [split_run(r, 0.1) for r in load_runs(dirs, True)]
     train_runs, val_runs = [t for t, _ in split], [v for _, v in split]
     norm = Normalisation.fit(train_runs)
@@ -118,7 +120,7 @@ def train(args):
             print(line, flush=True)
     log.close()
     (args.out / 'curve.json').write_text(json.dumps(
-        {'rate': args.rate, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
+        {'rate': args.rate, 'runs_glob': args.runs, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
          'label_code': args.label_code, 'action_lags_s': lags,
          'encoder': list(args.encoder), 'hidden': list(args.hidden),
          'obs_window_spacing_s': args.spacing,
@@ -131,6 +133,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--data', type=Path, default=ROOT / 'out' / 'arrays' / 'train')
     ap.add_argument('--rate', default='30hz', help='which P*_<rate> runs (a glob: *hz for all)')
+    ap.add_argument('--runs', default='P*',
+                    help="which runs, comma-separated globs before '_<rate>' (P*,Q*: both push sets)")
     ap.add_argument('--steps', type=int, default=30000)
     ap.add_argument('--lr', type=float, default=1e-3)
     ap.add_argument('--window', type=int, default=12)
