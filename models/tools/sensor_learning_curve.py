@@ -11,9 +11,10 @@
 The sanity check beside the staged trainer (models/training/train.py): the pipeline's own
 `nets.Sensor` (the shipped architecture: the last 12 observations of each IMU with its label's
 positional embedding through one shared encoder, the newest pressure command) fitted to the tip
-position only, on the push runs `P*_<rate>` (`--runs 'P*,Q*'`: both push sets) of `out/arrays/train` (python -m models.training
-prepare), with a placement drawn per sample (never a held-out one). Validation is the last 10%
-of every run, as in the trainer; no test or calibration bag is read. Every 1000 steps it logs
+position only, on the push runs `P*_<rate>` (`--runs 'P*,Q*'`: both push sets) of
+`out/arrays/train` (python -m models.training prepare), with a placement drawn per sample (never
+a held-out one). Validation is the last 10% of every run, as in the trainer; no test or
+calibration bag is read. Every 1000 steps it logs
 the position MAE (mm) on 8192 validation ticks and on 8192 training ticks (no augmentation),
 one thread, AdamW with the trainer's cosine decay.
 """
@@ -132,7 +133,7 @@ def train(args):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--data', type=Path, default=ROOT / 'out' / 'arrays' / 'train')
-    ap.add_argument('--rate', default='30hz', help='which P*_<rate> runs (a glob: *hz for all)')
+    ap.add_argument('--rate', default='30hz', help="the runs' rate, after '_' (a glob: *hz for all)")
     ap.add_argument('--runs', default='P*',
                     help="which runs, comma-separated globs before '_<rate>' (P*,Q*: both push sets)")
     ap.add_argument('--steps', type=int, default=30000)
