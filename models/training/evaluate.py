@@ -27,7 +27,11 @@ AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
     ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 more (denkf-pe-te-timed-more-runs-4, the default)',
+     'then 1920 push runs, then 2 x 24000 + 30000 more (denkf-pe-te-timed-more-runs-5, '
+     'the default)',
+     'denkf-pe-te-timed-more-runs-5', 'denkf', ()),
+    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
+     'then 1920 push runs, then 2 x 24000 more (denkf-pe-te-timed-more-runs-4)',
      'denkf-pe-te-timed-more-runs-4', 'denkf', ()),
     ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
      'then 1920 push runs, then 24000 more (denkf-pe-te-timed-more-runs-3)',
@@ -78,6 +82,9 @@ ESTIMATORS = (
     ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
      'then 1920 push runs, then 2 x 24000 more (denkf-pe-te-timed-more-runs-4)',
      'denkf-pe-te-timed-more-runs-4', 'sensor_only', ()),
+    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
+     'then 1920 push runs, then 2 x 24000 + 30000 more (denkf-pe-te-timed-more-runs-5)',
+     'denkf-pe-te-timed-more-runs-5', 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
