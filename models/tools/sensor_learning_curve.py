@@ -121,8 +121,8 @@ def train(args):
             print(line, flush=True)
     log.close()
     (args.out / 'curve.json').write_text(json.dumps(
-        {'rate': args.rate, 'runs_glob': args.runs, 'steps': args.steps, 'augment': args.augment, 'runs': len(dirs),
-         'label_code': args.label_code, 'action_lags_s': lags,
+        {'rate': args.rate, 'runs_glob': args.runs, 'steps': args.steps, 'augment': args.augment,
+         'runs': len(dirs), 'label_code': args.label_code, 'action_lags_s': lags,
          'encoder': list(args.encoder), 'hidden': list(args.hidden),
          'obs_window_spacing_s': args.spacing,
          'curve': [dict(zip(('step', 'val_mae_mm', 'train_mae_mm', 'seconds'), r))
