@@ -609,3 +609,71 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
         "{stderr}"
     );
 }
+
+/// `models/tools/average_sensor.py` on two shipped models of one line: the result's sensor is
+/// the mean of theirs weight by weight, every other module is the last one's, its manifest
+/// names both, and the node replays it.
+#[test]
+fn averaging_two_models_sensors_gives_a_model_the_node_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("averaged");
+    let parents = [
+        "models/denkf-pe-te-timed-more-runs-4",
+        "models/denkf-pe-te-timed-more-runs-5",
+    ];
+    let tool = Command::new(common::python())
+        .current_dir(common::root())
+        .arg("models/tools/average_sensor.py")
+        .args(parents)
+        .args(["--name", "averaged", "--out", model.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let log = ok("average_sensor.py", tool);
+    assert!(
+        log.contains("sensor tensors averaged over 2 models"),
+        "{log}"
+    );
+    // Rebuilt from the three directories' graphs, weight by weight.
+    let check = r#"
+import sys, tempfile, torch
+from pathlib import Path
+from models.training.from_model import checkpoint_from_model
+with tempfile.TemporaryDirectory() as t:
+    a, b, m = (torch.load(checkpoint_from_model(Path(p), Path(t) / f'{i}.pt'),
+                          weights_only=False)['nets'] for i, p in enumerate(sys.argv[1:]))
+for k in m:
+    want = (a[k] + b[k]) / 2 if k.startswith('sensor.') else b[k]
+    assert torch.allclose(m[k], want, atol=1e-6), k
+assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith('sensor.'))
+print('checked', len(m))
+"#;
+    let checked = Command::new(common::python())
+        .current_dir(common::root())
+        .args(["-c", check])
+        .args(parents)
+        .arg(&model)
+        .output()
+        .unwrap();
+    let log = ok("the averaged weights", checked);
+    assert!(log.contains("checked"), "{log}");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["name"], "averaged");
+    let over = &manifest["training"]["metrics"]["sensor_weights_averaged_over"];
+    assert_eq!(over.as_array().map(Vec::len), Some(2), "{over}");
+    tiny_runs(dir.path());
+    let (s, _) = replay_tiny(dir.path(), model.to_str().unwrap(), "denkf");
+    assert!(s["updated"].as_u64().unwrap() > 50, "{s}");
+    // Its error is its parents' kind of error, not a broken model's.
+    let (last, _) = replay_tiny(dir.path(), parents[1], "denkf");
+    let (mae, parent) = (
+        s["pos_mae_mm"].as_f64().unwrap(),
+        last["pos_mae_mm"].as_f64().unwrap(),
+    );
+    assert!(
+        mae < 1.3 * parent,
+        "averaged {mae} mm, {} {parent} mm",
+        parents[1]
+    );
+}

@@ -57,7 +57,10 @@ def checkpoint_from_model(model_dir: Path, out_path: Path) -> Path:
     """Writes a checkpoint (the trainer's format, at the end of its stages) of the model in
     `model_dir` to `out_path`; returns it."""
     manifest = json.loads((model_dir / 'manifest.json').read_text())
-    config_path = CONFIGS / f'{manifest["name"]}.json'
+    # A model made from others' weights (models/tools/average_sensor.py) names the config
+    # that has its architecture; a trained one is its config's name.
+    architecture = manifest['training']['metrics'].get('architecture_config', manifest['name'])
+    config_path = CONFIGS / f'{architecture}.json'
     if not config_path.is_file():
         raise SystemExit(f'{model_dir}: no training config {config_path} for its architecture')
     config = json.loads(config_path.read_text())
