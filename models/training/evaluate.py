@@ -27,8 +27,12 @@ AFTER_PUSH_S = 0.5
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
     ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
+     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 2 x 40000 more '
+     '(denkf-pe-te-timed-more-runs-8, the default)',
+     'denkf-pe-te-timed-more-runs-8', 'denkf', ()),
+    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
      'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 40000 more '
-     '(denkf-pe-te-timed-more-runs-7, the default)',
+     '(denkf-pe-te-timed-more-runs-7)',
      'denkf-pe-te-timed-more-runs-7', 'denkf', ()),
     ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
      'then 1920 push runs, then 2 x 24000 + 30000 + 45000 more (denkf-pe-te-timed-more-runs-6)',
@@ -98,6 +102,10 @@ ESTIMATORS = (
      'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 40000 more '
      '(denkf-pe-te-timed-more-runs-7)',
      'denkf-pe-te-timed-more-runs-7', 'sensor_only', ()),
+    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
+     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 2 x 40000 more '
+     '(denkf-pe-te-timed-more-runs-8)',
+     'denkf-pe-te-timed-more-runs-8', 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
