@@ -24,31 +24,31 @@ from . import protocol
 ROOT = Path(__file__).resolve().parents[2]
 SEED = 0
 AFTER_PUSH_S = 0.5
+# The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
+# 1440 then 1920 push runs, then the steps given), newest first; the newest is the default.
+MORE_RUNS_ROUNDS = (
+    ('denkf-pe-te-timed-more-runs-8', '2 x 24000 + 30000 + 45000 + 2 x 40000'),
+    ('denkf-pe-te-timed-more-runs-7', '2 x 24000 + 30000 + 45000 + 40000'),
+    ('denkf-pe-te-timed-more-runs-6', '2 x 24000 + 30000 + 45000'),
+    ('denkf-pe-te-timed-more-runs-5', '2 x 24000 + 30000'),
+    ('denkf-pe-te-timed-more-runs-4', '2 x 24000'),
+    ('denkf-pe-te-timed-more-runs-3', '24000'),
+    ('denkf-pe-te-timed-more-runs-2', None),
+)
+
+
+def more_runs_row(model, steps, mode):
+    """The ESTIMATORS row of one of MORE_RUNS_ROUNDS: the filter (`denkf`) or its sensor alone."""
+    prefix = 'DEnKF-PE+TE, the sensor' if mode == 'denkf' else 'sensor model alone, that'
+    then = f', then {steps} more' if steps else ''
+    default = ', the default' if mode == 'denkf' and model == MORE_RUNS_ROUNDS[0][0] else ''
+    return (f'{prefix} of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 then '
+            f'1920 push runs{then} ({model}{default})', model, mode, ())
+
+
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 2 x 40000 more '
-     '(denkf-pe-te-timed-more-runs-8, the default)',
-     'denkf-pe-te-timed-more-runs-8', 'denkf', ()),
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 40000 more '
-     '(denkf-pe-te-timed-more-runs-7)',
-     'denkf-pe-te-timed-more-runs-7', 'denkf', ()),
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 more (denkf-pe-te-timed-more-runs-6)',
-     'denkf-pe-te-timed-more-runs-6', 'denkf', ()),
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 more (denkf-pe-te-timed-more-runs-5)',
-     'denkf-pe-te-timed-more-runs-5', 'denkf', ()),
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 more (denkf-pe-te-timed-more-runs-4)',
-     'denkf-pe-te-timed-more-runs-4', 'denkf', ()),
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 24000 more (denkf-pe-te-timed-more-runs-3)',
-     'denkf-pe-te-timed-more-runs-3', 'denkf', ()),
-    ('DEnKF-PE+TE, the sensor of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs (denkf-pe-te-timed-more-runs-2)',
-     'denkf-pe-te-timed-more-runs-2', 'denkf', ()),
+    *(more_runs_row(model, steps, 'denkf') for model, steps in MORE_RUNS_ROUNDS),
     ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 + 2 x 12000 steps more, '
      'the error weighted per rate (denkf-pe-te-timed-rate-weighted-2)',
      'denkf-pe-te-timed-rate-weighted-2', 'denkf', ()),
@@ -83,29 +83,7 @@ ESTIMATORS = (
     ('sensor model alone, window fixed in time, twice the data, 16000 + 2 x 12000 steps more, the '
      'error weighted per rate (denkf-pe-te-timed-rate-weighted-2)',
      'denkf-pe-te-timed-rate-weighted-2', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs (denkf-pe-te-timed-more-runs-2)',
-     'denkf-pe-te-timed-more-runs-2', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 24000 more (denkf-pe-te-timed-more-runs-3)',
-     'denkf-pe-te-timed-more-runs-3', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 more (denkf-pe-te-timed-more-runs-4)',
-     'denkf-pe-te-timed-more-runs-4', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 more (denkf-pe-te-timed-more-runs-5)',
-     'denkf-pe-te-timed-more-runs-5', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 more (denkf-pe-te-timed-more-runs-6)',
-     'denkf-pe-te-timed-more-runs-6', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 40000 more '
-     '(denkf-pe-te-timed-more-runs-7)',
-     'denkf-pe-te-timed-more-runs-7', 'sensor_only', ()),
-    ('sensor model alone, that of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 '
-     'then 1920 push runs, then 2 x 24000 + 30000 + 45000 + 2 x 40000 more '
-     '(denkf-pe-te-timed-more-runs-8)',
-     'denkf-pe-te-timed-more-runs-8', 'sensor_only', ()),
+    *(more_runs_row(model, steps, 'sensor_only') for model, steps in reversed(MORE_RUNS_ROUNDS)),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
