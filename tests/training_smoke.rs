@@ -415,6 +415,27 @@ fn a_sensor_window_fixed_in_time_trains_exports_and_replays() {
     }
 }
 
+/// The trainer reads its runs from disk one at a time and writes their ticks into arrays
+/// allocated once: on runs at three rates its normalisation is numpy's over all the runs, and
+/// its samples are the runs' ticks end to end, drawing the same batches as samples built from
+/// the runs in memory (`models/tools/samples_check.py`, which fails naming any difference).
+#[test]
+fn the_trainer_builds_its_samples_one_run_at_a_time() {
+    let dir = tempfile::tempdir().unwrap();
+    tiny_runs_at(dir.path(), &[("a", 5), ("b", 12), ("c", 30)]);
+    let check = Command::new(common::python())
+        .current_dir(common::root())
+        .args(["models/tools/samples_check.py", "--data"])
+        .arg(dir.path().join("arrays"))
+        .output()
+        .unwrap();
+    let out = ok("samples_check", check);
+    assert!(
+        out.contains("3 runs") && out.contains("no difference"),
+        "{out}"
+    );
+}
+
 /// `sensor_rate_weighting: inverse_mse` weighs each training tick by 1 / its rate's current
 /// mean error: on runs at two rates the manifest records one weight per trained rate (averaging
 /// 1, not equal) and the sensor's error per rate; an unknown weighting is refused by name.

@@ -82,6 +82,13 @@ def load_runs(directories, velocity_state: bool = True):
     return [load_run(Path(p), velocity_state) for p in directories]
 
 
+def running_sum(total, rows):
+    """`total` [D] plus the rows [K, D] (float64), added one after another: numpy sums a 2-D
+    array's rows along axis 0 in order, so the sums of runs taken this way run by run are
+    exactly the sum of the runs concatenated."""
+    return np.sum(np.concatenate([total[None], np.asarray(rows, dtype=np.float64)]), axis=0)
+
+
 @dataclass
 class Normalisation:
     """Per-dimension z-scores in physical units: model = (physical - mean) / std. The IMU
@@ -96,15 +103,27 @@ class Normalisation:
 
     @staticmethod
     def fit(runs):
-        def stats(x):
-            mean = x.mean(axis=0)
-            std = np.maximum(x.std(axis=0), STD_FLOOR)
-            return mean.astype(np.float64), std.astype(np.float64)
-        s = np.concatenate([r.state[r.valid] for r in runs])
-        o = np.concatenate([r.obs[r.valid].reshape(-1, 6) for r in runs]).astype(np.float64)
-        a = np.concatenate([r.action[r.valid] for r in runs]).astype(np.float64)
-        om, osd = stats(o)
-        return Normalisation(*stats(s), np.tile(om, SLOTS), np.tile(osd, SLOTS), *stats(a))
+        """The statistics of the valid ticks of `runs` (a sequence of Run, a list or RunParts,
+        read one run at a time, twice: the means, then the mean squared deviations, as numpy's
+        std does), exactly those of all their valid ticks concatenated."""
+        def rows(r):   # state, IMU readings (pooled over the mounts), action
+            return (r.state[r.valid], r.obs[r.valid].reshape(-1, 6), r.action[r.valid])
+        sums, counts = [None] * 3, [0] * 3
+        for r in runs:
+            for j, v in enumerate(rows(r)):
+                sums[j] = running_sum(np.zeros(v.shape[1]) if sums[j] is None else sums[j], v)
+                counts[j] += len(v)
+        if not all(counts):
+            raise ValueError('no valid tick to fit the normalisation on')
+        means = [t / k for t, k in zip(sums, counts)]
+        squares = [np.zeros_like(m) for m in means]
+        for r in runs:
+            deviations = [np.asarray(v, dtype=np.float64) - m for v, m in zip(rows(r), means)]
+            squares = [running_sum(q, np.multiply(d, d)) for q, d in zip(squares, deviations)]
+        stds = [np.maximum(np.sqrt(q / k), STD_FLOOR) for q, k in zip(squares, counts)]
+        (state_mean, obs_mean, action_mean), (state_std, obs_std, action_std) = means, stds
+        return Normalisation(state_mean, state_std, np.tile(obs_mean, SLOTS),
+                             np.tile(obs_std, SLOTS), action_mean, action_std)
 
     def to_json(self):
         return {k: getattr(self, k).tolist() for k in self.__dataclass_fields__}
@@ -134,6 +153,45 @@ def split_run(run: Run, validation_share: float):
                    run.action[sl], run.state[sl], run.valid[sl], run.meta, run.has_obs[sl],
                    run.stamp_s[sl])
     return part(slice(0, cut)), part(slice(cut, None))
+
+
+class RunParts:
+    """The training (`part` 0) or validation (1) part, `split_run`, of each run directory, loaded
+    from disk when indexed: samples built from these hold one run in memory at a time, never all
+    of them (each run is read again for each pass over them)."""
+
+    def __init__(self, directories, velocity_state: bool, validation_share: float, part: int):
+        self.directories = [Path(d) for d in directories]
+        self.velocity_state = velocity_state
+        self.validation_share = validation_share
+        self.part = part
+
+    def __len__(self):
+        return len(self.directories)
+
+    def __getitem__(self, i):
+        run = load_run(self.directories[i], self.velocity_state)
+        return split_run(run, self.validation_share)[self.part]
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
+@dataclass
+class RunInfo:
+    """What samples keep of a run once its ticks are in their arrays."""
+    name: str
+    rate_hz: float
+    labels: np.ndarray      # [N] mount labels
+    valid: np.ndarray       # [T] bool
+    lacks_imu: bool         # some observation without one of the N IMUs
+    dims: tuple             # (N, A, S): IMUs, action and state sizes
+
+    @staticmethod
+    def of(run: Run):
+        return RunInfo(run.name, run.rate_hz, run.labels, run.valid.copy(),
+                       bool(np.any(run.present[run.has_obs] < 0.5)),
+                       (len(run.labels), run.action.shape[1], run.state.shape[1]))
 
 
 class PlacementSampler:
@@ -229,8 +287,12 @@ def timed_history_by_imu(has_obs: np.ndarray, present: np.ndarray, stamp_s: np.n
 
 class Samples:
     """The valid ticks and windows of some runs as normalised tensors, gathered on demand with a
-    placement drawn per sample (memory stays that of the runs). Each tick's observation is the
-    window of the last `obs_window` observations (W entries of 5 IMUs, the newest last)."""
+    placement drawn per sample (memory stays that of the runs' ticks). Each tick's observation is
+    the window of the last `obs_window` observations (W entries of 5 IMUs, the newest last).
+
+    `runs`: a sequence of Run (a list, or RunParts loading each from disk), read twice: once for
+    the sizes, once to write each run's ticks into arrays allocated once for all of them. No run
+    is kept: the samples hold their arrays and a RunInfo per run."""
 
     def __init__(self, runs, norm: Normalisation, length: int, fixed_placement=None,
                  obs_window: int = 1, spacing_s=None, max_gap_s: float = 0.5):
@@ -238,27 +300,39 @@ class Samples:
         # A window fixed in time (entries spacing_s apart, interpolated) or, None, the last W
         # observations.
         self.spacing_s = spacing_s
-        self.runs = runs
-        self.sampler = PlacementSampler(runs, fixed_placement)
-        self.starts, self.ticks = [], []
-        obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
-        state, obs, present, action, hist, newer, weight = [], [], [], [], [], [], []
+        self.info = [RunInfo.of(runs[i]) for i in range(len(runs))]
+        if not self.info:
+            raise ValueError('no runs to sample from')
+        dims = {i.dims for i in self.info}
+        if len(dims) != 1:
+            raise ValueError(f'runs with different IMU, action or state sizes {sorted(dims)}')
+        (n_imu, n_action, n_state), = dims
+        self.sampler = PlacementSampler(self.info, fixed_placement)
+        lengths = np.array([len(i.valid) for i in self.info], dtype=np.int64)
+        self.run_first = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        total = int(lengths.sum())
         # A window fixed in time is built IMU by IMU where some observation lacks an IMU (the
         # histories [T, W, N] then); where every observation holds them all, once for all
         # ([T, W]: the same windows, a twentieth of the memory).
-        by_imu = spacing_s is not None and any(
-            bool(np.any(r.present[r.has_obs] < 0.5)) for r in runs)
-        offset = 0
-        self.run_first = []
-        for r in runs:
-            self.run_first.append(offset)
-            t = len(r.valid)
-            self.ticks.append(np.nonzero(r.valid)[0] + offset)
-            state.append(((np.nan_to_num(r.state) - norm.state_mean) / norm.state_std)
-                         .astype(np.float32))
-            obs.append(((r.obs - obs_mean) / obs_std).astype(np.float32))
-            present.append(r.present.astype(np.float32))
-            action.append(((r.action - norm.action_mean) / norm.action_std).astype(np.float32))
+        by_imu = spacing_s is not None and any(i.lacks_imu for i in self.info)
+        hist_shape = (total, obs_window, n_imu) if by_imu else (total, obs_window)
+        # Runs end to end; one extra zero row that the absent window entries (-1) point at.
+        self.state = np.empty((total, n_state), np.float32)
+        self.obs = np.zeros((total + 1, n_imu, 6), np.float32)
+        self.present = np.zeros((total + 1, n_imu), np.float32)
+        self.action = np.empty((total, n_action), np.float32)
+        self.hist = np.empty(hist_shape, np.int64)
+        self.hist_newer = np.empty(hist_shape, np.int64)
+        self.hist_weight = np.empty(hist_shape, np.float32)
+        obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
+        for i, offset in enumerate(self.run_first):
+            r = runs[i]
+            rows = slice(offset, offset + len(r.valid))
+            # Each normalised in float64 and stored as float32.
+            self.state[rows] = (np.nan_to_num(r.state) - norm.state_mean) / norm.state_std
+            self.obs[rows] = (r.obs - obs_mean) / obs_std
+            self.present[rows] = r.present
+            self.action[rows] = (r.action - norm.action_mean) / norm.action_std
             if spacing_s is None:
                 h = history(r.has_obs, obs_window)
                 h1, w1 = h, np.zeros(h.shape)
@@ -267,29 +341,18 @@ class Samples:
                                                  spacing_s, max_gap_s)
             else:
                 h, h1, w1 = timed_history(r.has_obs, r.stamp_s, obs_window, spacing_s, max_gap_s)
-            hist.append(np.where(h >= 0, h + offset, -1))
-            newer.append(np.where(h1 >= 0, h1 + offset, -1))
-            weight.append(w1.astype(np.float32))
-            offset += t
-        # Runs end to end; one extra zero row that the absent window entries (-1) point at.
-        n_labels = {len(r.labels) for r in runs}
-        if len(n_labels) != 1:
-            raise ValueError(f'runs with different IMU counts {sorted(n_labels)}')
-        self.state = np.concatenate(state)
-        self.obs = np.concatenate(obs + [np.zeros((1,) + obs[0].shape[1:], np.float32)])
-        self.present = np.concatenate(present + [np.zeros((1, present[0].shape[1]), np.float32)])
-        self.action = np.concatenate(action)
-        self.hist = np.concatenate(hist)
-        self.hist_newer = np.concatenate(newer)
-        self.hist_weight = np.concatenate(weight)
-        self.labels = np.stack([r.labels for r in runs])
-        self.run_of = np.concatenate([np.full(len(s), i) for i, s in enumerate(state)])
-        self.run_first = np.asarray(self.run_first, dtype=np.int64)
-        self.rates = np.array([r.rate_hz for r in runs], dtype=np.float64)
+            self.hist[rows] = np.where(h >= 0, h + offset, -1)
+            self.hist_newer[rows] = np.where(h1 >= 0, h1 + offset, -1)
+            self.hist_weight[rows] = w1
+        self.ticks = [np.nonzero(info.valid)[0] + offset
+                      for info, offset in zip(self.info, self.run_first)]
+        self.labels = np.stack([i.labels for i in self.info])
+        self.run_of = np.repeat(np.arange(len(self.info)), lengths)
+        self.rates = np.array([i.rate_hz for i in self.info], dtype=np.float64)
         self.all_ticks = np.concatenate(self.ticks)
         # Runs are drawn by their duration, not their tick count, so that every rate weighs
         # the same per second of data (a 5 Hz run has a tenth of a 50 Hz run's ticks).
-        self._seconds = np.array([len(r.valid) / r.rate_hz for r in runs])
+        self._seconds = lengths / self.rates
         self._tick_index = self._by_duration([len(t) for t in self.ticks], self._seconds)
         self._set_windows(length)
 
@@ -297,7 +360,7 @@ class Samples:
         """The windows of `length` steps: their first ticks, per run and in all."""
         self.length = length
         self.starts = []
-        for r, offset in zip(self.runs, self.run_first):
+        for r, offset in zip(self.info, self.run_first):
             t = len(r.valid)
             c = np.concatenate([[0], np.cumsum(r.valid.astype(np.int64))])
             n = t - length
@@ -340,7 +403,7 @@ class Samples:
             if len(c) == 1:
                 out[rows] = c[0]
                 continue
-            labels = self.runs[i].labels
+            labels = self.labels[i]
             todo = rows
             while len(todo):
                 cols = np.stack([np.asarray(b)[rng.integers(len(b), size=len(todo))] for b in c],
@@ -402,7 +465,7 @@ class Samples:
         cols = self._draw_columns(rng, runs)
         obs, present = self._observe(rng, k[:, 1:], cols, drop_window, drop_tick, 0.0)
         labels = self.labels[runs[:, None], cols].astype(np.float32)
-        rate = np.array([[self.runs[i].rate_hz] for i in runs], dtype=np.float32)
+        rate = self.rates[runs][:, None].astype(np.float32)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (
             self.state[k], obs, present, self.action[k[:, 1:]], labels, rate))
 
@@ -422,7 +485,7 @@ class Samples:
         cols = self._draw_columns(rng, runs)
         obs, present = self._observe(rng, pick[:, None], cols, drop_window, drop_tick, truncate)
         labels = self.labels[runs[:, None], cols].astype(np.float32)
-        rate = np.array([[self.runs[i].rate_hz] for i in runs], dtype=np.float32)
+        rate = self.rates[runs][:, None].astype(np.float32)
         action = self.action[pick] if action_lags_s is None else lagged_commands(
             self.action, pick, self.run_first[runs], self.rates[runs], action_lags_s)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (

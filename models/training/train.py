@@ -34,8 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import (FreeMotionSamples, Normalisation, Samples, load_runs, split_run,
-                   window_time)
+from .data import FreeMotionSamples, Normalisation, RunParts, Samples, window_time
 from .baselines import ekf_window, pf_window
 from .enkf import filter_window
 from .nets import DenkfNets, convert_label_code, draw_masks
@@ -118,21 +117,26 @@ class Trainer:
         self.rng = np.random.default_rng(self.seed)
         velocity = bool(config.get('velocity_state', True))
         dirs = resolve_runs(config['train_runs'], data_root)
-        runs = load_runs(dirs, velocity)
         self.run_names = [d.name for d in dirs]
         fixed = config.get('fixed_placement')
         self.fixed = tuple(fixed) if fixed else None
-        split = [split_run(r, config.get('validation_share', 0.1)) for r in runs]
-        self.train_runs = [t for t, _ in split]
-        self.val_runs = [v for _, v in split]
-        self.norm = Normalisation.fit(self.train_runs)
+        # Each run's first ticks train, its last validate (`split_run`); the runs are read from
+        # disk one at a time, so that only the samples' arrays stay in memory.
+        share = config.get('validation_share', 0.1)
+        train_runs, val_runs = (RunParts(dirs, velocity, share, part) for part in (0, 1))
+        # A continuation trains in its start's units; a fresh run in its data's. The samples are
+        # built once, in those units.
+        start_path = init_checkpoint(config, out_dir.parent) if config.get('init_from') else None
+        start_ck = torch.load(start_path, weights_only=False) if start_path else None
+        self.norm = (Normalisation.from_json(start_ck['norm']) if start_ck
+                     else Normalisation.fit(train_runs))
         length = int(config['window'])
         long = int(config.get('end_to_end_window', length))
         w = int(config.get('obs_window', 1))
-        self.build_samples(length, long, w)
+        self.build_samples(train_runs, val_runs, length, long, w)
         self.trained = {
-            'rates_hz': sorted({r.rate_hz for r in runs}, reverse=True),
-            'imu_labels': self.trained_placements(runs),
+            'rates_hz': sorted({float(f) for f in self.train.rates}, reverse=True),
+            'imu_labels': self.trained_placements(self.train.info),
         }
         self.nets = DenkfNets.from_config(config)
         start = config.get('end_to_end_start', 'truth')
@@ -157,12 +161,8 @@ class Trainer:
                         'validation_windows': self.val.window_count()}
         self.seconds = 0.0
         self.init_curves = {}
-        if config.get('init_from'):
-            fitted = self.norm.to_json()
-            self.init_from(init_checkpoint(config, out_dir.parent))
-            if self.norm.to_json() != fitted:
-                # The start's normalisation, not this data's: the samples in its units.
-                self.build_samples(length, long, w)
+        if start_ck:
+            self.init_from(start_path, start_ck)
         if self.filter_name != 'denkf':
             # The baselines learn their process noise in the loop (the paper's dEKF and
             # dPF-M-lrn).
@@ -194,23 +194,20 @@ class Trainer:
                 free_val = self.val
             self.val_free_motion = free_val.free_motion_batch(vrng, 8192, g.lags_s)
 
-    def build_samples(self, length, long, w):
-        """The training and validation samples (windows of `length` and `long` steps, W = `w`)
-        in the units of `self.norm`."""
+    def build_samples(self, train_runs, val_runs, length, long, w):
+        """The training and validation samples of those runs (windows of `length` and `long`
+        steps, W = `w`) in the units of `self.norm`."""
         t = window_time(self.config)
-        # The previous samples freed before the new are built.
-        self.train = self.train_long = self.val = self.val_long = None
-        self.train = Samples(self.train_runs, self.norm, length, self.fixed, w, *t)
+        self.train = Samples(train_runs, self.norm, length, self.fixed, w, *t)
         self.train_long = self.train.with_length(long)
-        self.val = Samples(self.val_runs, self.norm, length, self.fixed, w, *t)
+        self.val = Samples(val_runs, self.norm, length, self.fixed, w, *t)
         self.val_long = self.val.with_length(long)
 
-    def init_from(self, path: Path):
-        """Start from another run's checkpoint (`init_from` in the config): its weights (a
-        sinusoidal-PE sensor converted exactly to one-hot labels when this config asks for
-        them), its normalisation and free-motion figures; its compute time counts in ours.
-        Every stage this config gives steps then trains on from there."""
-        ck = torch.load(path, weights_only=False)
+    def init_from(self, path: Path, ck: dict):
+        """Start from another run's checkpoint `ck` (read from `path`, the config's `init_from`):
+        its weights (a sinusoidal-PE sensor converted exactly to one-hot labels when this config
+        asks for them), its normalisation and free-motion figures; its compute time counts in
+        ours. Every stage this config gives steps then trains on from there."""
         state = ck['nets']
         if (window_time(ck['config']) != window_time(self.config)
                 and not self.config['steps'].get('sensor', 0)):
@@ -702,7 +699,7 @@ def train(config_path: Path, data_root: Path, out_root: Path, resume: bool, thre
         trainer.load(trainer.checkpoint_path())
         print(f'resumed {trainer.checkpoint_path()} at stage {trainer.stage} step {trainer.step}')
     print(f'{config["name"]}: {trainer.train.window_count()} training windows from '
-          f'{len(trainer.train_runs)} runs, {trainer.val.window_count()} validation windows')
+          f'{len(trainer.run_names)} runs, {trainer.val.window_count()} validation windows')
     trainer.run()
     print(f'{config["name"]}: trained in {trainer.seconds:.0f} s of compute; '
           f'checkpoint {trainer.checkpoint_path()}')
