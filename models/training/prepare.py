@@ -14,6 +14,8 @@ import numpy as np
 
 from . import protocol
 
+# Bags per `denkf extract` call of one group at one rate.
+EXTRACT_CALL_BAGS = 32
 GROUPS = [[layer * protocol.MOUNTS_PER_LAYER + k + 1 for layer in range(protocol.LAYERS)]
           for k in range(protocol.MOUNTS_PER_LAYER)]
 
@@ -110,7 +112,7 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
             pass
     if 'train' in sets:
         bags = sorted((data / 'train').glob('*.mcap'))
-        extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts')
+        extract_all_mounts(exe, bags, out / 'arrays' / 'train', out / 'arrays' / 'parts', jobs)
     if 'free_motion' in sets:
         extract_free_motion(exe, sorted((data / 'free_motion').glob('F*.mcap')),
                             out / 'arrays' / 'train', jobs)
@@ -159,29 +161,48 @@ def extract_free_motion(exe: Path, bags, out: Path, jobs: int):
             pass
 
 
-def extract_all_mounts(exe: Path, bags, out: Path, parts: Path):
-    """`denkf extract` of each group of one IMU per layer, then the merged 20-IMU runs."""
+def extract_all_mounts(exe: Path, bags, out: Path, parts: Path, jobs: int = 1):
+    """`denkf extract` of each group of one IMU per layer, then the merged 20-IMU runs: `jobs`
+    extractions (one group's bags at one rate each) and merges at a time."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
     by_rate = {}
     for bag in bags:
         rate = float(bag.stem.rsplit('_', 1)[1].removesuffix('hz'))
         by_rate.setdefault(rate, []).append(bag)
+    calls = []
     for g, labels in enumerate(GROUPS):
         topics = ','.join(f'/arm/imu/mount_{z:02d}' for z in labels)
         for rate, group in sorted(by_rate.items()):
             todo = [b for b in group if not (parts / f'g{g}' / b.stem / 'meta.json').is_file()]
-            if not todo:
-                continue
-            subprocess.run([str(exe), 'extract', *map(str, todo), '--out', str(parts / f'g{g}'),
-                            '--', '--ros-args', '-p', f'inputs.imu_topics:=[{topics}]',
-                            '-p', f'inputs.imu_labels:=[{",".join(map(str, labels))}]',
-                            '-p', f'schedule.rate_hz:={rate}'], check=True)
-    for bag in bags:
+            # A few dozen bags per call, so that the calls share out evenly over the jobs.
+            for k in range(0, len(todo), EXTRACT_CALL_BAGS):
+                calls.append([str(exe), 'extract', *map(str, todo[k:k + EXTRACT_CALL_BAGS]),
+                              '--out', str(parts / f'g{g}'),
+                              '--', '--ros-args', '-p', f'inputs.imu_topics:=[{topics}]',
+                              '-p', f'inputs.imu_labels:=[{",".join(map(str, labels))}]',
+                              '-p', f'schedule.rate_hz:={rate}'])
+
+    def extract(cmd):
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f'{" ".join(cmd[:3])} ... failed:\n{r.stderr[-2000:]}')
+
+    def merge(bag):
         groups = [parts / f'g{g}' / bag.stem for g in range(len(GROUPS))]
         merged = out / bag.stem / 'meta.json'
         if merged.is_file() and all(merged.stat().st_mtime >= (d / 'meta.json').stat().st_mtime
                                     for d in groups):
-            continue  # merged after its parts were extracted
+            return  # merged after its parts were extracted
         merge_groups(groups, out / bag.stem)
+
+    with ThreadPoolExecutor(jobs) as pool:
+        for _ in tqdm(pool.map(extract, calls), total=len(calls),
+                      desc='extractions (one IMU per layer)', unit='call'):
+            pass
+        for _ in tqdm(pool.map(merge, bags), total=len(bags), desc='merged runs', unit='run'):
+            pass
 
 
 def merge_groups(dirs, out: Path):
