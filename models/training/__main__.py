@@ -24,16 +24,17 @@ ROOT = Path(__file__).resolve().parents[2]
 # denkf-pe-te-timed-more-runs from that, denkf-pe-te-timed-more-runs-2 from that,
 # denkf-pe-te-timed-more-runs-3 from that, denkf-pe-te-timed-more-runs-4 from that,
 # denkf-pe-te-timed-more-runs-5 from that, denkf-pe-te-timed-more-runs-6 from that,
-# denkf-pe-te-timed-more-runs-7 from that and denkf-pe-te-timed-more-runs-8 from that
-# (`init_from: {model}`; the last eight need `prepare --extra-train-bags 960`, the first of
-# them reading only Q000-Q479).
+# denkf-pe-te-timed-more-runs-7 from that, denkf-pe-te-timed-more-runs-8 from that and
+# denkf-pe-te-timed-more-runs-9 from that (`init_from: {model}`; the last nine need `prepare
+# --extra-train-bags`: the first of them reads Q000-Q479, the next seven Q000-Q959, the last
+# all 1920 of `--extra-train-bags 1920`).
 SHIPPED = ('denkf-fix', 'denkf-pe', 'denkf-pe-te', 'denkf-pe-te-timed', 'denkf-pe-te-timed-more-data',
            'denkf-pe-te-timed-more-steps', 'denkf-pe-te-timed-rate-weighted',
            'denkf-pe-te-timed-rate-weighted-2', 'denkf-pe-te-timed-more-runs',
            'denkf-pe-te-timed-more-runs-2', 'denkf-pe-te-timed-more-runs-3',
            'denkf-pe-te-timed-more-runs-4', 'denkf-pe-te-timed-more-runs-5',
            'denkf-pe-te-timed-more-runs-6', 'denkf-pe-te-timed-more-runs-7',
-           'denkf-pe-te-timed-more-runs-8')
+           'denkf-pe-te-timed-more-runs-8', 'denkf-pe-te-timed-more-runs-9')
 # Trained end to end from the shipped denkf-pe-te's modules (`init_from: {model}`): the paper's
 # baselines and the DEnKF given the same treatment.
 END_TO_END = ('dekf-pe-te', 'dpf-pe-te', 'denkf-pe-te-e2e')

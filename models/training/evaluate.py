@@ -27,12 +27,14 @@ AFTER_PUSH_S = 0.5
 # The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
 # 1440 then 1920 push runs, then the steps given), newest first; the newest is the default.
 MORE_RUNS_ROUNDS = (
-    ('denkf-pe-te-timed-more-runs-8', '2 x 24000 + 30000 + 45000 + 2 x 40000'),
-    ('denkf-pe-te-timed-more-runs-7', '2 x 24000 + 30000 + 45000 + 40000'),
-    ('denkf-pe-te-timed-more-runs-6', '2 x 24000 + 30000 + 45000'),
-    ('denkf-pe-te-timed-more-runs-5', '2 x 24000 + 30000'),
-    ('denkf-pe-te-timed-more-runs-4', '2 x 24000'),
-    ('denkf-pe-te-timed-more-runs-3', '24000'),
+    ('denkf-pe-te-timed-more-runs-9',
+     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs'),
+    ('denkf-pe-te-timed-more-runs-8', '2 x 24000 + 30000 + 45000 + 2 x 40000 more'),
+    ('denkf-pe-te-timed-more-runs-7', '2 x 24000 + 30000 + 45000 + 40000 more'),
+    ('denkf-pe-te-timed-more-runs-6', '2 x 24000 + 30000 + 45000 more'),
+    ('denkf-pe-te-timed-more-runs-5', '2 x 24000 + 30000 more'),
+    ('denkf-pe-te-timed-more-runs-4', '2 x 24000 more'),
+    ('denkf-pe-te-timed-more-runs-3', '24000 more'),
     ('denkf-pe-te-timed-more-runs-2', None),
 )
 
@@ -40,7 +42,7 @@ MORE_RUNS_ROUNDS = (
 def more_runs_row(model, steps, mode):
     """The ESTIMATORS row of one of MORE_RUNS_ROUNDS: the filter (`denkf`) or its sensor alone."""
     prefix = 'DEnKF-PE+TE, the sensor' if mode == 'denkf' else 'sensor model alone, that'
-    then = f', then {steps} more' if steps else ''
+    then = f', then {steps}' if steps else ''
     default = ', the default' if mode == 'denkf' and model == MORE_RUNS_ROUNDS[0][0] else ''
     return (f'{prefix} of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 then '
             f'1920 push runs{then} ({model}{default})', model, mode, ())
