@@ -662,10 +662,14 @@ def repo_relative(path: Path) -> str:
     """The path relative to the repository when it lies inside it (manifests name no local
     directories), else as given."""
     root = Path(__file__).resolve().parents[2]
-    try:
-        return str(Path(path).resolve().relative_to(root))
-    except ValueError:
-        return str(path)
+    # As written first (a directory of the repository may be a link to another disk), then with
+    # the links resolved.
+    for candidate in (Path(path).absolute(), Path(path).resolve()):
+        try:
+            return str(candidate.relative_to(root))
+        except ValueError:
+            pass
+    return str(path)
 
 
 def init_checkpoint(config, out_root: Path) -> Path:
