@@ -3,8 +3,8 @@
 
     .venv/bin/python models/tools/samples_check.py --data out/arrays/train --runs 'P*hz'
 
-The trainer reads its runs from disk one at a time (`data.RunParts`), fits the normalisation by
-merging per-run moments (`data.Moments`) and writes each run's ticks into arrays allocated once
+The trainer reads its runs from disk one at a time (`data.RunParts`), fits the normalisation
+with running sums (`data.running_sum`) and writes each run's ticks into arrays allocated once
 (`data.Samples`), so that the runs are never all in memory. This tool loads the same runs at
 once and checks, against a reference written here the plain way (every run normalised, then
 concatenated):
@@ -24,8 +24,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from models.training.data import (STD_FLOOR, Normalisation, RunParts, Samples,  # noqa: E402
-                                  history, load_runs, split_run, timed_history,
-                                  timed_history_by_imu)
+                                  load_runs, split_run, window_histories)
 from models.training.train import resolve_runs  # noqa: E402
 
 SHARE = 0.1
@@ -55,14 +54,7 @@ def reference_arrays(runs, norm, window, spacing_s, max_gap_s):
         out['present'].append(r.present.astype(np.float32))
         out['action'].append(((r.action - norm.action_mean) / norm.action_std)
                              .astype(np.float32))
-        if spacing_s is None:
-            h = history(r.has_obs, window)
-            h1, w1 = h, np.zeros(h.shape)
-        elif by_imu:
-            h, h1, w1 = timed_history_by_imu(r.has_obs, r.present, r.stamp_s, window, spacing_s,
-                                             max_gap_s)
-        else:
-            h, h1, w1 = timed_history(r.has_obs, r.stamp_s, window, spacing_s, max_gap_s)
+        h, h1, w1 = window_histories(r, window, spacing_s, max_gap_s, by_imu)
         out['hist'].append(np.where(h >= 0, h + offset, -1))
         out['hist_newer'].append(np.where(h1 >= 0, h1 + offset, -1))
         out['hist_weight'].append(w1.astype(np.float32))

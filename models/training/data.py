@@ -285,6 +285,19 @@ def timed_history_by_imu(has_obs: np.ndarray, present: np.ndarray, stamp_s: np.n
     return tuple(np.stack([h[i] for h in per_imu], axis=-1) for i in range(3))
 
 
+def window_histories(run: Run, window: int, spacing_s, max_gap_s: float, by_imu: bool):
+    """(older, newer, weight) of each tick's window in `run`: the last W observations
+    (`spacing_s` None; newer = older, weight 0), or the window fixed in time, IMU by IMU
+    ([T, W, N]) or for all IMUs at once ([T, W])."""
+    if spacing_s is None:
+        h = history(run.has_obs, window)
+        return h, h, np.zeros(h.shape)
+    if by_imu:
+        return timed_history_by_imu(run.has_obs, run.present, run.stamp_s, window, spacing_s,
+                                    max_gap_s)
+    return timed_history(run.has_obs, run.stamp_s, window, spacing_s, max_gap_s)
+
+
 class Samples:
     """The valid ticks and windows of some runs as normalised tensors, gathered on demand with a
     placement drawn per sample (memory stays that of the runs' ticks). Each tick's observation is
@@ -306,7 +319,7 @@ class Samples:
         dims = {i.dims for i in self.info}
         if len(dims) != 1:
             raise ValueError(f'runs with different IMU, action or state sizes {sorted(dims)}')
-        (n_imu, n_action, n_state), = dims
+        n_imu, n_action, n_state = dims.pop()
         self.sampler = PlacementSampler(self.info, fixed_placement)
         lengths = np.array([len(i.valid) for i in self.info], dtype=np.int64)
         self.run_first = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
@@ -333,14 +346,7 @@ class Samples:
             self.obs[rows] = (r.obs - obs_mean) / obs_std
             self.present[rows] = r.present
             self.action[rows] = (r.action - norm.action_mean) / norm.action_std
-            if spacing_s is None:
-                h = history(r.has_obs, obs_window)
-                h1, w1 = h, np.zeros(h.shape)
-            elif by_imu:
-                h, h1, w1 = timed_history_by_imu(r.has_obs, r.present, r.stamp_s, obs_window,
-                                                 spacing_s, max_gap_s)
-            else:
-                h, h1, w1 = timed_history(r.has_obs, r.stamp_s, obs_window, spacing_s, max_gap_s)
+            h, h1, w1 = window_histories(r, obs_window, spacing_s, max_gap_s, by_imu)
             self.hist[rows] = np.where(h >= 0, h + offset, -1)
             self.hist_newer[rows] = np.where(h1 >= 0, h1 + offset, -1)
             self.hist_weight[rows] = w1

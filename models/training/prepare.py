@@ -20,14 +20,20 @@ GROUPS = [[layer * protocol.MOUNTS_PER_LAYER + k + 1 for layer in range(protocol
           for k in range(protocol.MOUNTS_PER_LAYER)]
 
 
+def run_denkf(cmd, what=None):
+    """Runs a `denkf` command with its output captured; on failure exits naming it (`what`, else
+    the command line) with the end of its stderr."""
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f'{what or " ".join(cmd)} failed:\n{r.stderr[-2000:]}')
+
+
 def sim(exe, out: Path, rate, seed, seconds, placement=None, pushes=False):
     cmd = [str(exe), 'sim', '--out', str(out), '--rate', str(rate), '--seed', str(seed),
            '--duration', str(seconds)]
     cmd += ['--imu-locations', ','.join(map(str, placement))] if placement else ['--all-mounts']
     cmd += ['--pushes'] if pushes else []
-    r = subprocess.run(cmd, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise SystemExit(f'{" ".join(cmd)} failed:\n{r.stderr[-2000:]}')
+    run_denkf(cmd)
     return out
 
 
@@ -150,10 +156,8 @@ def extract_free_motion(exe: Path, bags, out: Path, jobs: int):
     todo = [b for b in bags if not (out / b.stem / 'meta.json').is_file()]
 
     def one(bag):
-        r = subprocess.run([str(exe), 'extract', str(bag), '--from-bag', '--out', str(out)],
-                           capture_output=True, text=True)
-        if r.returncode != 0:
-            raise SystemExit(f'denkf extract {bag} failed:\n{r.stderr[-2000:]}')
+        run_denkf([str(exe), 'extract', str(bag), '--from-bag', '--out', str(out)],
+                  f'denkf extract {bag}')
 
     with ThreadPoolExecutor(jobs) as pool:
         for _ in tqdm(pool.map(one, todo), total=len(todo), desc='extracted free-motion runs',
@@ -171,23 +175,20 @@ def extract_all_mounts(exe: Path, bags, out: Path, parts: Path, jobs: int = 1):
     for bag in bags:
         rate = float(bag.stem.rsplit('_', 1)[1].removesuffix('hz'))
         by_rate.setdefault(rate, []).append(bag)
-    calls = []
+    calls = []   # (command, what it extracts)
     for g, labels in enumerate(GROUPS):
         topics = ','.join(f'/arm/imu/mount_{z:02d}' for z in labels)
         for rate, group in sorted(by_rate.items()):
             todo = [b for b in group if not (parts / f'g{g}' / b.stem / 'meta.json').is_file()]
             # A few dozen bags per call, so that the calls share out evenly over the jobs.
             for k in range(0, len(todo), EXTRACT_CALL_BAGS):
-                calls.append([str(exe), 'extract', *map(str, todo[k:k + EXTRACT_CALL_BAGS]),
-                              '--out', str(parts / f'g{g}'),
-                              '--', '--ros-args', '-p', f'inputs.imu_topics:=[{topics}]',
-                              '-p', f'inputs.imu_labels:=[{",".join(map(str, labels))}]',
-                              '-p', f'schedule.rate_hz:={rate}'])
-
-    def extract(cmd):
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode != 0:
-            raise SystemExit(f'{" ".join(cmd[:3])} ... failed:\n{r.stderr[-2000:]}')
+                chunk = todo[k:k + EXTRACT_CALL_BAGS]
+                calls.append(([str(exe), 'extract', *map(str, chunk), '--out', str(parts / f'g{g}'),
+                               '--', '--ros-args', '-p', f'inputs.imu_topics:=[{topics}]',
+                               '-p', f'inputs.imu_labels:=[{",".join(map(str, labels))}]',
+                               '-p', f'schedule.rate_hz:={rate}'],
+                              f'denkf extract of {len(chunk)} bags from {chunk[0].name} '
+                              f'(IMUs {labels}, {rate:g} Hz)'))
 
     def merge(bag):
         groups = [parts / f'g{g}' / bag.stem for g in range(len(GROUPS))]
@@ -198,7 +199,7 @@ def extract_all_mounts(exe: Path, bags, out: Path, parts: Path, jobs: int = 1):
         merge_groups(groups, out / bag.stem)
 
     with ThreadPoolExecutor(jobs) as pool:
-        for _ in tqdm(pool.map(extract, calls), total=len(calls),
+        for _ in tqdm(pool.map(lambda c: run_denkf(*c), calls), total=len(calls),
                       desc='extractions (one IMU per layer)', unit='call'):
             pass
         for _ in tqdm(pool.map(merge, bags), total=len(bags), desc='merged runs', unit='run'):
