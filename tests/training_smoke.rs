@@ -631,6 +631,54 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
     );
 }
 
+/// A config names the runs it trained on also where more were prepared since:
+/// `{"glob": "Q*hz", "numbered_below": 1920}` keeps `Q000`-`Q1919` in the glob's name order
+/// (`Q1000` sorts before `Q100_`) and leaves `Q1920` on; a bound that leaves no run is refused.
+#[test]
+fn a_config_names_its_runs_by_number_where_more_were_prepared() {
+    let dir = tempfile::tempdir().unwrap();
+    for run in [
+        "Q000_5hz",
+        "Q100_5hz",
+        "Q1000_5hz",
+        "Q1919_6hz",
+        "Q1920_5hz",
+        "Q3839_6hz",
+    ] {
+        std::fs::create_dir(dir.path().join(run)).unwrap();
+        std::fs::write(dir.path().join(run).join("meta.json"), "{}").unwrap();
+    }
+    let resolve = |patterns: &str| {
+        Command::new(common::python())
+            .current_dir(common::root())
+            .args([
+                "-c",
+                "import json, sys; from pathlib import Path; \
+                 from models.training.train import resolve_runs; \
+                 print(' '.join(p.name for p in resolve_runs(json.loads(sys.argv[1]), Path(sys.argv[2]))))",
+                patterns,
+            ])
+            .arg(dir.path())
+            .output()
+            .unwrap()
+    };
+    let named = ok(
+        "resolve_runs",
+        resolve(r#"[{"glob": "Q*hz", "numbered_below": 1920}]"#),
+    );
+    assert_eq!(
+        named.trim(),
+        "Q000_5hz Q1000_5hz Q100_5hz Q1919_6hz",
+        "{named}"
+    );
+    let all = ok("resolve_runs", resolve(r#"["Q*hz"]"#));
+    assert_eq!(all.split_whitespace().count(), 6, "{all}");
+    let none = resolve(r#"[{"glob": "Q3*hz", "numbered_below": 1920}]"#);
+    assert!(!none.status.success(), "an empty selection was accepted");
+    let stderr = String::from_utf8_lossy(&none.stderr);
+    assert!(stderr.contains("numbered below 1920"), "{stderr}");
+}
+
 /// `models/tools/average_sensor.py` on two shipped models of one line: the result's sensor is
 /// the mean of theirs weight by weight, every other module is the last one's, its manifest
 /// names both, and the node replays it.

@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # denkf-pe-te-timed-more-runs-7 from that, denkf-pe-te-timed-more-runs-8 from that and
 # denkf-pe-te-timed-more-runs-9 from that (`init_from: {model}`; the last nine need `prepare
 # --extra-train-bags`: the first of them reads Q000-Q479, the next seven Q000-Q959, the last
-# all 1920 of `--extra-train-bags 1920`).
+# Q000-Q1919, of `--extra-train-bags 1920` or more).
 SHIPPED = ('denkf-fix', 'denkf-pe', 'denkf-pe-te', 'denkf-pe-te-timed', 'denkf-pe-te-timed-more-data',
            'denkf-pe-te-timed-more-steps', 'denkf-pe-te-timed-rate-weighted',
            'denkf-pe-te-timed-rate-weighted-2', 'denkf-pe-te-timed-more-runs',

@@ -77,13 +77,30 @@ class RateWeight:
         return {f'{float(r):g}': round(float(w), 4) for r, w in zip(self.rates_hz, self.weights)}
 
 
+def run_number(name: str) -> int:
+    """The number of an extracted run named like `Q1234_30hz` (its kind letter, then its number)."""
+    digits = name[1:].split('_')[0]
+    if not digits.isdigit():
+        raise SystemExit(f'run {name!r} has no number after its kind letter')
+    return int(digits)
+
+
 def resolve_runs(patterns, root: Path):
+    """The extracted runs under `root` that `patterns` name, each pattern's in name order.
+
+    A pattern is a glob (`"P*hz"`) or `{"glob": "Q*hz", "numbered_below": 1920}`: the glob's runs
+    numbered 0-1919 only, so that a config names exactly the runs it trained on also where more
+    have been prepared since (`Q1000`-`Q1919` sort among `Q100`-`Q191`, which a glob cannot cut)."""
     dirs = []
     for pattern in patterns:
-        found = sorted(p for p in root.glob(pattern) if (p / 'meta.json').is_file())
+        glob, below = ((pattern['glob'], int(pattern['numbered_below']))
+                       if isinstance(pattern, dict) else (pattern, None))
+        found = sorted(p for p in root.glob(glob) if (p / 'meta.json').is_file()
+                       and (below is None or run_number(p.name) < below))
         if not found:
-            raise SystemExit(f'no extracted run matches {root / pattern} '
-                             '(run `python -m models.training prepare` first)')
+            raise SystemExit(f'no extracted run matches {root / glob}'
+                             + (f' numbered below {below}' if below is not None else '')
+                             + ' (run `python -m models.training prepare` first)')
         dirs.extend(found)
     return dirs
 
