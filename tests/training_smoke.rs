@@ -633,7 +633,8 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
 
 /// A config names the runs it trained on also where more were prepared since:
 /// `{"glob": "Q*hz", "numbered_below": 1920}` keeps `Q000`-`Q1919` in the glob's name order
-/// (`Q1000` sorts before `Q100_`) and leaves `Q1920` on; a bound that leaves no run is refused.
+/// (`Q1000` sorts before `Q100_`) and leaves `Q1920` on; a bound that leaves no run, or a
+/// misspelt key, is refused.
 #[test]
 fn a_config_names_its_runs_by_number_where_more_were_prepared() {
     let dir = tempfile::tempdir().unwrap();
@@ -677,6 +678,10 @@ fn a_config_names_its_runs_by_number_where_more_were_prepared() {
     assert!(!none.status.success(), "an empty selection was accepted");
     let stderr = String::from_utf8_lossy(&none.stderr);
     assert!(stderr.contains("numbered below 1920"), "{stderr}");
+    let misspelt = resolve(r#"[{"glob": "Q*hz", "numbered_blow": 1920}]"#);
+    assert!(!misspelt.status.success(), "a misspelt key was accepted");
+    let stderr = String::from_utf8_lossy(&misspelt.stderr);
+    assert!(stderr.contains("exactly those keys"), "{stderr}");
 }
 
 /// `models/tools/average_sensor.py` on two shipped models of one line: the result's sensor is

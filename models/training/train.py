@@ -93,6 +93,9 @@ def resolve_runs(patterns, root: Path):
     have been prepared since (`Q1000`-`Q1919` sort among `Q100`-`Q191`, which a glob cannot cut)."""
     dirs = []
     for pattern in patterns:
+        if isinstance(pattern, dict) and set(pattern) != {'glob', 'numbered_below'}:
+            raise SystemExit(f'run pattern {pattern}: a glob, or {{"glob": ..., '
+                             '"numbered_below": N} with exactly those keys')
         glob, below = ((pattern['glob'], int(pattern['numbered_below']))
                        if isinstance(pattern, dict) else (pattern, None))
         found = sorted(p for p in root.glob(glob) if (p / 'meta.json').is_file()
