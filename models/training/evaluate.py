@@ -379,8 +379,7 @@ def training_bags(train_dir: Path, models: Path):
             'metrics', {})
         for kind in ('P', 'Q'):
             runs = [r for r in metrics.get('runs', []) if r.startswith(kind)]
-            counts[kind] = max(counts[kind], 1 + max((int(r[1:].split('_')[0]) for r in runs),
-                                                     default=-1))
+            counts[kind] = max(counts[kind], 1 + max(map(protocol.run_number, runs), default=-1))
         counts['M'] = max(counts['M'], int(metrics.get('free_motion_runs', 0)))
     return counts
 

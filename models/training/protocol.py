@@ -55,6 +55,15 @@ def layer_of(label: int) -> int:
     return (int(label) - 1) // MOUNTS_PER_LAYER
 
 
+def run_number(name: str) -> int:
+    """The number of an extracted run named like `Q1234_30hz` (its kind letter, then its number,
+    as `prepare` names them)."""
+    digits = name[1:].split('_')[0]
+    if not digits.isdigit():
+        raise ValueError(f'run {name!r} has no number after its kind letter')
+    return int(digits)
+
+
 def one_per_layer(placement) -> bool:
     return sorted(layer_of(z) for z in placement) == list(range(LAYERS))
 

@@ -35,6 +35,7 @@ import torch
 from tqdm import tqdm
 
 from .data import FreeMotionSamples, Normalisation, RunParts, Samples, window_time
+from .protocol import run_number
 from .baselines import ekf_window, pf_window
 from .enkf import filter_window
 from .nets import DenkfNets, convert_label_code, draw_masks
@@ -77,14 +78,6 @@ class RateWeight:
         return {f'{float(r):g}': round(float(w), 4) for r, w in zip(self.rates_hz, self.weights)}
 
 
-def run_number(name: str) -> int:
-    """The number of an extracted run named like `Q1234_30hz` (its kind letter, then its number)."""
-    digits = name[1:].split('_')[0]
-    if not digits.isdigit():
-        raise SystemExit(f'run {name!r} has no number after its kind letter')
-    return int(digits)
-
-
 def resolve_runs(patterns, root: Path):
     """The extracted runs under `root` that `patterns` name, each pattern's in name order.
 
@@ -98,8 +91,11 @@ def resolve_runs(patterns, root: Path):
                              '"numbered_below": N} with exactly those keys')
         glob, below = ((pattern['glob'], int(pattern['numbered_below']))
                        if isinstance(pattern, dict) else (pattern, None))
-        found = sorted(p for p in root.glob(glob) if (p / 'meta.json').is_file()
-                       and (below is None or run_number(p.name) < below))
+        try:
+            found = sorted(p for p in root.glob(glob) if (p / 'meta.json').is_file()
+                           and (below is None or run_number(p.name) < below))
+        except ValueError as e:
+            raise SystemExit(f'{root / glob}: {e}') from None
         if not found:
             raise SystemExit(f'no extracted run matches {root / glob}'
                              + (f' numbered below {below}' if below is not None else '')
