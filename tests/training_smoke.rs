@@ -573,7 +573,8 @@ fn prepare_makes_the_evaluation_sets_alone_and_calibrate_names_a_missing_rate_ba
 
 /// `prepare --extra-train-bags N` adds push runs `Q*` (training rates in turn, their own run
 /// seeds) beside the first `--train-bags`, whose names stay; a second `prepare` re-merges
-/// nothing already merged; and `--train-bags` beyond what the seeds allow is refused.
+/// nothing already merged, also once the per-group parts are deleted; and `--train-bags` beyond
+/// what the seeds allow is refused.
 #[test]
 fn prepare_adds_push_runs_without_renaming_the_first() {
     let dir = tempfile::tempdir().unwrap();
@@ -619,6 +620,27 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
         stamp,
         "a merged run was merged again"
     );
+    // The per-group parts may go once merged: a later prepare extracts only the new run.
+    let parts = dir.path().join("arrays").join("parts");
+    std::fs::remove_dir_all(&parts).unwrap();
+    ok(
+        "prepare of one more run without the parts",
+        prepare(&["--train-bags", "2", "--extra-train-bags", "3"]),
+    );
+    assert_eq!(
+        std::fs::metadata(&merged).unwrap().modified().unwrap(),
+        stamp,
+        "a merged run whose parts were deleted was merged again"
+    );
+    assert!(
+        arrays.join("Q002_8hz").join("meta.json").is_file(),
+        "Q002 was not merged"
+    );
+    let extracted: Vec<String> = std::fs::read_dir(parts.join("g0"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(extracted, ["Q002_8hz"], "extracted again: {extracted:?}");
     let refused = prepare(&["--train-bags", "1001"]);
     assert!(
         !refused.status.success(),

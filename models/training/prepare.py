@@ -167,10 +167,28 @@ def extract_free_motion(exe: Path, bags, out: Path, jobs: int):
 
 def extract_all_mounts(exe: Path, bags, out: Path, parts: Path, jobs: int = 1):
     """`denkf extract` of each group of one IMU per layer, then the merged 20-IMU runs: `jobs`
-    extractions (one group's bags at one rate each) and merges at a time."""
+    extractions (one group's bags at one rate each) and merges at a time. A bag merged since it
+    was recorded is left as it is, whether or not its parts in `parts` are kept."""
     from concurrent.futures import ThreadPoolExecutor
 
     from tqdm import tqdm
+
+    def merged_current(bag):
+        # Merged after the bag was recorded and after each of its parts still on disk: done,
+        # also where the parts were deleted to free the disk.
+        merged = out / bag.stem / 'meta.json'
+        if not merged.is_file():
+            return False
+        done = merged.stat().st_mtime
+        parts_left = [p for p in (parts / f'g{g}' / bag.stem / 'meta.json'
+                                  for g in range(len(GROUPS))) if p.is_file()]
+        return all(done >= p.stat().st_mtime for p in [bag, *parts_left])
+
+    def extracted_since(bag, part):
+        meta = part / 'meta.json'
+        return meta.is_file() and meta.stat().st_mtime >= bag.stat().st_mtime
+
+    bags = [b for b in bags if not merged_current(b)]
     by_rate = {}
     for bag in bags:
         rate = float(bag.stem.rsplit('_', 1)[1].removesuffix('hz'))
@@ -179,7 +197,7 @@ def extract_all_mounts(exe: Path, bags, out: Path, parts: Path, jobs: int = 1):
     for g, labels in enumerate(GROUPS):
         topics = ','.join(f'/arm/imu/mount_{z:02d}' for z in labels)
         for rate, group in sorted(by_rate.items()):
-            todo = [b for b in group if not (parts / f'g{g}' / b.stem / 'meta.json').is_file()]
+            todo = [b for b in group if not extracted_since(b, parts / f'g{g}' / b.stem)]
             # A few dozen bags per call, so that the calls share out evenly over the jobs.
             for k in range(0, len(todo), EXTRACT_CALL_BAGS):
                 chunk = todo[k:k + EXTRACT_CALL_BAGS]
@@ -191,12 +209,7 @@ def extract_all_mounts(exe: Path, bags, out: Path, parts: Path, jobs: int = 1):
                               f'(IMUs {labels}, {rate:g} Hz)'))
 
     def merge(bag):
-        groups = [parts / f'g{g}' / bag.stem for g in range(len(GROUPS))]
-        merged = out / bag.stem / 'meta.json'
-        if merged.is_file() and all(merged.stat().st_mtime >= (d / 'meta.json').stat().st_mtime
-                                    for d in groups):
-            return  # merged after its parts were extracted
-        merge_groups(groups, out / bag.stem)
+        merge_groups([parts / f'g{g}' / bag.stem for g in range(len(GROUPS))], out / bag.stem)
 
     with ThreadPoolExecutor(jobs) as pool:
         for _ in tqdm(pool.map(lambda c: run_denkf(*c), calls), total=len(calls),
