@@ -1,0 +1,75 @@
+#!/usr/bin/env python3
+"""The node's position MAE (the mean Euclidean distance) beside the per-axis mean absolute error
+of the same estimates, on the held-out test bags: the second is what a per-element
+`mean(abs(estimate - truth))` reports, so figures from elsewhere can be compared in one measure.
+
+    .venv/bin/python models/tools/per_axis_error.py models/denkf-pe-te-timed-more-runs-10
+
+Each test bag is replayed by the node (`denkf replay --from-bag`, E = 32, seed 0, the shipped
+params) and every estimate on `/denkf/pose` is compared with `/sim/tip_pose_true` interpolated
+at its stamp; the figures are pooled over the bags of each of evaluate's conditions, weighted by
+their estimates, in mm and as % of each bag's tip RMS spread.
+"""
+import argparse
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+from models.training.__main__ import denkf_binary  # noqa: E402
+from models.training.evaluate import (CONDITIONS, bag_truth, read_topics, replay,  # noqa: E402
+                                      test_bags)
+
+
+def positions(messages):
+    """(stamps ns, positions m) of PoseStamped or PoseWithCovarianceStamped messages."""
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+                       for _, m in messages], float)
+    poses = [getattr(m.pose, 'pose', m.pose) for _, m in messages]
+    return stamps, np.array([[p.position.x, p.position.y, p.position.z] for p in poses])
+
+
+def errors_mm(estimates: Path, bag: Path):
+    """Each estimate's position error (mm, 3 axes) against the true tip at its stamp."""
+    t_est, p_est = positions(read_topics(estimates, ['/denkf/pose'])['/denkf/pose'])
+    t_true, p_true = positions(read_topics(bag, ['/sim/tip_pose_true'])['/sim/tip_pose_true'])
+    inside = (t_est >= t_true[0]) & (t_est <= t_true[-1])
+    truth = np.stack([np.interp(t_est[inside], t_true, p_true[:, k]) for k in range(3)], axis=1)
+    return (p_est[inside] - truth) * 1e3
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('model', type=Path, help='model directory')
+    ap.add_argument('--test', type=Path, default=ROOT / 'out' / 'data' / 'test')
+    ap.add_argument('--jobs', type=int, default=2)
+    args = ap.parse_args()
+    exe = denkf_binary()
+
+    def one(case, tmp):
+        bag, _, rate = case
+        _, estimates = replay(exe, bag, args.model, 'denkf', tmp)
+        e = errors_mm(estimates, bag)
+        estimates.unlink()
+        return {'rate_hz': rate, 'n': len(e), 'spread': bag_truth(bag)[0],
+                'euclidean': float(np.linalg.norm(e, axis=1).mean()),
+                'per_axis': float(np.abs(e).mean())}
+
+    with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(args.jobs) as pool:
+        rows = list(pool.map(lambda c: one(c, Path(tmp)), test_bags(args.test)))
+    for name, keep in CONDITIONS:
+        rs = [r for r in rows if keep(r)]
+        n = sum(r['n'] for r in rs)
+        mm = {k: sum(r[k] * r['n'] for r in rs) / n for k in ('euclidean', 'per_axis')}
+        pct = {k: sum(100 * r[k] / r['spread'] * r['n'] for r in rs) / n for k in mm}
+        print(f'{args.model.name} {name} ({len(rs)} bags): Euclidean {mm["euclidean"]:.2f} mm '
+              f'({pct["euclidean"]:.2f}%), per axis {mm["per_axis"]:.2f} mm '
+              f'({pct["per_axis"]:.2f}%)', flush=True)
+
+
+if __name__ == '__main__':
+    main()
