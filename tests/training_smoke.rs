@@ -611,27 +611,23 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
     assert_ne!(state("P000_5hz"), state("Q000_5hz"), "Q000 is P000 again");
     let merged = arrays.join("P000_5hz").join("meta.json");
     let stamp = std::fs::metadata(&merged).unwrap().modified().unwrap();
-    ok(
-        "prepare again",
-        prepare(&["--train-bags", "2", "--extra-train-bags", "2"]),
-    );
-    assert_eq!(
-        std::fs::metadata(&merged).unwrap().modified().unwrap(),
-        stamp,
-        "a merged run was merged again"
-    );
+    // Prepares with `extra` push runs and checks that P000's merged run was left as it was.
+    let prepare_leaves_merged = |what: &str, extra: &str| {
+        ok(
+            what,
+            prepare(&["--train-bags", "2", "--extra-train-bags", extra]),
+        );
+        assert_eq!(
+            std::fs::metadata(&merged).unwrap().modified().unwrap(),
+            stamp,
+            "{what}: a merged run was merged again"
+        );
+    };
+    prepare_leaves_merged("prepare again", "2");
     // The per-group parts may go once merged: a later prepare extracts only the new run.
     let parts = dir.path().join("arrays").join("parts");
     std::fs::remove_dir_all(&parts).unwrap();
-    ok(
-        "prepare of one more run without the parts",
-        prepare(&["--train-bags", "2", "--extra-train-bags", "3"]),
-    );
-    assert_eq!(
-        std::fs::metadata(&merged).unwrap().modified().unwrap(),
-        stamp,
-        "a merged run whose parts were deleted was merged again"
-    );
+    prepare_leaves_merged("prepare of one more run without the parts", "3");
     assert!(
         arrays.join("Q002_8hz").join("meta.json").is_file(),
         "Q002 was not merged"
