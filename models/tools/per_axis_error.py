@@ -21,25 +21,23 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 from models.training.__main__ import denkf_binary  # noqa: E402
-from models.training.evaluate import (CONDITIONS, bag_truth, read_topics, replay,  # noqa: E402
-                                      test_bags)
+from models.training.evaluate import CONDITIONS, bag_truth, replay, test_bags  # noqa: E402
+from models.tools.rate_floor import poses  # noqa: E402
 
 
-def positions(messages):
-    """(stamps ns, positions m) of PoseStamped or PoseWithCovarianceStamped messages."""
-    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
-                       for _, m in messages], float)
-    poses = [getattr(m.pose, 'pose', m.pose) for _, m in messages]
-    return stamps, np.array([[p.position.x, p.position.y, p.position.z] for p in poses])
+def stamped(topic_poses):
+    """(stamps ns, positions mm [N, 3]) in stamp order of `poses`' {stamp ns: position mm}."""
+    stamps = np.array(sorted(topic_poses))
+    return stamps.astype(float), np.array([topic_poses[t] for t in stamps])
 
 
 def errors_mm(estimates: Path, bag: Path):
     """Each estimate's position error (mm, 3 axes) against the true tip at its stamp."""
-    t_est, p_est = positions(read_topics(estimates, ['/denkf/pose'])['/denkf/pose'])
-    t_true, p_true = positions(read_topics(bag, ['/sim/tip_pose_true'])['/sim/tip_pose_true'])
+    t_est, p_est = stamped(poses(estimates, '/denkf/pose'))
+    t_true, p_true = stamped(poses(bag, '/sim/tip_pose_true'))
     inside = (t_est >= t_true[0]) & (t_est <= t_true[-1])
     truth = np.stack([np.interp(t_est[inside], t_true, p_true[:, k]) for k in range(3)], axis=1)
-    return (p_est[inside] - truth) * 1e3
+    return p_est[inside] - truth
 
 
 def main():
