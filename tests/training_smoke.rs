@@ -624,10 +624,22 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
         );
     };
     prepare_leaves_merged("prepare again", "2");
-    // The per-group parts may go once merged: a later prepare extracts only the new run.
+    // The per-group parts and the bags may go once merged: a later prepare simulates and
+    // extracts only the new run.
     let parts = dir.path().join("arrays").join("parts");
     std::fs::remove_dir_all(&parts).unwrap();
-    prepare_leaves_merged("prepare of one more run without the parts", "3");
+    let bags = dir.path().join("data").join("train");
+    std::fs::remove_dir_all(&bags).unwrap();
+    prepare_leaves_merged("prepare of one more run without the parts and bags", "3");
+    let simulated: Vec<String> = std::fs::read_dir(&bags)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(
+        simulated,
+        ["Q002_8hz.mcap"],
+        "simulated again: {simulated:?}"
+    );
     assert!(
         arrays.join("Q002_8hz").join("meta.json").is_file(),
         "Q002 was not merged"

@@ -111,7 +111,11 @@ def prepare(exe: Path, out: Path, train_bags: int, train_seconds: float, test_se
                           FREE_MOTION_SEED_BASE + k, train_seconds, FIXED_PLACEMENT, False))
     for d in sets:
         (data / d).mkdir(parents=True, exist_ok=True)
-    todo = [j for j in jobs_list if not j[0].is_file()]
+    # A training bag merged into its run and deleted since (to free the disk) is not simulated
+    # again: the trainer reads only the merged run.
+    merged = out / 'arrays' / 'train'
+    todo = [j for j in jobs_list if not j[0].is_file()
+            and not (j[0].parent.name == 'train' and (merged / j[0].stem / 'meta.json').is_file())]
     with ThreadPoolExecutor(jobs) as pool:
         for _ in tqdm(pool.map(lambda j: sim(exe, *j), todo), total=len(todo),
                       desc='simulated bags', unit='bag'):
