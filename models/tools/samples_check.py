@@ -11,7 +11,9 @@ concatenated):
 - the normalisation is exactly numpy's mean and std of the concatenated valid ticks;
 - the training and validation samples (windows fixed in time, and the last W observations)
   hold exactly the reference arrays, and draw exactly the same batches for a seed, whether
-  built from the runs on disk or from the runs in memory.
+  built from the runs on disk or from the runs in memory;
+- with the readings stored in float16 they hold the reference's in float16, and draw the same
+  batches to within that rounding.
 Exits 1, naming the array, on any difference.
 """
 import argparse
@@ -40,8 +42,9 @@ def reference_normalisation(runs):
     return stats(s), stats(o), stats(a)
 
 
-def reference_arrays(runs, norm, window, spacing_s, max_gap_s):
-    """The samples' arrays the plain way: each run normalised, then all concatenated."""
+def reference_arrays(runs, norm, window, spacing_s, max_gap_s, obs_dtype=np.float32):
+    """The samples' arrays the plain way: each run normalised, then all concatenated (the
+    readings rounded once, from float64 to `obs_dtype`)."""
     by_imu = spacing_s is not None and any(
         bool(np.any(r.present[r.has_obs] < 0.5)) for r in runs)
     out = {k: [] for k in ('state', 'obs', 'present', 'action', 'hist', 'hist_newer',
@@ -50,18 +53,18 @@ def reference_arrays(runs, norm, window, spacing_s, max_gap_s):
     for r in runs:
         out['state'].append(((np.nan_to_num(r.state) - norm.state_mean) / norm.state_std)
                             .astype(np.float32))
-        out['obs'].append(((r.obs - norm.obs_mean[:6]) / norm.obs_std[:6]).astype(np.float32))
-        out['present'].append(r.present.astype(np.float32))
+        out['obs'].append(((r.obs - norm.obs_mean[:6]) / norm.obs_std[:6]).astype(obs_dtype))
+        out['present'].append(r.present.astype(np.uint8))
         out['action'].append(((r.action - norm.action_mean) / norm.action_std)
                              .astype(np.float32))
         h, h1, w1 = window_histories(r, window, spacing_s, max_gap_s, by_imu)
-        out['hist'].append(np.where(h >= 0, h + offset, -1))
-        out['hist_newer'].append(np.where(h1 >= 0, h1 + offset, -1))
+        out['hist'].append(np.where(h >= 0, h + offset, -1).astype(np.int32))
+        out['hist_newer'].append(np.where(h1 >= 0, h1 + offset, -1).astype(np.int32))
         out['hist_weight'].append(w1.astype(np.float32))
         offset += len(r.valid)
     # The extra zero row the absent window entries point at.
-    out['obs'].append(np.zeros((1,) + out['obs'][0].shape[1:], np.float32))
-    out['present'].append(np.zeros((1, out['present'][0].shape[1]), np.float32))
+    out['obs'].append(np.zeros((1,) + out['obs'][0].shape[1:], obs_dtype))
+    out['present'].append(np.zeros((1, out['present'][0].shape[1]), np.uint8))
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
@@ -105,6 +108,20 @@ def main():
                 same(f'{what}: {key}', getattr(from_disk, key), value)
             for i, (a, b) in enumerate(zip(batches(from_disk, 7), batches(in_memory, 7))):
                 same(f'{what}: batch array {i}', a, b)
+            # The readings in float16 (`obs_storage`): the reference's, and batches that
+            # differ from float32's by at most that rounding (2^-11 of the largest value, carried
+            # through the window's interpolation), the rest of each batch the same.
+            half = Samples(RunParts(dirs, True, SHARE, part), norm, 8, None, window, spacing,
+                           obs_storage='float16')
+            same(f'{what}: obs in float16', half.obs, reference_arrays(
+                runs, norm, window, spacing, 0.5, np.float16)['obs'])
+            for i, (a, b) in enumerate(zip(batches(half, 7), batches(from_disk, 7))):
+                if a.dtype != b.dtype or a.shape != b.shape:
+                    same(f'{what}: float16 batch array {i}', a, b)
+                elif np.nanmax(np.abs(a - b), initial=0.0) > 2.0 ** -11 * np.nanmax(
+                        np.abs(b), initial=0.0):
+                    failures.append(f'{what}: float16 batch array {i}: off by up to '
+                                    f'{np.nanmax(np.abs(a - b)):.3g}')
     for f in failures:
         print(f'differs: {f}')
     found = f'{len(failures)} difference(s)' if failures else 'no difference'

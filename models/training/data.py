@@ -231,6 +231,9 @@ def history(has_obs: np.ndarray, window: int) -> np.ndarray:
 SNAP_S = 1e-6
 
 
+OBS_STORAGE = ('float32', 'float16')
+
+
 def window_time(config):
     """(spacing_s, max_gap_s) of a config's window fixed in time (`obs_window_spacing_s`,
     `obs_window_max_gap_s`, default 0.5 s), spacing None for the last W observations."""
@@ -308,7 +311,8 @@ class Samples:
     is kept: the samples hold their arrays and a RunInfo per run."""
 
     def __init__(self, runs, norm: Normalisation, length: int, fixed_placement=None,
-                 obs_window: int = 1, spacing_s=None, max_gap_s: float = 0.5):
+                 obs_window: int = 1, spacing_s=None, max_gap_s: float = 0.5,
+                 obs_storage: str = 'float32'):
         self.window = obs_window
         # A window fixed in time (entries spacing_s apart, interpolated) or, None, the last W
         # observations.
@@ -330,12 +334,21 @@ class Samples:
         by_imu = spacing_s is not None and any(i.lacks_imu for i in self.info)
         hist_shape = (total, obs_window, n_imu) if by_imu else (total, obs_window)
         # Runs end to end; one extra zero row that the absent window entries (-1) point at.
+        # The 0/1 presence as bytes and the tick indices in 32 bits (a sixth less memory than
+        # float32 and int64, nothing lost): the arrays hold every tick of the runs.
+        if total + 1 > np.iinfo(np.int32).max:
+            raise ValueError(f'{total} ticks: more than 32-bit window indices reach')
         self.state = np.empty((total, n_state), np.float32)
-        self.obs = np.zeros((total + 1, n_imu, 6), np.float32)
-        self.present = np.zeros((total + 1, n_imu), np.float32)
+        # The normalised IMU readings, the largest array, in float32 or, `obs_storage` float16,
+        # in half the memory (a relative rounding of 2^-11, far below the IMUs' noise); the
+        # windows drawn from them are float32 either way.
+        if obs_storage not in OBS_STORAGE:
+            raise ValueError(f'obs_storage {obs_storage!r}: one of {OBS_STORAGE}')
+        self.obs = np.zeros((total + 1, n_imu, 6), np.dtype(obs_storage))
+        self.present = np.zeros((total + 1, n_imu), np.uint8)
         self.action = np.empty((total, n_action), np.float32)
-        self.hist = np.empty(hist_shape, np.int64)
-        self.hist_newer = np.empty(hist_shape, np.int64)
+        self.hist = np.empty(hist_shape, np.int32)
+        self.hist_newer = np.empty(hist_shape, np.int32)
         self.hist_weight = np.empty(hist_shape, np.float32)
         obs_mean, obs_std = norm.obs_mean[:6], norm.obs_std[:6]
         for i, offset in enumerate(self.run_first):
@@ -344,6 +357,8 @@ class Samples:
             # Each normalised in float64 and stored as float32.
             self.state[rows] = (np.nan_to_num(r.state) - norm.state_mean) / norm.state_std
             self.obs[rows] = (r.obs - obs_mean) / obs_std
+            if not np.isin(r.present, (0.0, 1.0)).all():
+                raise ValueError(f'{r.name}: presence other than 0 and 1')
             self.present[rows] = r.present
             self.action[rows] = (r.action - norm.action_mean) / norm.action_std
             h, h1, w1 = window_histories(r, obs_window, spacing_s, max_gap_s, by_imu)
@@ -437,13 +452,13 @@ class Samples:
         w = self.window
         rows = self._entries(self.hist, ticks, cols)                    # [B, n, W, 1 or 5]
         c = cols[:, None, None, :]                                      # [B, 1, 1, 5]
-        obs = self.obs[rows, c]                                         # [B, n, W, 5, 6]
-        present = self.present[rows, c] * (rows >= 0)                   # [B, n, W, 5]
+        obs = self.obs[rows, c].astype(np.float32)                      # [B, n, W, 5, 6]
+        present = self.present[rows, c].astype(np.float32) * (rows >= 0)  # [B, n, W, 5]
         if self.spacing_s is not None:
             # The entry between two observations (of its IMU): blended, present where both are.
             rows1 = self._entries(self.hist_newer, ticks, cols)
             wt = self._entries(self.hist_weight, ticks, cols)[..., None]  # [B, n, W, 1 or 5, 1]
-            obs = (1.0 - wt) * obs + wt * self.obs[rows1, c]
+            obs = (1.0 - wt) * obs + wt * self.obs[rows1, c].astype(np.float32)
             present = present * self.present[rows1, c]
         if drop_window > 0:
             hit = np.nonzero(rng.random(b) < drop_window)[0]

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import FreeMotionSamples, Normalisation, RunParts, Samples, window_time
+from .data import OBS_STORAGE, FreeMotionSamples, Normalisation, RunParts, Samples, window_time
 from .protocol import run_number
 from .baselines import ekf_window, pf_window
 from .enkf import filter_window
@@ -214,9 +214,14 @@ class Trainer:
         """The training and validation samples of those runs (windows of `length` and `long`
         steps, W = `w`) in the units of `self.norm`."""
         t = window_time(self.config)
-        self.train = Samples(train_runs, self.norm, length, self.fixed, w, *t)
+        # `sample_obs_storage` float16 halves the largest array (data.Samples), so that more
+        # runs fit in memory.
+        storage = self.config.get('sample_obs_storage', 'float32')
+        if storage not in OBS_STORAGE:
+            raise SystemExit(f'sample_obs_storage {storage!r}: one of {OBS_STORAGE}')
+        self.train = Samples(train_runs, self.norm, length, self.fixed, w, *t, storage)
         self.train_long = self.train.with_length(long)
-        self.val = Samples(val_runs, self.norm, length, self.fixed, w, *t)
+        self.val = Samples(val_runs, self.norm, length, self.fixed, w, *t, storage)
         self.val_long = self.val.with_length(long)
 
     def init_from(self, path: Path, ck: dict):
