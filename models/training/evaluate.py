@@ -27,6 +27,9 @@ AFTER_PUSH_S = 0.5
 # The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
 # 1440 then 1920 push runs, then the steps given), newest first; the newest is the default.
 MORE_RUNS_ROUNDS = (
+    ('denkf-pe-te-timed-more-runs-11',
+     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
+     'more on 4800, then 22000 more on 6000'),
     ('denkf-pe-te-timed-more-runs-10',
      '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
      'more on 4800'),
@@ -348,7 +351,8 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
         'unseen_rates_hz': list(protocol.UNSEEN_RATES_HZ),
         'train_rates_hz': list(protocol.TRAIN_RATES_HZ),
         'test_seeds': [protocol.TEST_SEED_BASE, protocol.TEST_SEED_BASE + len(bags) - 1],
-        'train_bags': training_bags(test_dir.parent / 'train', models_dir),
+        'train_bags': training_bags(test_dir.parent / 'train', models_dir,
+                                    test_dir.parent.parent / 'arrays' / 'train'),
         'ensemble': 32, 'replay_seed': SEED}, 'table': table, 'runs': results,
         'contact_variants': contact_rows}
     out.with_suffix('.json').write_text(json.dumps(report, indent=1) + '\n')
@@ -366,11 +370,15 @@ def report_order(bags, rows=ESTIMATORS):
     return lambda run: (row[run['estimator']], bag[run['bag']])
 
 
-def training_bags(train_dir: Path, models: Path):
+def training_bags(train_dir: Path, models: Path, runs_dir: Path = None):
     """{'M': free-motion runs, 'P': push runs, 'Q': more push runs} of the training data: the
-    bags in `train_dir`, or where none are there (shipped models evaluated on a machine without
-    their training data), the most that the evaluated models' manifests say they trained on."""
-    on_disk = {kind: len(list(train_dir.glob(f'{kind}*.mcap'))) for kind in ('M', 'P', 'Q')}
+    bags in `train_dir` with the merged runs in `runs_dir` (a bag may be deleted once merged),
+    or where neither is there (shipped models evaluated on a machine without their training
+    data), the most that the evaluated models' manifests say they trained on."""
+    names = {b.stem for b in train_dir.glob('*.mcap')}
+    if runs_dir is not None:
+        names |= {d.parent.name for d in runs_dir.glob('*/meta.json')}
+    on_disk = {kind: sum(1 for n in names if n.startswith(kind)) for kind in ('M', 'P', 'Q')}
     if any(on_disk.values()):
         return on_disk
     counts = {'M': 0, 'P': 0, 'Q': 0}
