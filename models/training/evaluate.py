@@ -27,6 +27,9 @@ AFTER_PUSH_S = 0.5
 # The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
 # 1440 then 1920 push runs, then the steps given), newest first; the newest is the default.
 MORE_RUNS_ROUNDS = (
+    ('denkf-pe-te-timed-more-runs-14',
+     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
+     'more on 4800, then 22000 more on 6000, then 30000 more on 8400, then 25000 more on 9600'),
     ('denkf-pe-te-timed-more-runs-13',
      '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
      'more on 4800, then 22000 more on 6000, then 30000 more on 8400'),
