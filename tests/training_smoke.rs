@@ -18,6 +18,16 @@ fn ok(what: &str, out: Output) -> String {
     stdout
 }
 
+/// The names of the entries of `dir`, sorted.
+fn file_names(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
 fn denkf(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_denkf"))
         .current_dir(common::root())
@@ -515,14 +525,7 @@ fn prepare_makes_the_evaluation_sets_alone_and_calibrate_names_a_missing_rate_ba
     ]);
     ok("prepare --sets calibration test", prepare);
     let data = dir.path().join("data");
-    let names = |set: &str| -> Vec<String> {
-        let mut v: Vec<String> = std::fs::read_dir(data.join(set))
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    };
+    let names = |set: &str| file_names(&data.join(set));
     assert!(!data.join("train").exists(), "training runs were simulated");
     // The protocol's 7 held-out placements at 7 test rates; 8 `C*` bags and 6 `R*` bags at
     // each of the 11 training rates.
@@ -597,11 +600,7 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
         prepare(&["--train-bags", "2", "--extra-train-bags", "2"]),
     );
     let arrays = dir.path().join("arrays").join("train");
-    let mut runs: Vec<String> = std::fs::read_dir(&arrays)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
-    runs.sort();
+    let runs = file_names(&arrays);
     assert_eq!(
         runs,
         ["M000_5hz", "M001_6hz", "P000_5hz", "P001_6hz", "Q000_5hz", "Q001_6hz"],
@@ -631,10 +630,7 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
     let bags = dir.path().join("data").join("train");
     std::fs::remove_dir_all(&bags).unwrap();
     prepare_leaves_merged("prepare of one more run without the parts and bags", "3");
-    let simulated: Vec<String> = std::fs::read_dir(&bags)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
+    let simulated = file_names(&bags);
     assert_eq!(
         simulated,
         ["Q002_8hz.mcap"],
@@ -644,10 +640,7 @@ fn prepare_adds_push_runs_without_renaming_the_first() {
         arrays.join("Q002_8hz").join("meta.json").is_file(),
         "Q002 was not merged"
     );
-    let extracted: Vec<String> = std::fs::read_dir(parts.join("g0"))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-        .collect();
+    let extracted = file_names(&parts.join("g0"));
     assert_eq!(extracted, ["Q002_8hz"], "extracted again: {extracted:?}");
     let refused = prepare(&["--train-bags", "1001"]);
     assert!(

@@ -354,7 +354,7 @@ class Samples:
         for i, offset in enumerate(self.run_first):
             r = runs[i]
             rows = slice(offset, offset + len(r.valid))
-            # Each normalised in float64 and stored as float32.
+            # Each normalised in float64 and stored as float32 (the readings in `obs_storage`).
             self.state[rows] = (np.nan_to_num(r.state) - norm.state_mean) / norm.state_std
             self.obs[rows] = (r.obs - obs_mean) / obs_std
             if not np.isin(r.present, (0.0, 1.0)).all():

@@ -24,24 +24,35 @@ from . import protocol
 ROOT = Path(__file__).resolve().parents[2]
 SEED = 0
 AFTER_PUSH_S = 0.5
+# denkf-pe-te-timed-more-runs-8's sensor steps after denkf-pe-te-timed-more-runs-2's, all on the
+# same 1920 push runs.
+STEPS_TO_MORE_RUNS_8 = '2 x 24000 + 30000 + 45000 + 2 x 40000 more'
+# The rounds on more push runs after denkf-pe-te-timed-more-runs-8, oldest first: each one's
+# sensor steps and runs, added to the round before it.
+ROUNDS_ON_MORE_RUNS = (
+    ('denkf-pe-te-timed-more-runs-9', '20000 more on 2880 push runs'),
+    ('denkf-pe-te-timed-more-runs-10', '25000 more on 4800'),
+    ('denkf-pe-te-timed-more-runs-11', '22000 more on 6000'),
+    ('denkf-pe-te-timed-more-runs-13', '30000 more on 8400'),
+    ('denkf-pe-te-timed-more-runs-14', '25000 more on 9600'),
+)
+
+
+def cumulative_rounds(first, rounds):
+    """(model, steps so far) of each of `rounds` after `first` (the steps so far before them),
+    newest first."""
+    out, steps = [], first
+    for model, more in rounds:
+        steps = f'{steps}, then {more}'
+        out.append((model, steps))
+    return tuple(reversed(out))
+
+
 # The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
 # 1440 then 1920 push runs, then the steps given), newest first; the newest is the default.
 MORE_RUNS_ROUNDS = (
-    ('denkf-pe-te-timed-more-runs-14',
-     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
-     'more on 4800, then 22000 more on 6000, then 30000 more on 8400, then 25000 more on 9600'),
-    ('denkf-pe-te-timed-more-runs-13',
-     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
-     'more on 4800, then 22000 more on 6000, then 30000 more on 8400'),
-    ('denkf-pe-te-timed-more-runs-11',
-     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
-     'more on 4800, then 22000 more on 6000'),
-    ('denkf-pe-te-timed-more-runs-10',
-     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs, then 25000 '
-     'more on 4800'),
-    ('denkf-pe-te-timed-more-runs-9',
-     '2 x 24000 + 30000 + 45000 + 2 x 40000 more, then 20000 more on 2880 push runs'),
-    ('denkf-pe-te-timed-more-runs-8', '2 x 24000 + 30000 + 45000 + 2 x 40000 more'),
+    *cumulative_rounds(STEPS_TO_MORE_RUNS_8, ROUNDS_ON_MORE_RUNS),
+    ('denkf-pe-te-timed-more-runs-8', STEPS_TO_MORE_RUNS_8),
     ('denkf-pe-te-timed-more-runs-7', '2 x 24000 + 30000 + 45000 + 40000 more'),
     ('denkf-pe-te-timed-more-runs-6', '2 x 24000 + 30000 + 45000 more'),
     ('denkf-pe-te-timed-more-runs-5', '2 x 24000 + 30000 more'),
@@ -376,14 +387,13 @@ def report_order(bags, rows=ESTIMATORS):
     return lambda run: (row[run['estimator']], bag[run['bag']])
 
 
-def training_bags(train_dir: Path, models: Path, runs_dir: Path = None):
+def training_bags(train_dir: Path, models: Path, runs_dir: Path):
     """{'M': free-motion runs, 'P': push runs, 'Q': more push runs} of the training data: the
     bags in `train_dir` with the merged runs in `runs_dir` (a bag may be deleted once merged),
     or where neither is there (shipped models evaluated on a machine without their training
     data), the most that the evaluated models' manifests say they trained on."""
-    names = {b.stem for b in train_dir.glob('*.mcap')}
-    if runs_dir is not None:
-        names |= {d.parent.name for d in runs_dir.glob('*/meta.json')}
+    names = ({b.stem for b in train_dir.glob('*.mcap')}
+             | {d.parent.name for d in runs_dir.glob('*/meta.json')})
     on_disk = {kind: sum(1 for n in names if n.startswith(kind)) for kind in ('M', 'P', 'Q')}
     if any(on_disk.values()):
         return on_disk

@@ -132,6 +132,11 @@ class Trainer:
         np.random.seed(self.seed % (2 ** 32))
         self.rng = np.random.default_rng(self.seed)
         velocity = bool(config.get('velocity_state', True))
+        # `sample_obs_storage` float16 halves the largest array (data.Samples), so that more
+        # runs fit in memory; refused here, before the runs are read, if unknown.
+        self.obs_storage = config.get('sample_obs_storage', 'float32')
+        if self.obs_storage not in OBS_STORAGE:
+            raise SystemExit(f'sample_obs_storage {self.obs_storage!r}: one of {OBS_STORAGE}')
         dirs = resolve_runs(config['train_runs'], data_root)
         self.run_names = [d.name for d in dirs]
         fixed = config.get('fixed_placement')
@@ -214,11 +219,7 @@ class Trainer:
         """The training and validation samples of those runs (windows of `length` and `long`
         steps, W = `w`) in the units of `self.norm`."""
         t = window_time(self.config)
-        # `sample_obs_storage` float16 halves the largest array (data.Samples), so that more
-        # runs fit in memory.
-        storage = self.config.get('sample_obs_storage', 'float32')
-        if storage not in OBS_STORAGE:
-            raise SystemExit(f'sample_obs_storage {storage!r}: one of {OBS_STORAGE}')
+        storage = self.obs_storage
         self.train = Samples(train_runs, self.norm, length, self.fixed, w, *t, storage)
         self.train_long = self.train.with_length(long)
         self.val = Samples(val_runs, self.norm, length, self.fixed, w, *t, storage)
