@@ -33,7 +33,12 @@ def stamped(topic_poses):
 
 def errors_mm(estimates: Path, bag: Path):
     """Each estimate's position error (mm, 3 axes) against the true tip at its stamp."""
-    t_est, p_est = stamped(poses(estimates, '/denkf/pose'))
+    return errors_at(*stamped(poses(estimates, '/denkf/pose')), bag)
+
+
+def errors_at(t_est, p_est, bag: Path):
+    """The position errors (mm, 3 axes) of estimates `p_est` (mm) at stamps `t_est` (ns) against
+    the bag's true tip interpolated at them (estimates outside its span left out)."""
     t_true, p_true = stamped(poses(bag, '/sim/tip_pose_true'))
     inside = (t_est >= t_true[0]) & (t_est <= t_true[-1])
     truth = np.stack([np.interp(t_est[inside], t_true, p_true[:, k]) for k in range(3)], axis=1)
@@ -53,20 +58,34 @@ def main():
         _, estimates = replay(exe, bag, args.model, 'denkf', tmp)
         e = errors_mm(estimates, bag)
         estimates.unlink()
-        return {'rate_hz': rate, 'n': len(e), 'spread': bag_truth(bag)[0],
-                'euclidean': float(np.linalg.norm(e, axis=1).mean()),
-                'per_axis': float(np.abs(e).mean())}
+        return bag_row(bag, rate, e)
 
     with tempfile.TemporaryDirectory() as tmp, ThreadPoolExecutor(args.jobs) as pool:
         rows = list(pool.map(lambda c: one(c, Path(tmp)), test_bags(args.test)))
-    for name, keep in CONDITIONS:
+    report(args.model.name, rows)
+
+
+def bag_row(bag: Path, rate_hz, e):
+    """One test bag's figures from its estimates' errors `e` [N, 3] (mm)."""
+    return {'rate_hz': rate_hz, 'n': len(e), 'spread': bag_truth(bag)[0],
+            'euclidean': float(np.linalg.norm(e, axis=1).mean()),
+            'per_axis': float(np.abs(e).mean())}
+
+
+def report(name, rows):
+    """Prints the Euclidean and per-axis MAE of `bag_row`s pooled per condition (weighted by
+    their estimates, mm and % of each bag's tip RMS spread); returns them per condition."""
+    out = {}
+    for condition, keep in CONDITIONS:
         rs = [r for r in rows if keep(r)]
         n = sum(r['n'] for r in rs)
         mm = {k: sum(r[k] * r['n'] for r in rs) / n for k in ('euclidean', 'per_axis')}
         pct = {k: sum(100 * r[k] / r['spread'] * r['n'] for r in rs) / n for k in mm}
-        print(f'{args.model.name} {name} ({len(rs)} bags): Euclidean {mm["euclidean"]:.2f} mm '
+        out[condition] = {'bags': len(rs), 'mm': mm, 'pct_spread': pct}
+        print(f'{name} {condition} ({len(rs)} bags): Euclidean {mm["euclidean"]:.2f} mm '
               f'({pct["euclidean"]:.2f}%), per axis {mm["per_axis"]:.2f} mm '
               f'({pct["per_axis"]:.2f}%)', flush=True)
+    return out
 
 
 if __name__ == '__main__':

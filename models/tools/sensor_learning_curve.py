@@ -13,10 +13,17 @@ The sanity check beside the staged trainer (models/training/train.py): the pipel
 positional embedding through one shared encoder, the newest pressure command) fitted to the tip
 position only, on the push runs `P*_<rate>` (`--runs 'P*,Q*'`: both push sets) of
 `out/arrays/train` (python -m models.training prepare), with a placement drawn per sample (never
-a held-out one). Validation is the last 10% of every run, as in the trainer; no test or
-calibration bag is read. Every 1000 steps it logs
+a held-out one). Validation is the last 10% of every run, as in the trainer; no calibration
+bag is read, and a test bag only with `--test` after training (the held-out placements A-G at
+every test rate, read through the node's input stage, `denkf extract --from-bag`: the Euclidean
+and per-axis MAE per condition and per rate, into curve.json; the network is saved as
+sensor.pt). Every 1000 steps it logs
 the position MAE (mm) on 8192 validation ticks and on 8192 training ticks (no augmentation),
 one thread, AdamW with the trainer's cosine decay.
+
+    .venv/bin/python models/tools/sensor_learning_curve.py --runs 'P*,Q*' --rate 30hz \
+        --max-runs 1090 --steps 24000 --spacing 0.0333333333 --label-code one_hot \
+        --action-lags 0,0.1,0.2,0.3 --test out/data/test --test-rate 30 --out out/probe-30hz
 """
 import argparse
 import glob
@@ -71,6 +78,7 @@ def train(args):
     if not dirs:
         raise SystemExit(f'no runs {args.runs} at {args.data}/*_{args.rate} '
                          '(python -m models.training prepare)')
+    dirs = dirs[:args.max_runs] if args.max_runs else dirs
     split = [split_run(r, 0.1) for r in load_runs(dirs, True)]
     train_runs, val_runs = [t for t, _ in split], [v for _, v in split]
     norm = Normalisation.fit(train_runs)
@@ -120,14 +128,62 @@ def train(args):
             print(line, file=log, flush=True)
             print(line, flush=True)
     log.close()
+    torch.save({'sensor': model.state_dict(), 'normalisation': norm.to_json(),
+                'args': {k: str(v) for k, v in vars(args).items()}}, args.out / 'sensor.pt')
+    test = test_figures(model, norm, std, args, lags) if args.test else None
     (args.out / 'curve.json').write_text(json.dumps(
         {'rate': args.rate, 'runs_glob': args.runs, 'steps': args.steps, 'augment': args.augment,
          'runs': len(dirs), 'label_code': args.label_code, 'action_lags_s': lags,
          'encoder': list(args.encoder), 'hidden': list(args.hidden),
-         'obs_window_spacing_s': args.spacing,
+         'obs_window_spacing_s': args.spacing, 'test_bags': test,
          'curve': [dict(zip(('step', 'val_mae_mm', 'train_mae_mm', 'seconds'), r))
                    for r in curve]}, indent=1) + '\n')
     plot([args.out / 'curve.log'], args.out / 'curve.png')
+
+
+def test_figures(model, norm, std, args, lags):
+    """The fitted sensor on the held-out test bags (`args.test`, placements A-G at 5-50 Hz):
+    each bag read by the node's input stage (`denkf extract --from-bag`), the tip estimated at
+    every tick with a new set from the window there (at rates other than the training one,
+    entries interpolated to the window fixed in time with `--spacing`), against the bag's true
+    tip at the tick's stamp. Prints and returns the Euclidean and per-axis MAE per condition."""
+    import tempfile
+
+    import torch
+    from tqdm import tqdm
+
+    from models.tools.per_axis_error import bag_row, errors_at, report
+    from models.training.__main__ import denkf_binary
+    from models.training.data import Samples, load_run
+    from models.training.evaluate import test_bags
+    from models.training.prepare import run_denkf
+    exe, rows = denkf_binary(), []
+    mean = torch.tensor(norm.state_mean[:3], dtype=torch.float32)
+    with tempfile.TemporaryDirectory() as tmp, torch.no_grad():
+        for bag, _, rate in tqdm(test_bags(args.test), desc='test bags', unit='bag'):
+            run_denkf([str(exe), 'extract', str(bag), '--from-bag', '--out', tmp])
+            run = load_run(Path(tmp) / bag.stem, True)
+            samples = Samples([run], norm, 1, None, args.window, args.spacing)
+            ticks = np.nonzero(run.has_obs)[0]
+            estimate = []
+            for chunk in np.array_split(ticks, max(1, len(ticks) // 2048)):
+                _, y, present, labels, r, action = samples.ticks_batch(
+                    None, 0, 0.0, 0.0, 0.0, lags, pick=chunk)
+                r = r if args.test_rate is None else torch.full_like(r, args.test_rate)
+                out, _ = model(y, labels, present, r, action, None, None)
+                estimate.append(((out * std + mean) * 1000.0).numpy())
+            stamps = np.load(Path(tmp) / bag.stem / 'stamp_ns.npy')[ticks].astype(float)
+            rows.append(bag_row(bag, rate, errors_at(stamps, np.concatenate(estimate), bag)))
+    figures = report(f'sensor alone ({args.out.name})', rows)
+    rates = sorted({r['rate_hz'] for r in rows})
+    by_rate = {}
+    for rate in rates:
+        rs = [r for r in rows if r['rate_hz'] == rate]
+        n = sum(r['n'] for r in rs)
+        by_rate[rate] = {k: sum(r[k] * r['n'] for r in rs) / n for k in ('euclidean', 'per_axis')}
+    print('by rate, Euclidean (per axis) mm: ' + ', '.join(
+        f'{rate} Hz {v["euclidean"]:.2f} ({v["per_axis"]:.2f})' for rate, v in by_rate.items()))
+    return {'conditions': figures, 'by_rate_mm': by_rate, 'test_rate_hz': args.test_rate}
 
 
 def main():
@@ -152,6 +208,15 @@ def main():
                     help="the per-IMU encoder's widths (the shipped sensor's: 128 256)")
     ap.add_argument('--hidden', type=int, nargs=2, default=(512, 256),
                     help="the head's widths after the concatenated encodings (shipped: 512 256)")
+    ap.add_argument('--max-runs', type=int, default=0,
+                    help='only the first this many runs (in name order; 0: all)')
+    ap.add_argument('--test', type=Path, default=None,
+                    help='after training, estimate the held-out test bags in this directory '
+                         '(out/data/test) and print the Euclidean and per-axis MAE per condition')
+    ap.add_argument('--test-rate', type=float, default=None,
+                    help="with --test, give the sensor this rate at every test bag (a sensor "
+                         "trained at one rate: its rate features as in training, the window "
+                         "interpolated to that rate's spacing with --spacing)")
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--out', type=Path, default=ROOT / 'out' / 'sensor-curve')
     ap.add_argument('--plot', type=Path, nargs='+',

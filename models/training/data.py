@@ -497,11 +497,13 @@ class Samples:
         return pairs[::step][:count]
 
     def ticks_batch(self, rng, size, drop_window=0.0, drop_tick=0.0, truncate=0.05,
-                    action_lags_s=None):
+                    action_lags_s=None, pick=None):
         """(x [B,S], y [B,W*30], present [B,W*5], labels [B,5], rate [B,1], action [B,A]) of
         random valid ticks (the action: the newest pressure command at the tick, or with
-        `action_lags_s` the commands in effect at those lags, [B, L*A])."""
-        pick = self.all_ticks[self._draw(rng, self._tick_index, size)]
+        `action_lags_s` the commands in effect at those lags, [B, L*A]); `pick`: these ticks
+        (indices into the samples' arrays, e.g. of `ticks`) instead of random ones."""
+        if pick is None:
+            pick = self.all_ticks[self._draw(rng, self._tick_index, size)]
         runs = self.run_of[pick]
         cols = self._draw_columns(rng, runs)
         obs, present = self._observe(rng, pick[:, None], cols, drop_window, drop_tick, truncate)
