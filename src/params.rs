@@ -249,7 +249,7 @@ impl Default for FilterParams {
     fn default() -> Self {
         let filter = crate::filter::FilterConfig::default();
         Self {
-            model_dir: "models/denkf-pe-te-timed-more-runs-14".to_string(),
+            model_dir: "models/denkf-pe-te-timed-less-dropout-15".to_string(),
             estimator: filter.mode,
             ensemble_size: filter.ensemble_size,
             seed: filter.seed,
@@ -699,7 +699,10 @@ mod tests {
     fn sections_default_when_absent() {
         let minimal = "denkf:\n  ros__parameters:\n    inputs:\n      imu_topics: [/a, /b]\n      imu_labels: [1, 2]\n      pressure_topic: /p\n";
         let p = DenkfParams::from_params_file(minimal, "denkf").unwrap();
-        assert_eq!(p.filter.model_dir, "models/denkf-pe-te-timed-more-runs-14");
+        assert_eq!(
+            p.filter.model_dir,
+            "models/denkf-pe-te-timed-less-dropout-15"
+        );
         assert_eq!(p.filter, FilterParams::default());
         assert_eq!(
             (

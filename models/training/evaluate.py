@@ -35,6 +35,7 @@ ROUNDS_ON_MORE_RUNS = (
     ('denkf-pe-te-timed-more-runs-11', '22000 more on 6000'),
     ('denkf-pe-te-timed-more-runs-13', '30000 more on 8400'),
     ('denkf-pe-te-timed-more-runs-14', '25000 more on 9600'),
+    ('denkf-pe-te-timed-less-dropout-15', '25000 more with a third of the IMU drop-outs'),
 )
 
 
