@@ -72,11 +72,12 @@ def bag_row(bag: Path, rate_hz, e):
             'per_axis': float(np.abs(e).mean())}
 
 
-def report(name, rows):
-    """Prints the Euclidean and per-axis MAE of `bag_row`s pooled per condition (weighted by
-    their estimates, mm and % of each bag's tip RMS spread); returns them per condition."""
+def report(name, rows, conditions=CONDITIONS):
+    """Prints the Euclidean and per-axis MAE of `bag_row`s pooled per condition (`(name, keep
+    row)` pairs; weighted by their estimates, mm and % of each bag's tip RMS spread); returns
+    them per condition."""
     out = {}
-    for condition, keep in CONDITIONS:
+    for condition, keep in conditions:
         rs = [r for r in rows if keep(r)]
         n = sum(r['n'] for r in rs)
         mm = {k: sum(r[k] * r['n'] for r in rs) / n for k in ('euclidean', 'per_axis')}

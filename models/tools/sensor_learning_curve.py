@@ -174,16 +174,11 @@ def test_figures(model, norm, std, args, lags):
                 estimate.append(((out * std + mean) * 1000.0).numpy())
             stamps = np.load(Path(tmp) / bag.stem / 'stamp_ns.npy')[ticks].astype(float)
             rows.append(bag_row(bag, rate, errors_at(stamps, np.concatenate(estimate), bag)))
-    figures = report(f'sensor alone ({args.out.name})', rows)
-    rates = sorted({r['rate_hz'] for r in rows})
-    by_rate = {}
-    for rate in rates:
-        rs = [r for r in rows if r['rate_hz'] == rate]
-        n = sum(r['n'] for r in rs)
-        by_rate[rate] = {k: sum(r[k] * r['n'] for r in rs) / n for k in ('euclidean', 'per_axis')}
-    print('by rate, Euclidean (per axis) mm: ' + ', '.join(
-        f'{rate} Hz {v["euclidean"]:.2f} ({v["per_axis"]:.2f})' for rate, v in by_rate.items()))
-    return {'conditions': figures, 'by_rate_mm': by_rate, 'test_rate_hz': args.test_rate}
+    name = f'sensor alone ({args.out.name})'
+    figures = report(name, rows)
+    by_rate = report(name, rows, [(f'{rate} Hz', lambda r, rate=rate: r['rate_hz'] == rate)
+                                  for rate in sorted({r['rate_hz'] for r in rows})])
+    return {'conditions': figures, 'by_rate': by_rate, 'test_rate_hz': args.test_rate}
 
 
 def main():

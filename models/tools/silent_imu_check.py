@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 from models.training.__main__ import denkf_binary  # noqa: E402
 from models.training.evaluate import bag_truth, pooled, replay  # noqa: E402
-from models.tools.per_axis_error import errors_mm  # noqa: E402
+from models.tools.per_axis_error import errors_at, stamped  # noqa: E402
 from models.tools.rate_floor import poses  # noqa: E402
 
 # (placement, silent mount, rate Hz, run seed): one IMU of a middle layer silent in each.
@@ -55,14 +55,12 @@ def simulate(exe: Path, out: Path):
 
 
 def silent_stretch_mae(estimates: Path, bag: Path):
-    """(MAE mm, estimates) of the estimates stamped inside the silent stretch."""
-    stamps = np.array(sorted(poses(estimates, '/denkf/pose')), dtype=float)
-    start = min(poses(bag, '/sim/tip_pose_true'))
-    t = (stamps - start) * 1e-9
-    e = np.linalg.norm(errors_mm(estimates, bag), axis=1)
+    """(MAE mm, count) of the estimates stamped inside the silent stretch."""
+    t_est, p_est = stamped(poses(estimates, '/denkf/pose'))
+    t = (t_est - min(poses(bag, '/sim/tip_pose_true'))) * 1e-9
     inside = (t >= SILENT_S[0]) & (t <= SILENT_S[1])
-    inside = inside[:len(e)]
-    return float(e[inside].mean()), int(inside.sum())
+    e = errors_at(t_est[inside], p_est[inside], bag)
+    return float(np.linalg.norm(e, axis=1).mean()), len(e)
 
 
 def main():
