@@ -60,7 +60,7 @@ share=$("$venv/bin/python" -c 'from ament_index_python.packages import get_packa
   || fail "tensegrity_denkf_msgs is not in ament's index"
 exe=$prefix/lib/tensegrity_denkf/denkf
 [ -x "$exe" ] || fail "no $exe"
-for d in launch_configs/arm_default.yaml models/denkf-pe-te-timed-less-dropout-15/manifest.json bags/demo_30hz.mcap package.xml; do
+for d in launch_configs/arm_default.yaml models/denkf-pe-te-timed-less-dropout-17/manifest.json bags/demo_30hz.mcap package.xml; do
   [ -e "$share/$d" ] || fail "not installed: $share/$d"
 done
 "$exe" --version

@@ -249,7 +249,7 @@ impl Default for FilterParams {
     fn default() -> Self {
         let filter = crate::filter::FilterConfig::default();
         Self {
-            model_dir: "models/denkf-pe-te-timed-less-dropout-15".to_string(),
+            model_dir: "models/denkf-pe-te-timed-less-dropout-17".to_string(),
             estimator: filter.mode,
             ensemble_size: filter.ensemble_size,
             seed: filter.seed,
@@ -701,7 +701,7 @@ mod tests {
         let p = DenkfParams::from_params_file(minimal, "denkf").unwrap();
         assert_eq!(
             p.filter.model_dir,
-            "models/denkf-pe-te-timed-less-dropout-15"
+            "models/denkf-pe-te-timed-less-dropout-17"
         );
         assert_eq!(p.filter, FilterParams::default());
         assert_eq!(

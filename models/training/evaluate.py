@@ -36,6 +36,8 @@ ROUNDS_ON_MORE_RUNS = (
     ('denkf-pe-te-timed-more-runs-13', '30000 more on 8400'),
     ('denkf-pe-te-timed-more-runs-14', '25000 more on 9600'),
     ('denkf-pe-te-timed-less-dropout-15', '25000 more with a third of the IMU drop-outs'),
+    ('denkf-pe-te-timed-less-dropout-16', '25000 more with a third of those'),
+    ('denkf-pe-te-timed-less-dropout-17', '25000 more with a third of those again'),
 )
 
 
