@@ -42,6 +42,7 @@ SLOWFS = ROOT / 'benches' / 'slowfs.py'
 PEER = ROOT / 'tests' / 'interop' / 'node_peer.py'
 SEED = 3
 PRESSURE_HZ = 50.0
+PRESSURE_TOPIC = '/arm/pressure/command'
 
 
 def drop_rule(share):
@@ -218,7 +219,7 @@ def level(status):
 def measure(name, spec, d: Path, node: str, log: str):
     imu_topics = [f'/arm/imu/mount_{z:02d}' for z in (1, 5, 9, 14, 18)]
     bag = read_bag(d / f'{node}.mcap',
-                   ['/denkf/ensemble', '/arm/pressure/command', '/diagnostics', *imu_topics])
+                   ['/denkf/ensemble', PRESSURE_TOPIC, '/diagnostics', *imu_topics])
     ens = bag['/denkf/ensemble']
     stamps = [stamp_ns(m) for _, m in ens]
     used = [m.used_observation for _, m in ens]
@@ -229,7 +230,7 @@ def measure(name, spec, d: Path, node: str, log: str):
     fault_start = int(fault_file.read_text()) if fault_file.is_file() else stamps[0]
     flowing = [u for t, u in zip(stamps, used) if fault_start <= t <= inputs_end]
     span_s = (stamps[-1] - stamps[0]) * 1e-9 if len(stamps) > 1 else float('nan')
-    pressure = [stamp_ns(m) for _, m in bag['/arm/pressure/command']]
+    pressure = [stamp_ns(m) for _, m in bag[PRESSURE_TOPIC]]
     gaps = [b - a for a, b in zip(pressure, pressure[1:])]
     period = 1e9 / PRESSURE_HZ
     lost = sum(max(0, round(g / period) - 1) for g in gaps)
@@ -244,6 +245,7 @@ def measure(name, spec, d: Path, node: str, log: str):
         'step_latency_ms': number_after(log, 'mean step latency:'),
         'pressure_received': len(pressure),
         'pressure_lost': lost,
+        'pressure_unsent': publisher_unsent(d, PRESSURE_TOPIC),
     }
     if (d / 'stop_end').is_file():
         row['stop_s'] = (int((d / 'stop_end').read_text())
@@ -269,6 +271,21 @@ def measure(name, spec, d: Path, node: str, log: str):
                 after.update(estimator)
         row['diagnostics'] = {'during': sorted(during), 'after': sorted(after)}
     return row
+
+
+def publisher_unsent(d: Path, topic: str) -> int:
+    """The messages of `topic` the simulated robot dropped itself, its reliable send window
+    full past the publisher's wait (`denkf sim --publish` prints them per topic), over its
+    runs (two with a publisher restart)."""
+    import re
+    unsent = 0
+    for name in ('sim.log', 'sim2.log'):
+        path = d / name
+        if path.is_file():
+            m = re.search(rf'^\s*{re.escape(topic)}\s+\d+\s+\((\d+) dropped: send window full\)',
+                          path.read_text(), re.MULTILINE)
+            unsent += int(m.group(1)) if m else 0
+    return unsent
 
 
 def slow_disk_figures(d: Path, log: str):
@@ -304,7 +321,9 @@ LEVEL = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 def pressure_cell(r):
     if r['pressure_received'] is None:
         return 'n/a'
-    return f'{r["pressure_lost"]} of {r["pressure_received"]}'
+    unsent = r.get('pressure_unsent', 0)
+    cell = f'{r["pressure_lost"]} of {r["pressure_received"]}'
+    return cell + (f' ({unsent} unsent by the robot)' if unsent else '')
 
 
 def diagnostics_cell(diag):
@@ -363,7 +382,8 @@ def markdown(rows, duration):
                'the fault (for the partition: the whole run) while the simulator publishes '
                'that used no observation. Partial observations: steps corrected with the IMUs '
                'that did arrive (`sync.partial_min_imus`). Pressure lost: gaps in the recorded '
-               'command stamps after the first one the node received. Recovery: from the link\'s '
+               'command stamps after the first one the node received (those the simulated robot '
+               'dropped itself, its reliable send window full, in brackets). Recovery: from the link\'s '
                'return, the publisher\'s restart or the node\'s restart to the first '
                '(corrected) pose; after a node restart the row is the new node\'s. /diagnostics: the levels the node published '
                'during the fault (and the second after it), and from 2 s after it to the end of '
@@ -379,6 +399,9 @@ def main():
     ap.add_argument('--exe', type=Path, default=EXE, help='the denkf binary')
     ap.add_argument('--json', type=Path)
     ap.add_argument('--markdown', type=Path)
+    ap.add_argument('--keep', type=Path, metavar='DIR',
+                    help='keep each scenario\'s logs and bags in DIR/SCENARIO (default: a '
+                         'temporary folder, removed)')
     args = ap.parse_args()
     if not args.exe.is_file():
         raise SystemExit(f'{args.exe}: missing (cargo build --release --bins)')
@@ -388,10 +411,11 @@ def main():
             raise SystemExit(f'unknown scenario {n} (one of {", ".join(SCENARIOS)})')
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        work = args.keep or Path(tmp)
         for k, name in enumerate(names):
             print(f'faults: {name} ({k + 1}/{len(names)}, {args.duration:g} s)', flush=True)
             rows.append(run_scenario(args.exe, name, SCENARIOS[name], args.duration,
-                                     args.domain + k, Path(tmp)))
+                                     args.domain + k, work))
             print('  ' + json.dumps(rows[-1]), flush=True)
     text = markdown(rows, args.duration)
     print(text)
