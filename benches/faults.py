@@ -29,6 +29,7 @@ recording's /diagnostics levels. Needs root (iptables in the namespace, the FUSE
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -277,7 +278,6 @@ def publisher_unsent(d: Path, topic: str) -> int:
     """The messages of `topic` the simulated robot dropped itself, its reliable send window
     full past the publisher's wait (`denkf sim --publish` prints them per topic), over its
     runs (two with a publisher restart)."""
-    import re
     unsent = 0
     for name in ('sim.log', 'sim2.log'):
         path = d / name
@@ -292,8 +292,6 @@ def slow_disk_figures(d: Path, log: str):
     """With the bag on the slow disk, what a DDS peer saw (the bag misses what the disk could
     not take): the pose rate and count, the recording's /diagnostics levels; and the records
     the node dropped from the recording, the messages the bag kept."""
-    import re
-
     from mcap.reader import make_reader
     peer = json.loads((d / 'peer.json').read_text())
     pose = peer['topics']['/denkf/pose']
@@ -383,8 +381,8 @@ def markdown(rows, duration):
                'that used no observation. Partial observations: steps corrected with the IMUs '
                'that did arrive (`sync.partial_min_imus`). Pressure lost: gaps in the recorded '
                'command stamps after the first one the node received (those the simulated robot '
-               'dropped itself, its reliable send window full, in brackets). Recovery: from the link\'s '
-               'return, the publisher\'s restart or the node\'s restart to the first '
+               'dropped itself, its reliable send window full, in brackets). Recovery: from the '
+               'link\'s return, the publisher\'s restart or the node\'s restart to the first '
                '(corrected) pose; after a node restart the row is the new node\'s. /diagnostics: the levels the node published '
                'during the fault (and the second after it), and from 2 s after it to the end of '
                'the input, of the estimator\'s status (the slow disk\'s row: the recording\'s).')
