@@ -9,22 +9,23 @@ rules touch nothing else), measured against the same run without the fault.
 Scenarios: `clean`; `loss-1`, `loss-5`, `loss-20` (that share of every packet on the link
 dropped: the best-effort IMU topics lose messages, the reliable pressure topic must retransmit);
 `loss-20-sets-only` (the same with `sync.partial_min_imus: 0`: complete sets only);
-`partition-2` (every packet dropped for 2 s mid-run, then restored); `publisher-restart` (the
-simulator stopped mid-run and started again 1 s later); `node-restart` (the node killed with
-SIGKILL mid-run and started again under the running publisher); `cpu-starved` (the node pinned
-to one core with three busy processes on it from its first estimate on); `slow-disk` (the node's
-`--record` bag on a FUSE filesystem, benches/slowfs.py, that writes at 20 kB/s with 10 ms per
-write: a disk slower than the recording; a Cyclone DDS peer, tests/interop/node_peer.py, counts
-the poses and reads /diagnostics, since the bag keeps only what the disk took). Per scenario, from the
-node's own summary and its `--record` bag: the pose rate over the run, the share of steps that
-predicted only, the steps corrected with a partial observation (the IMUs that did arrive),
-ensembles dropped, the position MAE against the simulator's MoCap and its ratio to the clean
-run's, pressure commands lost after the first (gaps in the recorded stamps), and for a partition
-the time from the link's return to the first corrected pose, and the /diagnostics levels seen
-during and after it; for the slow disk the records the recording dropped, the messages the bag
-kept (readable), the seconds the node took to stop (it writes what is queued first), and the
-recording's /diagnostics levels. Needs root (iptables in the namespace, the FUSE mount),
-`iptables` and libfuse2 (scripts/setup.sh).
+`partition-2` (every packet dropped for 2 s mid-run, then restored); `partition-3-loss-10` (3 s
+of it under 10% loss from the first estimate on: the repair after it arrives with holes);
+`publisher-restart` (the simulator stopped mid-run and started again 1 s later); `node-restart`
+(the node killed with SIGKILL mid-run and started again under the running publisher);
+`cpu-starved` (the node pinned to one core with three busy processes on it from its first
+estimate on); `slow-disk` (the node's `--record` bag on a FUSE filesystem, benches/slowfs.py,
+that writes at 20 kB/s with 10 ms per write: a disk slower than the recording; a Cyclone DDS
+peer, tests/interop/node_peer.py, counts the poses and reads /diagnostics, since the bag keeps
+only what the disk took). Per scenario, from the node's own summary and its `--record` bag: the
+pose rate over the run, the share of steps that predicted only, the steps corrected with a
+partial observation (the IMUs that did arrive), ensembles dropped, the position MAE against the
+simulator's MoCap and its ratio to the clean run's, pressure commands lost after the first (gaps
+in the recorded stamps), and for a partition the time from the link's return to the first
+corrected pose, and the /diagnostics levels seen during and after it; for the slow disk the
+records the recording dropped, the messages the bag kept (readable), the seconds the node took
+to stop (it writes what is queued first), and the recording's /diagnostics levels. Needs root
+(iptables in the namespace, the FUSE mount), `iptables` and libfuse2 (scripts/setup.sh).
 """
 import argparse
 import json
@@ -62,6 +63,9 @@ SCENARIOS = {
     # The same without partial observations: complete sets only, as message_filters gives.
     'loss-20-sets-only': {'loss': 0.20, 'node_args': ['-p', 'sync.partial_min_imus:=0']},
     'partition-2': {'partition_s': 2.0},
+    # The same for 3 s with 10% loss from the first estimate on: the repair burst after the
+    # partition arrives with holes in it.
+    'partition-3-loss-10': {'partition_s': 3.0, 'loss': 0.10},
     # The robot's driver (the simulator) stopped mid-run and started again 1 s later.
     'publisher-restart': {'restart': 'publisher'},
     # The node killed (SIGKILL) mid-run and started again under the running publisher.

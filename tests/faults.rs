@@ -1,6 +1,7 @@
 //! The fault suite's short version (`benches/faults.py`, which runs each scenario in its own
 //! loopback-only network namespace with iptables dropping packets there): the node beside the
-//! simulator rides through 20% packet loss, a 2 s partition and a restart of the publisher,
+//! simulator rides through 20% packet loss, a 2 s partition (and a 3 s one under 10% loss, whose
+//! repair burst the reliable pressure subscription keeps whole) and a restart of the publisher,
 //! measured against the same run without the fault, and a restarted node publishes again soon;
 //! a recording disk slower than the recording costs the recording, never the estimates.
 
@@ -72,7 +73,7 @@ fn the_node_rides_through_packet_loss_a_partition_and_restarts() {
     // 20 s each, as the table in the README: in 10 s runs the error's run-to-run spread (the
     // clean run: 6.3 mm there, 9.5 over 20 s) once put 20% loss at 1.22x the clean run.
     let (rows, table) = run_faults(
-        "clean,loss-20,partition-2,publisher-restart,node-restart",
+        "clean,loss-20,partition-2,partition-3-loss-10,publisher-restart,node-restart",
         20,
         140,
     );
@@ -80,7 +81,9 @@ fn the_node_rides_through_packet_loss_a_partition_and_restarts() {
     let clean = row(&rows, "clean");
     for r in &rows {
         // Poses at the configured 30 Hz whatever the link does; no ensemble dropped; the
-        // reliable pressure topic retransmits what was lost.
+        // reliable pressure topic retransmits what was lost, and the node's deep pressure
+        // history keeps what a repair burst delivers (a 3 s partition under 10% loss lost 1-2
+        // commands in 5 of 15 runs at depth 10).
         assert!((f(r, "pose_rate_hz") - 30.0).abs() < 1.5, "{r}\n{table}");
         assert_eq!(f(r, "ensembles_dropped"), 0.0, "{r}");
         assert_eq!(f(r, "pressure_lost"), 0.0, "{r}");

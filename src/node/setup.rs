@@ -10,6 +10,14 @@ use crate::params::ServiceMappingName;
 use crate::qos::Endpoint;
 use crate::qos::QosProfile;
 
+/// History depth of the (reliable) pressure subscription: 10 s of commands at 50 Hz. RustDDS
+/// 0.15.1 trims a topic's reader cache to max(64, depth) samples by arrival time, and while
+/// the repair burst after an outage arrives it can trim a newer command it has received (and
+/// acknowledged) but not yet handed over. With depth 10, 5 of 15 runs of a 3 s partition with
+/// 10% loss lost 1-2 commands; with this depth none of 15 did (`benches/faults.py`,
+/// `partition-3-loss-10`).
+pub const PRESSURE_DEPTH: u32 = 500;
+
 /// Everything about the node's wiring: names, topics (resolved and remapped), QoS, parameters.
 #[derive(Debug, Clone)]
 pub struct NodeSetup {
@@ -39,7 +47,7 @@ pub struct NodeSetup {
     pub service_mapping: RequestMapping,
     /// QoS of each IMU subscription (default sensor data, depth 5), `imu_topics` order.
     pub imu_qos: Vec<QosProfile>,
-    /// QoS of the pressure subscription (default reliable, depth 10).
+    /// QoS of the pressure subscription (default reliable, depth [`PRESSURE_DEPTH`]).
     pub pressure_qos: QosProfile,
     /// QoS of the `~/pose` publisher (default reliable, depth 10).
     pub pose_qos: QosProfile,
@@ -91,7 +99,7 @@ impl NodeSetup {
             .collect();
         let pressure_qos = sub(
             &[&pressure_topic, &params.inputs.pressure_topic],
-            QosProfile::reliable(10),
+            QosProfile::reliable(PRESSURE_DEPTH),
         );
         let mut known: Vec<&str> = imu_topics.iter().map(String::as_str).collect();
         known.extend(params.inputs.imu_topics.iter().map(String::as_str));
@@ -261,6 +269,6 @@ mod tests {
         assert_eq!(setup.pose_topic, "/pose");
         assert_eq!(setup.ensemble_topic, "/arm1/denkf/ensemble");
         assert_eq!(setup.imu_qos, vec![QosProfile::sensor_data(5); 5]);
-        assert_eq!(setup.pressure_qos, QosProfile::reliable(10));
+        assert_eq!(setup.pressure_qos, QosProfile::reliable(PRESSURE_DEPTH));
     }
 }
