@@ -387,7 +387,8 @@ def markdown(rows, duration):
                'command stamps after the first one the node received (those the simulated robot '
                'dropped itself, its reliable send window full, in brackets). Recovery: from the '
                'link\'s return, the publisher\'s restart or the node\'s restart to the first '
-               '(corrected) pose; after a node restart the row is the new node\'s. /diagnostics: the levels the node published '
+               '(corrected) pose; after a node restart the row is the new node\'s. /diagnostics: '
+               'the levels the node published '
                'during the fault (and the second after it), and from 2 s after it to the end of '
                'the input, of the estimator\'s status (the slow disk\'s row: the recording\'s).')
     return '\n'.join(out) + '\n'

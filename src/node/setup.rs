@@ -11,11 +11,11 @@ use crate::qos::Endpoint;
 use crate::qos::QosProfile;
 
 /// History depth of the (reliable) pressure subscription: 10 s of commands at 50 Hz. RustDDS
-/// 0.15.1 trims a topic's reader cache to max(64, depth) samples by arrival time, and while
-/// the repair burst after an outage arrives it can trim a newer command it has received (and
-/// acknowledged) but not yet handed over. With depth 10, 5 of 15 runs of a 3 s partition with
-/// 10% loss lost 1-2 commands; with this depth none of 15 did (`benches/faults.py`,
-/// `partition-3-loss-10`).
+/// 0.15.1 trims a topic's reader cache to max(64, depth) samples by arrival time; most likely,
+/// while the repair burst after an outage arrives, that trim takes a newer command it has
+/// received (and acknowledged) but not yet handed over. With depth 10, 5 of 15 runs of a 3 s
+/// partition with 10% loss lost 1-2 commands; with this depth none of 25 did
+/// (`benches/faults.py`, `partition-3-loss-10`).
 pub const PRESSURE_DEPTH: u32 = 500;
 
 /// Everything about the node's wiring: names, topics (resolved and remapped), QoS, parameters.
