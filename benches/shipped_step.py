@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
-"""Per-step time of the DEnKF with a shipped model (default `models/denkf-pe-te`) against its
-compute limit, written to models/BENCHMARKS-shipped.md.
+"""Per-step time of the DEnKF with a shipped model (default: the default params' `model_dir`)
+against its compute limit, written to models/BENCHMARKS-shipped.md.
 
-    .venv/bin/python benches/shipped_step.py [--models models/denkf-pe-te]
+    .venv/bin/python benches/shipped_step.py [--models models/NAME] [--rate-hz 30]
     SHIPPED_BENCH_SIZES=32 .venv/bin/python benches/shipped_step.py   # one E only
+
+A rate-band set (`bands.json`) is benched with the model the node loads at `--rate-hz` (default
+the default params' rate).
 
 Runs `cargo bench --bench denkf_step` on that model directory (its own timing loop, criterion
 skipped) with the large-MatMul calibration in the same process before each E, and computes the
@@ -29,8 +32,13 @@ from onnx import shape_inference
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "benches"))
+sys.path.insert(0, ROOT)
 from denkf_step_compare import matmul_model, matmul_rate  # noqa: E402
+from models.training import rate_bands  # noqa: E402
 
+# The default params (launch_configs/arm_default.yaml, src/params.rs).
+DEFAULT_MODEL_DIR = "models/denkf-pe-te-bands"
+DEFAULT_RATE_HZ = 30.0
 SIZES = [int(e) for e in os.environ.get("SHIPPED_BENCH_SIZES", "8,32,128").split(",")]
 
 
@@ -71,10 +79,19 @@ def step_flops(models: str, e: int):
 
 def main(argv) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--models", default=os.path.join(ROOT, "models", "denkf-pe-te"))
+    p.add_argument("--models", default=os.path.join(ROOT, DEFAULT_MODEL_DIR))
+    p.add_argument("--rate-hz", type=float, default=DEFAULT_RATE_HZ,
+                   help="the rate that picks a rate-band set's model")
     p.add_argument("--out", default=os.path.join(ROOT, "models", "BENCHMARKS-shipped.md"))
     args = p.parse_args(argv)
+    chosen = os.path.abspath(rate_bands.model_dir_at(args.models, args.rate_hz))
     models = os.path.abspath(args.models)
+    if chosen != models:
+        name = (f"`{os.path.relpath(chosen, ROOT)}` (the {args.rate_hz:g} Hz band of "
+                f"`{os.path.relpath(models, ROOT)}`)")
+        models = chosen
+    else:
+        name = f"`{os.path.relpath(models, ROOT)}`"
     rates = [matmul_rate()]
     mm = os.path.join(ROOT, "target", "denkf_step", "matmul_1024.onnx")
     os.makedirs(os.path.dirname(mm), exist_ok=True)
@@ -91,9 +108,8 @@ def main(argv) -> int:
         rust = {r["ensemble_size"]: r for r in json.load(f)["results"]}
     peak = max([r[0] for r in rates] + [r["matmul_gflops_best"] for r in rust.values()
                                        if r.get("matmul_gflops_best")])
-    name = os.path.relpath(models, ROOT)
     lines = [
-        f"# DEnKF step with the shipped model `{name}`",
+        f"# DEnKF step with the shipped model {name}",
         "",
         "Regenerate: `.venv/bin/python benches/shipped_step.py` (see its docstring). One ONNX",
         "Runtime intra-op thread; a step = predict all members, observation, sensor (with its",

@@ -214,9 +214,10 @@ impl Default for CheckParams {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct FilterParams {
-    /// The model directory (manifest + the ONNX files). A relative path is resolved by the
-    /// caller (against the params file's directory's parent, then the cwd). Default
-    /// `models/denkf-pe-te`, the shipped model.
+    /// The model directory (manifest + the ONNX files), or a rate-band set (`bands.json`: a
+    /// model directory per band of `schedule.rate_hz`, [`crate::onnx::rate_bands`]). A relative
+    /// path is resolved by the caller (against the params file's directory's parent, then the
+    /// cwd). The default is the shipped default.
     pub model_dir: String,
     /// The estimator: `denkf` (the filter), or a baseline for comparisons on the same modules:
     /// `dekf` (the extended Kalman filter, Jacobians by central differences; needs
@@ -249,7 +250,7 @@ impl Default for FilterParams {
     fn default() -> Self {
         let filter = crate::filter::FilterConfig::default();
         Self {
-            model_dir: "models/denkf-pe-te-timed-less-dropout-17".to_string(),
+            model_dir: "models/denkf-pe-te-bands".to_string(),
             estimator: filter.mode,
             ensemble_size: filter.ensemble_size,
             seed: filter.seed,
@@ -699,10 +700,7 @@ mod tests {
     fn sections_default_when_absent() {
         let minimal = "denkf:\n  ros__parameters:\n    inputs:\n      imu_topics: [/a, /b]\n      imu_labels: [1, 2]\n      pressure_topic: /p\n";
         let p = DenkfParams::from_params_file(minimal, "denkf").unwrap();
-        assert_eq!(
-            p.filter.model_dir,
-            "models/denkf-pe-te-timed-less-dropout-17"
-        );
+        assert_eq!(p.filter.model_dir, "models/denkf-pe-te-bands");
         assert_eq!(p.filter, FilterParams::default());
         assert_eq!(
             (

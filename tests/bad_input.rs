@@ -96,6 +96,46 @@ fn a_manifest_that_does_not_parse_names_the_field() {
     assert!(err.contains("obs_raw"), "{err}");
 }
 
+/// A rate-band set (`bands.json`) in `dir/set` with `bands` (its JSON array).
+fn band_set(dir: &Path, bands: &str) -> std::path::PathBuf {
+    let set = dir.join("set");
+    std::fs::create_dir_all(&set).unwrap();
+    std::fs::write(
+        set.join("bands.json"),
+        format!(r#"{{"format_version": 1, "name": "set", "bands": {bands}}}"#),
+    )
+    .unwrap();
+    set
+}
+
+#[test]
+fn a_rate_band_set_with_a_band_missing_or_out_of_order_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    model_copy(dir.path());
+    let missing = band_set(
+        dir.path(),
+        r#"[{"from_hz": 0, "model_dir": "../model"}, {"from_hz": 25, "model_dir": "../gone"}]"#,
+    );
+    // Refused whichever band the rate (30 Hz) falls in: every band is checked at start-up.
+    let err = refused_with_model(&missing);
+    assert!(
+        err.contains("bands.json") && err.contains("band 1's model_dir") && err.contains("gone"),
+        "{err}"
+    );
+    let unordered = band_set(
+        dir.path(),
+        r#"[{"from_hz": 0, "model_dir": "../model"}, {"from_hz": 0, "model_dir": "../model"}]"#,
+    );
+    let err = refused_with_model(&unordered);
+    assert!(err.contains("band 1 starts at 0 Hz"), "{err}");
+    // A band whose model is broken is named by its file, as a model directory is.
+    let model = dir.path().join("model");
+    std::fs::remove_file(model.join("noise.onnx")).unwrap();
+    let broken = band_set(dir.path(), r#"[{"from_hz": 0, "model_dir": "../model"}]"#);
+    let err = refused_with_model(&broken);
+    assert!(err.contains("noise.onnx"), "{err}");
+}
+
 #[test]
 fn params_errors_name_the_key() {
     for (override_, key) in [

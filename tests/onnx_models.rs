@@ -1045,7 +1045,13 @@ fn the_sensor_sees_a_window_of_the_last_observations() {
 /// window; a stamp that goes back is refused with a typed error.
 #[test]
 fn the_default_sensor_reads_a_window_fixed_in_time() {
-    let dir = common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    let default_dir =
+        common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    // The model the default's rate band gives at the params' default rate.
+    let default_rate_hz = tensegrity_denkf::params::ScheduleParams::default().rate_hz;
+    let dir = tensegrity_denkf::onnx::choose_model_dir(&default_dir, default_rate_hz)
+        .unwrap()
+        .dir;
     let manifest = tensegrity_denkf::onnx::Manifest::load(&dir).unwrap();
     let d = manifest.dims;
     let timing = d.obs_window_time.expect("a window fixed in time");
@@ -1170,4 +1176,63 @@ fn the_free_motion_model_reads_the_lagged_commands() {
         }
     });
     assert_eq!(n, 0, "{n} Rust allocations in 20 warm steps");
+}
+
+/// The Python tools (evaluation, benchmarks) read a rate-band set as the node does: the same
+/// model directory at every rate, for the shipped default and for a set of three bands.
+#[test]
+fn the_python_tools_choose_the_band_the_node_chooses() {
+    use tensegrity_denkf::onnx::choose_model_dir;
+    let tmp = tempfile::tempdir().unwrap();
+    for name in ["a", "b", "c"] {
+        std::fs::create_dir(tmp.path().join(name)).unwrap();
+        std::fs::write(tmp.path().join(name).join("manifest.json"), "{}").unwrap();
+    }
+    let three = tmp.path().join("set");
+    std::fs::create_dir(&three).unwrap();
+    std::fs::write(
+        three.join("bands.json"),
+        r#"{"format_version": 1, "name": "three", "bands": [
+            {"from_hz": 0, "model_dir": "../a"}, {"from_hz": 12.5, "model_dir": "../b"},
+            {"from_hz": 40, "model_dir": "../c"}]}"#,
+    )
+    .unwrap();
+    let default_dir =
+        common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    let rates = [1.0, 5.0, 12.5, 20.0, 24.99, 25.0, 30.0, 40.0, 50.0];
+    let mut chosen_dirs = std::collections::BTreeSet::new();
+    for set in [&default_dir, &three] {
+        let script = format!(
+            "from models.training import rate_bands\nfor r in {rates:?}:\n    \
+             print(rate_bands.model_dir_at({:?}, r).resolve())",
+            set.display().to_string()
+        );
+        let out = std::process::Command::new(common::python())
+            .current_dir(common::root())
+            .args(["-c", &script])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let python: Vec<PathBuf> = String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .map(PathBuf::from)
+            .collect();
+        assert_eq!(python.len(), rates.len());
+        for (rate, py) in rates.iter().zip(&python) {
+            let rust = choose_model_dir(set, *rate)
+                .unwrap()
+                .dir
+                .canonicalize()
+                .unwrap();
+            assert_eq!(&rust, py, "{} at {rate} Hz", set.display());
+            chosen_dirs.insert(rust);
+        }
+    }
+    // The default's two bands and the three of the test set.
+    assert_eq!(chosen_dirs.len(), 5, "{chosen_dirs:?}");
 }

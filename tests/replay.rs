@@ -525,27 +525,32 @@ fn a_bag_without_the_configured_inputs_is_an_error_that_says_what_it_has() {
 
 #[test]
 fn the_default_model_flags_contact_against_its_threshold_at_the_rate() {
-    // The shipped default carries contact thresholds per rate (set for one false-alarm rate at
-    // each training rate); the node publishes and flags against the one at its rate.
+    // The shipped default is a rate-band set: at each rate the node loads the band's model and
+    // flags against that model's contact threshold at the rate (set for one false-alarm rate at
+    // each training rate).
     use tensegrity_denkf::filter::FilterConfig;
     use tensegrity_denkf::msg::VirtualForce;
-    use tensegrity_denkf::onnx::Manifest;
-    let default_dir = tensegrity_denkf::params::FilterParams::default().model_dir;
-    let manifest = Manifest::load(root().join(default_dir)).unwrap();
-    let contact = manifest.contact.expect("the default is calibrated");
-    assert!(contact.threshold_by_rate.len() >= 5, "{contact:?}");
-    let table = FilterConfig::default().with_contact_threshold_by_rate(
-        contact
-            .threshold_by_rate
-            .iter()
-            .map(|r| (r.rate_hz, r.threshold))
-            .collect(),
-    );
+    use tensegrity_denkf::onnx::{choose_model_dir, Manifest};
+    let default_dir = root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
     let dir = tempfile::tempdir().unwrap();
     let mut seen = Vec::new();
+    let mut models = Vec::new();
     for rate in ["7", "30"] {
+        let chosen = choose_model_dir(&default_dir, rate.parse().unwrap()).unwrap();
+        let manifest = Manifest::load(&chosen.dir).unwrap();
+        let contact = manifest
+            .contact
+            .expect("the default's bands are calibrated");
+        assert!(contact.threshold_by_rate.len() >= 5, "{contact:?}");
+        let table = FilterConfig::default().with_contact_threshold_by_rate(
+            contact
+                .threshold_by_rate
+                .iter()
+                .map(|r| (r.rate_hz, r.threshold))
+                .collect(),
+        );
         let out = dir.path().join(format!("{rate}.mcap"));
-        replay_ok(&[
+        let printed = replay_ok(&[
             "bags/demo_30hz.mcap",
             "--out",
             out.to_str().unwrap(),
@@ -554,6 +559,10 @@ fn the_default_model_flags_contact_against_its_threshold_at_the_rate() {
             "-p",
             &format!("schedule.rate_hz:={rate}"),
         ]);
+        assert!(
+            printed.contains(&format!("models: {} (", manifest.name)),
+            "{printed}"
+        );
         let forces: Vec<VirtualForce> = decoded(&out, "/denkf/virtual_force");
         let expected = table.contact_threshold_at(rate.parse().unwrap());
         assert!(!forces.is_empty());
@@ -562,7 +571,9 @@ fn the_default_model_flags_contact_against_its_threshold_at_the_rate() {
             assert_eq!(f.contact, f.contact_score > expected);
         }
         seen.push(expected);
+        models.push(manifest.name);
     }
+    assert_ne!(models[0], models[1], "one model per band");
     assert!(
         seen[0] > seen[1],
         "the score spreads more at 7 Hz: {seen:?}"

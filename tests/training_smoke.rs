@@ -549,7 +549,11 @@ fn prepare_makes_the_evaluation_sets_alone_and_calibrate_names_a_missing_rate_ba
     let cal = data.join("calibration");
     std::fs::rename(cal.join("R05_5hz.mcap"), cal.join("R05_6hz.mcap")).unwrap();
     let model = dir.path().join("model");
-    let shipped = common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    let default_dir =
+        common::root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    let shipped = tensegrity_denkf::onnx::choose_model_dir(&default_dir, 30.0)
+        .unwrap()
+        .dir;
     std::fs::create_dir(&model).unwrap();
     std::fs::copy(shipped.join("manifest.json"), model.join("manifest.json")).unwrap();
     let before = std::fs::read(model.join("manifest.json")).unwrap();

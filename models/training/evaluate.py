@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from . import protocol
+from . import protocol, rate_bands
 
 ROOT = Path(__file__).resolve().parents[2]
 SEED = 0
@@ -52,7 +52,8 @@ def cumulative_rounds(first, rounds):
 
 
 # The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
-# 1440 then 1920 push runs, then the steps given), newest first; the newest is the default.
+# 1440 then 1920 push runs, then the steps given), newest first; the newest is the default's
+# low band.
 MORE_RUNS_ROUNDS = (
     *cumulative_rounds(STEPS_TO_MORE_RUNS_8, ROUNDS_ON_MORE_RUNS),
     ('denkf-pe-te-timed-more-runs-8', STEPS_TO_MORE_RUNS_8),
@@ -69,13 +70,21 @@ def more_runs_row(model, steps, mode):
     """The ESTIMATORS row of one of MORE_RUNS_ROUNDS: the filter (`denkf`) or its sensor alone."""
     prefix = 'DEnKF-PE+TE, the sensor' if mode == 'denkf' else 'sensor model alone, that'
     then = f', then {steps}' if steps else ''
-    default = ', the default' if mode == 'denkf' and model == MORE_RUNS_ROUNDS[0][0] else ''
+    default = ', the default' if mode == 'denkf' and model == DEFAULT_MODEL else ''
     return (f'{prefix} of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 then '
             f'1920 push runs{then} ({model}{default})', model, mode, ())
 
 
+# The default params' model_dir (src/params.rs): a rate-band set, the row first.
+DEFAULT_MODEL = 'denkf-pe-te-bands'
+# Its bands: the low one is the newest of MORE_RUNS_ROUNDS.
+BANDS_LABEL = ('a model per rate band: denkf-pe-te-timed-less-dropout-17 below 25 Hz, '
+               'denkf-pe-te-timed-band-25-50-dropout (its sensor 25000 steps more on the 25-50 Hz '
+               'push runs only) from 25 Hz')
+
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
+    (f'DEnKF-PE+TE, {BANDS_LABEL} ({DEFAULT_MODEL}, the default)', DEFAULT_MODEL, 'denkf', ()),
     *(more_runs_row(model, steps, 'denkf') for model, steps in MORE_RUNS_ROUNDS),
     ('DEnKF-PE+TE, window fixed in time, sensor on twice the data, 16000 + 2 x 12000 steps more, '
      'the error weighted per rate (denkf-pe-te-timed-rate-weighted-2)',
@@ -112,6 +121,7 @@ ESTIMATORS = (
      'error weighted per rate (denkf-pe-te-timed-rate-weighted-2)',
      'denkf-pe-te-timed-rate-weighted-2', 'sensor_only', ()),
     *(more_runs_row(model, steps, 'sensor_only') for model, steps in reversed(MORE_RUNS_ROUNDS)),
+    (f'sensor model alone, {BANDS_LABEL} ({DEFAULT_MODEL})', DEFAULT_MODEL, 'sensor_only', ()),
     ('sensor model alone, window fixed in time (denkf-pe-te-timed)', 'denkf-pe-te-timed',
      'sensor_only', ()),
     ('sensor model alone (PE+TE modules)', 'denkf-pe-te', 'sensor_only', ()),
@@ -322,7 +332,7 @@ def evaluate(test_dir: Path, models_dir: Path, out: Path, exe: Path, jobs: int, 
     rows = [r for r in ESTIMATORS if only is None or r[0] in only]
     variant_rows = [r for r in CONTACT_VARIANTS if only is None or r[0] in only]
     for _, model, _, _ in rows:
-        if not (models_dir / model / 'manifest.json').is_file():
+        if not rate_bands.is_model(models_dir / model):
             raise SystemExit(f'{models_dir / model}: no model (python -m models.training all)')
     keep.mkdir(parents=True, exist_ok=True)
     with ThreadPoolExecutor(jobs) as pool:
@@ -401,8 +411,9 @@ def training_bags(train_dir: Path, models: Path, runs_dir: Path):
     if any(on_disk.values()):
         return on_disk
     counts = {'M': 0, 'P': 0, 'Q': 0}
-    for model in {name for _, name, _, _ in ESTIMATORS}:
-        metrics = json.loads((models / model / 'manifest.json').read_text())['training'].get(
+    model_dirs = {d for _, name, _, _ in ESTIMATORS for d in rate_bands.model_dirs(models / name)}
+    for model_dir in model_dirs:
+        metrics = json.loads((model_dir / 'manifest.json').read_text())['training'].get(
             'metrics', {})
         for kind in ('P', 'Q'):
             runs = [r for r in metrics.get('runs', []) if r.startswith(kind)]

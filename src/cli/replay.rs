@@ -21,7 +21,10 @@ use tensegrity_denkf::msg::sensor_msgs::Imu;
 use tensegrity_denkf::msg::std_msgs::Empty;
 use tensegrity_denkf::msg::PressureCommand;
 use tensegrity_denkf::node::{InputLog, NodeSetup, RosArgs, DEFAULT_NODE_NAME};
-use tensegrity_denkf::onnx::{shared_environment, Manifest, OnnxModels, MANIFEST_FILE};
+use tensegrity_denkf::onnx::{
+    choose_model_dir, is_model_dir, shared_environment, ChosenModel, Manifest, OnnxModels,
+    MANIFEST_FILE, RATE_BANDS_FILE,
+};
 use tensegrity_denkf::outputs::{BagEstimates, EstimateTopics};
 use tensegrity_denkf::params::DenkfParams;
 
@@ -44,7 +47,8 @@ pub const RESET_TOPIC: &str = tensegrity_denkf::node::RECORD_RESET_TOPIC;
 ///
 /// The model directory comes from the params file's `model_dir`; a relative one is looked up
 /// against the params file's directory's parent (the repository root for `launch_configs/`),
-/// then against the current directory.
+/// then against the current directory. A rate-band set gives the model of the band holding
+/// `schedule.rate_hz`.
 #[derive(Debug, clap::Args)]
 pub struct ReplayArgs {
     /// The bag: a .mcap file or a rosbag2 directory.
@@ -95,8 +99,8 @@ pub struct ReplayArgs {
     pub ros_args: Vec<String>,
 }
 
-/// A relative `model_dir`: the params file's directory's parent first, then the cwd.
-/// (Shared with `denkf run`.)
+/// A relative `model_dir`: the params file's directory's parent first, then the cwd. It is a
+/// model directory or a rate-band set. (Shared with `denkf run`.)
 pub(crate) fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::Result<PathBuf> {
     let dir = Path::new(model_dir);
     if dir.is_absolute() {
@@ -108,12 +112,13 @@ pub(crate) fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::
     }
     tried.push(dir.to_path_buf());
     for candidate in &tried {
-        if candidate.join(MANIFEST_FILE).is_file() {
+        if is_model_dir(candidate) {
             return Ok(candidate.clone());
         }
     }
     bail!(
-        "model_dir `{model_dir}`: no {MANIFEST_FILE} in {}",
+        "model_dir `{model_dir}`: no {MANIFEST_FILE} (a model) nor {RATE_BANDS_FILE} (a rate-band \
+         set) in {}",
         tried
             .iter()
             .map(|p| p.display().to_string())
@@ -122,29 +127,56 @@ pub(crate) fn resolve_model_dir(model_dir: &str, params_file: &Path) -> anyhow::
     )
 }
 
-/// The params' model directory resolved and loaded with their ONNX options (shared with `denkf
-/// run`). Models trained end to end through another filter than the params' estimator still
-/// run, with a warning: their modules were fitted to that filter.
+/// The models the node runs: the model directory loaded (for a rate-band set, its band's at
+/// `schedule.rate_hz`) and its modules.
+pub(crate) struct LoadedModels {
+    /// The directory loaded, and the band it was chosen from.
+    pub chosen: ChosenModel,
+    /// Its modules.
+    pub models: OnnxModels,
+}
+
+impl LoadedModels {
+    /// `name (dir)`, with the band of the set where there is one, for the logs and reports.
+    pub fn describe(&self) -> String {
+        let model = format!(
+            "{} ({})",
+            self.models.manifest().name,
+            self.chosen.dir.display()
+        );
+        match &self.chosen.band {
+            Some(band) => format!("{model}, {band}"),
+            None => model,
+        }
+    }
+}
+
+/// The params' model directory resolved, its band chosen by `schedule.rate_hz` where it is a
+/// rate-band set, and loaded with their ONNX options (shared with `denkf run`). Models trained
+/// end to end through another filter than the params' estimator still run, with a warning:
+/// their modules were fitted to that filter.
 pub(crate) fn load_models(
     params: &DenkfParams,
     params_file: &Path,
-) -> anyhow::Result<(PathBuf, OnnxModels)> {
+) -> anyhow::Result<LoadedModels> {
     let model_dir = resolve_model_dir(&params.filter.model_dir, params_file)?;
+    let chosen = choose_model_dir(&model_dir, params.schedule.rate_hz)
+        .with_context(|| format!("choosing the model of {}", model_dir.display()))?;
     let (_, env) = shared_environment().context("loading ONNX Runtime")?;
-    let models = OnnxModels::load(&model_dir, env, onnx_options(params))
-        .with_context(|| format!("loading the models of {}", model_dir.display()))?;
+    let models = OnnxModels::load(&chosen.dir, env, onnx_options(params))
+        .with_context(|| format!("loading the models of {}", chosen.dir.display()))?;
     let estimator = params.filter.estimator;
     if let Some(trained) = models.manifest().training.trained_through {
         if trained != estimator {
             tracing::warn!(
                 "{} was trained end to end through the {}; running it with filter.estimator {}",
-                model_dir.display(),
+                chosen.dir.display(),
                 trained.name(),
                 estimator.name()
             );
         }
     }
-    Ok((model_dir, models))
+    Ok(LoadedModels { chosen, models })
 }
 
 /// Whether the manifest says the weights are not trained (random test models).
@@ -280,6 +312,9 @@ struct Summary<'a> {
     bag: String,
     model: &'a str,
     model_dir: String,
+    /// The rate-band set `model_dir` was chosen from, if any.
+    model_set: Option<&'a str>,
+    model_set_dir: Option<String>,
     estimator: &'static str,
     rate_hz: f64,
     imu_labels: &'a [u8],
@@ -324,9 +359,11 @@ fn finite(v: f64) -> Option<f64> {
 pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let ros = RosArgs::parse(&args.ros_args)?;
     let (params, params_file, topics) = replay_params(&args, &ros)?;
-    let (model_dir, models) = load_models(&params, &params_file)?;
-    let untrained = untrained(models.manifest());
-    let model_name = models.manifest().name.clone();
+    let loaded = load_models(&params, &params_file)?;
+    let untrained = untrained(loaded.models.manifest());
+    let model_name = loaded.models.manifest().name.clone();
+    let model = loaded.describe();
+    let LoadedModels { chosen, models } = loaded;
     let (rate_hz, seed, estimator) = (
         params.schedule.rate_hz,
         params.filter.seed,
@@ -340,7 +377,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let mut feed = OrderedFeed::open(&args.bag, &params, truth_topic.clone())?
         .with_calls(SET_POSE_TOPIC, RESET_TOPIC);
     // The node's wiring: the estimates go out under its resolved and remapped names.
-    let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model_name);
+    let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model);
     let mut sinks = Sinks::open(&args, &setup, &params, truth_topic.as_deref())?;
     let mut pipeline = Pipeline::new(params, models).context("building the pipeline")?;
     let mut log = InputLog::new(sync_topics.clone());
@@ -359,7 +396,8 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let report = Report {
         bag: &args.bag,
         model_name: &model_name,
-        model_dir: &model_dir,
+        model: &model,
+        chosen: &chosen,
         untrained,
         estimator,
         rate_hz,
@@ -516,7 +554,9 @@ fn replay_messages(
 struct Report<'a> {
     bag: &'a Path,
     model_name: &'a str,
-    model_dir: &'a Path,
+    /// [`LoadedModels::describe`].
+    model: &'a str,
+    chosen: &'a ChosenModel,
     untrained: bool,
     estimator: FilterMode,
     rate_hz: f64,
@@ -559,7 +599,7 @@ impl Report<'_> {
             self.bag.display(),
             self.fed.used
         );
-        println!("models: {} ({})", self.model_name, self.model_dir.display());
+        println!("models: {}", self.model);
         if self.untrained {
             println!(
                 "WARNING: the manifest says these models are untrained (random weights): the \
@@ -632,7 +672,13 @@ impl Report<'_> {
         Summary {
             bag: self.bag.display().to_string(),
             model: self.model_name,
-            model_dir: self.model_dir.display().to_string(),
+            model_dir: self.chosen.dir.display().to_string(),
+            model_set: self.chosen.band.as_ref().map(|b| b.set_name.as_str()),
+            model_set_dir: self
+                .chosen
+                .band
+                .as_ref()
+                .map(|b| b.set_dir.display().to_string()),
             estimator: self.estimator.name(),
             rate_hz: self.rate_hz,
             imu_labels: self.imu_labels,

@@ -18,7 +18,8 @@ use tensegrity_denkf::pipeline::Pipeline;
 /// Parameters come from the params file (section `<node name>`, `/<ns>/<node name>` or
 /// `/**`), then `--ros-args --params-file` files, then `-p` overrides, all validated as the
 /// file is. A relative `model_dir` is looked up against the params file's directory's parent,
-/// then the current directory.
+/// then the current directory; a rate-band set gives the model of the band holding
+/// `schedule.rate_hz`.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
     /// ROS 2 params file [default: launch_configs/arm_default.yaml].
@@ -60,8 +61,9 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         params.filter.seed = seed;
     }
 
-    let (model_dir, models) = load_models(&params, &params_file)?;
-    let model = format!("{} ({})", models.manifest().name, model_dir.display());
+    let loaded = load_models(&params, &params_file)?;
+    let model = loaded.describe();
+    let models = loaded.models;
     let setup = NodeSetup::new(&params, &ros, DEFAULT_NODE_NAME, &model)
         .with_parameters(&declared)
         .with_record(args.record.clone());
