@@ -60,12 +60,14 @@ denkf:
       max_stamp_lead: 1.0
     # --- Filter --------------------------------------------------------------------------
     filter:
-      # A directory with manifest.json and the ONNX files. Relative paths are taken from
-      # the params file's directory's parent (the repository root here), then the cwd.
-      # models/denkf-pe-te-timed-less-dropout-17: trained on every one-per-layer placement of the
-      # simulated arm but the held-out ones (models/training/protocol.py), at 5-50 Hz, its
-      # sensor on a window fixed in time (models/README.md); see models/ABLATION.md.
-      model_dir: models/denkf-pe-te-timed-less-dropout-17
+      # A directory with manifest.json and the ONNX files, or a rate-band set (bands.json:
+      # a model directory per band of rate_hz, the node loading the band's). Relative paths
+      # are taken from the params file's directory's parent (the repository root here), then
+      # the cwd. models/denkf-pe-te-bands: a model per rate band, each trained on every
+      # one-per-layer placement of the simulated arm but the held-out ones
+      # (models/training/protocol.py), its sensor on a window fixed in time
+      # (models/README.md); see models/ABLATION.md.
+      model_dir: models/denkf-pe-te-bands
       # denkf (the filter), or a baseline on the same modules: dekf (extended Kalman
       # filter, Jacobians by central differences; ensemble_size >= 2S + 1), dpf (particle
       # filter, ensemble_size particles), sensor_only (the sensor model alone) or open_loop

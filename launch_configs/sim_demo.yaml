@@ -1,5 +1,5 @@
-# The node with the default model (models/denkf-pe-te-timed-less-dropout-17), to run beside the simulator (the robot
-# the model was trained for, the placement Z = [1, 5, 9, 14, 18]). In a loopback-only
+# The node with the default models (models/denkf-pe-te-bands), to run beside the simulator (the
+# robot the models were trained for, the placement Z = [1, 5, 9, 14, 18]). In a loopback-only
 # namespace (scripts/loopback-netns bash -c '...'):
 #   denkf run --params-file launch_configs/sim_demo.yaml &
 #   denkf sim --publish --duration 60 --imu-locations 1,5,9,14,18
@@ -30,7 +30,7 @@ denkf:
       sensor_timeout: 0.0
     filter:
       # Relative to this file's directory's parent (the repository root).
-      model_dir: models/denkf-pe-te-timed-less-dropout-17
+      model_dir: models/denkf-pe-te-bands
       estimator: denkf
       ensemble_size: 32
       seed: 0

@@ -10,7 +10,8 @@
 #   - ament's index lists both packages (`ros2 run` and `ros2 pkg prefix` read it);
 #   - lib/tensegrity_denkf/denkf runs (where `ros2 run tensegrity_denkf denkf` looks);
 #   - it replays the installed demo bag with the installed params, which find the installed
-#     models (share/tensegrity_denkf/{launch_configs,models,bags}), and prints its accuracy;
+#     models (share/tensegrity_denkf/{launch_configs,models,bags}; the default rate-band set's
+#     band at the params' rate), and prints its accuracy;
 #   - the installed message package imports in rclpy's Python.
 #
 #   scripts/colcon-build.sh [--release]    (--release: `colcon build --cargo-args --release`)
@@ -60,12 +61,15 @@ share=$("$venv/bin/python" -c 'from ament_index_python.packages import get_packa
   || fail "tensegrity_denkf_msgs is not in ament's index"
 exe=$prefix/lib/tensegrity_denkf/denkf
 [ -x "$exe" ] || fail "no $exe"
-for d in launch_configs/arm_default.yaml models/denkf-pe-te-timed-less-dropout-17/manifest.json bags/demo_30hz.mcap package.xml; do
+for d in launch_configs/arm_default.yaml models/denkf-pe-te-bands/bands.json bags/demo_30hz.mcap package.xml; do
   [ -e "$share/$d" ] || fail "not installed: $share/$d"
 done
 "$exe" --version
 out=$("$exe" replay "$share/bags/demo_30hz.mcap" --params-file "$share/launch_configs/arm_default.yaml" 2>&1) \
   || { echo "$out" >&2; fail "the installed denkf could not replay the installed bag"; }
+# The default is a rate-band set: the replay names the installed band's model it loaded.
+echo "$out" | grep -E "^models: .*\($share/models/[^)]*\), the .* band of " \
+  || { echo "$out" >&2; fail "the installed replay did not load a band of the installed set"; }
 echo "$out" | grep -E '^accuracy' || { echo "$out" >&2; fail "no accuracy line from the installed replay"; }
 "$venv/bin/python" -c 'from tensegrity_denkf_msgs.msg import VirtualForce; assert "contact_score" in VirtualForce.get_fields_and_field_types()' \
   || fail "tensegrity_denkf_msgs does not import from the workspace"

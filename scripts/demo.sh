@@ -2,8 +2,8 @@
 # The main job on the embedded default: the shipped demo bag (the simulated arm, 60 s at 30 Hz,
 # with human pushes) through the estimator's input pipeline: what is in it, how its six inputs
 # synchronise under the shipped configuration, the whole estimator pipeline over it (sync ->
-# DEnKF on ONNX Runtime -> estimates bag) with the default model (models/denkf-pe-te-timed-less-dropout-17, trained
-# on simulated data sets of this arm), the accuracy against the ground truth, and plots of the run.
+# DEnKF on ONNX Runtime -> estimates bag) with the default models (models/denkf-pe-te-bands, a
+# model per rate band, trained on simulated data sets of this arm), the accuracy against the ground truth, and plots of the run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh >/dev/null
@@ -18,7 +18,7 @@ echo
 echo "== synchronisation with launch_configs/arm_default.yaml"
 $denkf sync-report "$bag" --params-file launch_configs/arm_default.yaml --summary-only
 echo
-echo "== replay through the DEnKF (models/denkf-pe-te-timed-less-dropout-17), then the sensor model alone for comparison"
+echo "== replay through the DEnKF (models/denkf-pe-te-bands), then the sensor model alone for comparison"
 $denkf replay "$bag" --params-file launch_configs/arm_default.yaml --out "$out/estimates.mcap" --plots "$out"
 $denkf replay "$bag" --params-file launch_configs/arm_default.yaml -- --ros-args -p filter.estimator:=sensor_only | grep accuracy
 echo

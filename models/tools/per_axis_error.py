@@ -3,7 +3,7 @@
 of the same estimates, on the held-out test bags: the second is what a per-element
 `mean(abs(estimate - truth))` reports, so figures from elsewhere can be compared in one measure.
 
-    .venv/bin/python models/tools/per_axis_error.py models/denkf-pe-te-timed-less-dropout-17
+    .venv/bin/python models/tools/per_axis_error.py models/denkf-pe-te-bands
 
 Each test bag is replayed by the node (`denkf replay --from-bag`, E = 32, seed 0, the shipped
 params) and every estimate on `/denkf/pose` is compared with `/sim/tip_pose_true` interpolated
