@@ -1207,15 +1207,10 @@ fn the_python_tools_choose_the_band_the_node_chooses() {
              print(rate_bands.model_dir_at({:?}, r).resolve())",
             set.display().to_string()
         );
-        let out = std::process::Command::new(common::python())
-            .current_dir(common::root())
-            .args(["-c", &script])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let out = common::run_ok(
+            std::process::Command::new(common::python())
+                .current_dir(common::root())
+                .args(["-c", &script]),
         );
         let python: Vec<PathBuf> = String::from_utf8(out.stdout)
             .unwrap()

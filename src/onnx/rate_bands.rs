@@ -339,18 +339,11 @@ mod tests {
             assert_eq!((band.from_hz, band.to_hz), (from, to), "{rate} Hz");
             assert_eq!(band.set_name, "two");
         }
-        let text = choose_model_dir(&dir, 30.0)
-            .unwrap()
-            .band
-            .unwrap()
-            .to_string();
-        assert!(text.starts_with("the 25 Hz and up band of two ("), "{text}");
-        let text = choose_model_dir(&dir, 10.0)
-            .unwrap()
-            .band
-            .unwrap()
-            .to_string();
-        assert!(text.starts_with("the 0-25 Hz band of two ("), "{text}");
+        for (rate, want) in [(30.0, "the 25 Hz and up band"), (10.0, "the 0-25 Hz band")] {
+            let band = choose_model_dir(&dir, rate).unwrap().band.unwrap();
+            let text = band.to_string();
+            assert!(text.starts_with(&format!("{want} of two (")), "{text}");
+        }
     }
 
     #[test]
