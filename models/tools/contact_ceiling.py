@@ -30,6 +30,7 @@ import onnxruntime as ort
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 from models.training.calibrate import scores  # noqa: E402
+from models.training import rate_bands  # noqa: E402
 from models.training.evaluate import bag_truth, push_labels, read_topics, replay, roc_auc  # noqa: E402
 
 EXE = ROOT / 'target' / 'release' / 'denkf'
@@ -43,7 +44,9 @@ def positions(bag: Path, topic='/sim/tip_pose_true'):
 
 
 def free_motion(model: Path, bag: Path, rate_hz: float):
-    """(stamps, g [N,3] m, sigma [N,3] m or None, residual_std [3] m) at the command stamps."""
+    """(stamps, g [N,3] m, sigma [N,3] m or None, residual_std [3] m) at the command stamps;
+    `model` a model directory or a rate-band set (its band's at `rate_hz`, as the node)."""
+    model = rate_bands.model_dir_at(model, rate_hz)
     manifest = json.loads((model / 'manifest.json').read_text())
     fm = manifest['free_motion']
     norm = manifest['normalisation']
