@@ -52,8 +52,8 @@ def cumulative_rounds(first, rounds):
 
 
 # The rounds of more sensor steps from denkf-pe-te-timed-rate-weighted-2 (2 x 12000 steps on
-# 1440 then 1920 push runs, then the steps given), newest first; the newest is the default's
-# low band.
+# 1440 then 1920 push runs, then the steps given), newest first; the default's bands start from
+# the newest.
 MORE_RUNS_ROUNDS = (
     *cumulative_rounds(STEPS_TO_MORE_RUNS_8, ROUNDS_ON_MORE_RUNS),
     ('denkf-pe-te-timed-more-runs-8', STEPS_TO_MORE_RUNS_8),
@@ -77,10 +77,10 @@ def more_runs_row(model, steps, mode):
 
 # The default params' model_dir (src/params.rs): a rate-band set, the row first.
 DEFAULT_MODEL = 'denkf-pe-te-bands'
-# Its bands: the low one is the newest of MORE_RUNS_ROUNDS.
-BANDS_LABEL = ('a model per rate band: denkf-pe-te-timed-less-dropout-17 below 25 Hz, '
-               'denkf-pe-te-timed-band-25-50-dropout (its sensor 25000 steps more on the 25-50 Hz '
-               'push runs only) from 25 Hz')
+# Its bands, each the newest of MORE_RUNS_ROUNDS with its sensor trained on the band's rates.
+BANDS_LABEL = ('a model per rate band, the sensor of denkf-pe-te-timed-less-dropout-17 25000 steps '
+               'more on the band\'s push runs only: denkf-pe-te-timed-band-5-25-dropout below 25 Hz, '
+               'denkf-pe-te-timed-band-25-50-dropout from 25 Hz')
 
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
