@@ -334,6 +334,26 @@ fn ros_args_overrides_baselines_and_the_summary_json() {
     let matched = base["matched"].as_u64().unwrap();
     assert!(matched + 3 >= base["ticks"].as_u64().unwrap(), "{base}");
     assert!(base["pos_mae_mm"].as_f64().unwrap() > 0.0);
+    assert!(base["model_set"].is_null(), "{base}");
+
+    // The default params' model_dir is a rate-band set: the summary names the set and the
+    // model of the band at the rate.
+    let default_dir = root().join(tensegrity_denkf::params::FilterParams::default().model_dir);
+    let set = tensegrity_denkf::onnx::RateBands::load(&default_dir).unwrap();
+    for rate in ["10", "30"] {
+        let banded = summary(&[
+            "bags/demo_30hz.mcap",
+            "--",
+            "--ros-args",
+            "-p",
+            &format!("schedule.rate_hz:={rate}"),
+        ]);
+        assert_eq!(banded["model_set"], set.name.as_str(), "{banded}");
+        let chosen =
+            tensegrity_denkf::onnx::choose_model_dir(&default_dir, rate.parse().unwrap()).unwrap();
+        let dir = std::path::PathBuf::from(banded["model_dir"].as_str().unwrap());
+        assert_eq!(dir.file_name(), chosen.dir.file_name(), "{banded}");
+    }
 
     // -p after --ros-args: another rate gives as many more ticks.
     let ten = demo_with(params, "schedule.rate_hz:=10.0");
