@@ -29,9 +29,9 @@ ROOT = Path(__file__).resolve().parents[2]
 # denkf-pe-te-timed-more-runs-11 from that, denkf-pe-te-timed-more-runs-13 from that,
 # denkf-pe-te-timed-more-runs-14 from that, denkf-pe-te-timed-less-dropout-15 from that,
 # denkf-pe-te-timed-less-dropout-16 from that and denkf-pe-te-timed-less-dropout-17 from that,
-# and the two bands of the default rate-band set (models/denkf-pe-te-bands, whose bands.json
-# is not trained) from -17 (`init_from: {model}`, the last three `{config}`; the last
-# eighteen need `prepare
+# and the bands of the default rate-band set (models/denkf-pe-te-bands, whose bands.json is
+# not trained) from -17, the high band's second round from its first (`init_from: {model}`,
+# the last four `{config}`; the last nineteen need `prepare
 # --extra-train-bags`: the first of them reads Q000-Q479, the next seven Q000-Q959, the next
 # Q000-Q1919, the next Q000-Q3839, the next Q000-Q5039, the next Q000-Q7439, the last four all
 # 8640 of `--extra-train-bags 8640`).
@@ -46,7 +46,7 @@ SHIPPED = ('denkf-fix', 'denkf-pe', 'denkf-pe-te', 'denkf-pe-te-timed', 'denkf-p
            'denkf-pe-te-timed-more-runs-13', 'denkf-pe-te-timed-more-runs-14',
            'denkf-pe-te-timed-less-dropout-15', 'denkf-pe-te-timed-less-dropout-16',
            'denkf-pe-te-timed-less-dropout-17', 'denkf-pe-te-timed-band-5-25-dropout',
-           'denkf-pe-te-timed-band-25-50-dropout')
+           'denkf-pe-te-timed-band-25-50-dropout', 'denkf-pe-te-timed-band-25-50-dropout-2')
 # Trained end to end from the shipped denkf-pe-te's modules (`init_from: {model}`): the paper's
 # baselines and the DEnKF given the same treatment.
 END_TO_END = ('dekf-pe-te', 'dpf-pe-te', 'denkf-pe-te-e2e')

@@ -78,9 +78,9 @@ def more_runs_row(model, steps, mode):
 # The default params' model_dir (src/params.rs): a rate-band set, the row first.
 DEFAULT_MODEL = 'denkf-pe-te-bands'
 # Its bands, each the newest of MORE_RUNS_ROUNDS with its sensor trained on the band's rates.
-BANDS_LABEL = ('a model per rate band, the sensor of denkf-pe-te-timed-less-dropout-17 25000 steps '
-               'more on the band\'s push runs only: denkf-pe-te-timed-band-5-25-dropout below 25 Hz, '
-               'denkf-pe-te-timed-band-25-50-dropout from 25 Hz')
+BANDS_LABEL = ('a model per rate band, the sensor of denkf-pe-te-timed-less-dropout-17 trained more '
+               'on the band\'s push runs only: denkf-pe-te-timed-band-5-25-dropout (25000 steps) '
+               'below 25 Hz, denkf-pe-te-timed-band-25-50-dropout-2 (2 x 25000) from 25 Hz')
 
 # (label, model directory name, estimator, extra params)
 ESTIMATORS = (
