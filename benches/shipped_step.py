@@ -84,14 +84,11 @@ def main(argv) -> int:
                    help="the rate that picks a rate-band set's model")
     p.add_argument("--out", default=os.path.join(ROOT, "models", "BENCHMARKS-shipped.md"))
     args = p.parse_args(argv)
-    chosen = os.path.abspath(rate_bands.model_dir_at(args.models, args.rate_hz))
-    models = os.path.abspath(args.models)
-    if chosen != models:
-        name = (f"`{os.path.relpath(chosen, ROOT)}` (the {args.rate_hz:g} Hz band of "
-                f"`{os.path.relpath(models, ROOT)}`)")
-        models = chosen
-    else:
-        name = f"`{os.path.relpath(models, ROOT)}`"
+    given = os.path.abspath(args.models)
+    models = os.path.abspath(rate_bands.model_dir_at(given, args.rate_hz))
+    name = f"`{os.path.relpath(models, ROOT)}`"
+    if models != given:
+        name += f" (the {args.rate_hz:g} Hz band of `{os.path.relpath(given, ROOT)}`)"
     rates = [matmul_rate()]
     mm = os.path.join(ROOT, "target", "denkf_step", "matmul_1024.onnx")
     os.makedirs(os.path.dirname(mm), exist_ok=True)

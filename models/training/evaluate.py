@@ -70,9 +70,8 @@ def more_runs_row(model, steps, mode):
     """The ESTIMATORS row of one of MORE_RUNS_ROUNDS: the filter (`denkf`) or its sensor alone."""
     prefix = 'DEnKF-PE+TE, the sensor' if mode == 'denkf' else 'sensor model alone, that'
     then = f', then {steps}' if steps else ''
-    default = ', the default' if mode == 'denkf' and model == DEFAULT_MODEL else ''
     return (f'{prefix} of denkf-pe-te-timed-rate-weighted-2 2 x 12000 steps more on 1440 then '
-            f'1920 push runs{then} ({model}{default})', model, mode, ())
+            f'1920 push runs{then} ({model})', model, mode, ())
 
 
 # The default params' model_dir (src/params.rs): a rate-band set, the row first.
